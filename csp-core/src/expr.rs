@@ -1,0 +1,180 @@
+//! Readable formulas of compiled policies.
+//!
+//! A program prints as one formula over named inputs. Numbers are rounded for display only (four
+//! significant digits); the constants of a unit (folded terms and bias) are shown as their sum.
+//! The safe operators print under their own names so the formula never claims more than the
+//! policy computes:
+//!
+//! | printed | computes |
+//! |---|---|
+//! | `smul(a, b)` | `clip(a, -100, 100) * clip(b, -100, 100)` |
+//! | `sdiv(a, b)` | `a / b` if `b >= 0.01`, else `0` |
+//! | `slog(x)` | `ln(max(x, 0.001))` |
+//! | `sexp(x)` | `exp(clip(x, -10, 4))` |
+//! | `sin`, `cos`, `tanh`, `relu` | themselves |
+//! | `ifelse(c, a, b)` | `sigmoid(c) * a + (1 - sigmoid(c)) * b` |
+//! | `id(x)` | `x` |
+//!
+//! The deployed action is `tanh(formula)`; when the action box is not `[-1, 1]` the printer wraps
+//! it as `box[low, high](tanh(...))`, the affine map onto the box.
+
+use crate::bank::{CONST_SRC, PolicyRef, Program, Unit};
+use crate::ops::Op;
+use core::fmt::{self, Write};
+
+/// A displayable formula of one action dimension.
+pub struct Expression<'a, 'n, const P: usize, const N: usize> {
+    policy: PolicyRef<'a, P, N>,
+    program: &'a Program,
+    names: &'n [&'n str],
+    squashed: bool,
+}
+
+impl<'a, const P: usize, const N: usize> PolicyRef<'a, P, N> {
+    /// The deployed action of dimension `dim` as a formula: `tanh(...)`, with the box map when it
+    /// is not `[-1, 1]`. Inputs print as `names[i]`, or `s{i}` where a name is missing.
+    pub fn expression<'n>(
+        &self,
+        dim: usize,
+        names: &'n [&'n str],
+    ) -> Option<Expression<'a, 'n, P, N>> {
+        Some(Expression {
+            policy: *self,
+            program: self.program(dim)?,
+            names,
+            squashed: true,
+        })
+    }
+
+    /// The pre-squash formula of dimension `dim` (what the symbolic network computes).
+    pub fn raw_expression<'n>(
+        &self,
+        dim: usize,
+        names: &'n [&'n str],
+    ) -> Option<Expression<'a, 'n, P, N>> {
+        self.expression(dim, names).map(|e| Expression {
+            squashed: false,
+            ..e
+        })
+    }
+}
+
+/// Writes `v` with four significant digits, in scientific notation outside [1e-3, 1e4).
+pub fn write_number(f: &mut impl Write, v: f32) -> fmt::Result {
+    let a = libm::fabsf(v);
+    if a == 0.0 {
+        return f.write_str("0");
+    }
+    if !(1e-3..1e4).contains(&a) {
+        return write!(f, "{v:.3e}");
+    }
+    let digits = libm::floorf(libm::log10f(a)) as i32;
+    let prec = (3 - digits).clamp(0, 6) as usize;
+    write!(f, "{v:.prec$}")
+}
+
+impl<const P: usize, const N: usize> Expression<'_, '_, P, N> {
+    fn write_unit(&self, f: &mut fmt::Formatter<'_>, unit: &Unit) -> fmt::Result {
+        let bank = self.policy.bank();
+        let start = unit.first_term as usize;
+        let terms = bank
+            .terms
+            .get(start..start + unit.n_terms as usize)
+            .unwrap_or(&[]);
+        let mut constant = unit.init;
+        let mut first = true;
+        for t in terms {
+            if t.src == CONST_SRC {
+                constant += t.coef;
+                continue;
+            }
+            let c = t.coef;
+            if first {
+                if c < 0.0 {
+                    f.write_str("-")?;
+                }
+            } else {
+                f.write_str(if c < 0.0 { " - " } else { " + " })?;
+            }
+            first = false;
+            write_number(f, libm::fabsf(c))?;
+            f.write_str("*")?;
+            self.write_slot(f, t.src as usize)?;
+        }
+        constant += unit.bias;
+        if first {
+            write_number(f, constant)
+        } else if constant != 0.0 {
+            f.write_str(if constant < 0.0 { " - " } else { " + " })?;
+            write_number(f, libm::fabsf(constant))
+        } else {
+            Ok(())
+        }
+    }
+
+    fn write_slot(&self, f: &mut fmt::Formatter<'_>, slot: usize) -> fmt::Result {
+        let bank = self.policy.bank();
+        let n = bank.n_obs();
+        if slot < n {
+            return match self.names.get(slot) {
+                Some(name) => f.write_str(name),
+                None => write!(f, "s{slot}"),
+            };
+        }
+        let node = match bank.nodes.get(self.program.first_node as usize + slot - n) {
+            Some(node) => node,
+            None => return f.write_str("?"),
+        };
+        let name = match node.op {
+            Op::Mul => "smul",
+            Op::Div => "sdiv",
+            Op::Log => "slog",
+            Op::Exp => "sexp",
+            op => op.name(),
+        };
+        f.write_str(name)?;
+        f.write_str("(")?;
+        for a in 0..node.op.arity() {
+            if a > 0 {
+                f.write_str(", ")?;
+            }
+            match bank.units.get(node.first_unit as usize + a) {
+                Some(u) => self.write_unit(f, u)?,
+                None => f.write_str("?")?,
+            }
+        }
+        f.write_str(")")
+    }
+}
+
+impl<const P: usize, const N: usize> fmt::Display for Expression<'_, '_, P, N> {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        let out = match self
+            .policy
+            .bank()
+            .units
+            .get(self.program.output_unit as usize)
+        {
+            Some(u) => u,
+            None => return f.write_str("?"),
+        };
+        if !self.squashed {
+            return self.write_unit(f, out);
+        }
+        let map = self.program.map;
+        if !map.is_unit() {
+            f.write_str("box[")?;
+            write_number(f, map.low)?;
+            f.write_str(", ")?;
+            write_number(f, map.high)?;
+            f.write_str("](")?;
+        }
+        f.write_str("tanh(")?;
+        self.write_unit(f, out)?;
+        f.write_str(")")?;
+        if !map.is_unit() {
+            f.write_str(")")?;
+        }
+        Ok(())
+    }
+}
