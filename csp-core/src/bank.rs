@@ -206,6 +206,26 @@ impl<const P: usize, const N: usize> PolicyBank<P, N> {
         )
     }
 
+    /// The program pool (every policy's action programs, policy after policy).
+    pub fn programs(&self) -> &[Program] {
+        &self.programs
+    }
+
+    /// The node pool.
+    pub fn nodes(&self) -> &[Node] {
+        &self.nodes
+    }
+
+    /// The unit pool.
+    pub fn units(&self) -> &[Unit] {
+        &self.units
+    }
+
+    /// The term pool.
+    pub fn terms(&self) -> &[Term] {
+        &self.terms
+    }
+
     /// The policy at position `index`.
     pub fn policy(&self, index: usize) -> Option<PolicyRef<'_, P, N>> {
         (index < self.policies.len()).then_some(PolicyRef { bank: self, index })

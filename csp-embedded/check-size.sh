@@ -1,0 +1,56 @@
+#!/usr/bin/env bash
+# Measures the inference firmware (the `csp-embedded` binary, release, default mps2-an386 layout)
+# and checks it against size-budget.toml:
+#   flash = .vector_table + .text + .rodata + .data
+#   RAM   = .data + .bss + .uninit + peak stack (stack painting, read from a run under QEMU)
+# Section sizes come from the ELF section headers (readelf, from binutils).
+set -euo pipefail
+cd "$(dirname "$0")"
+
+cargo build --release --bin csp-embedded
+elf=target/thumbv7em-none-eabihf/release/csp-embedded
+
+# Size in bytes of section $2 of ELF $1 (0 when absent).
+section() {
+  local name type addr off size rest
+  while read -r name type addr off size rest; do
+    if [ "$name" = "$2" ]; then echo $((16#$size)); return; fi
+  done < <(readelf -S -W "$1" | sed -nE 's/^ *\[ *[0-9]+\] +//p')
+  echo 0
+}
+
+# Value of key $2 in table [$1] of size-budget.toml.
+budget() {
+  awk -v t="[$1]" -v k="$2" '
+    /^\[/ { in_t = ($0 == t) }
+    in_t && $1 == k { gsub(/[^0-9]/, "", $3); print $3; exit }
+  ' size-budget.toml
+}
+
+vt=$(section "$elf" .vector_table)
+text=$(section "$elf" .text)
+rodata=$(section "$elf" .rodata)
+data=$(section "$elf" .data)
+bss=$(section "$elf" .bss)
+uninit=$(section "$elf" .uninit)
+
+run=$(cargo run --release --bin csp-embedded 2>/dev/null) || {
+  echo "check-size: the firmware failed under QEMU:"; echo "$run"; exit 1; }
+stack=$(sed -nE 's/.*stack_peak=([0-9]+).*/\1/p' <<<"$run")
+if [ -z "$stack" ]; then echo "check-size: no stack_peak in: $run"; exit 1; fi
+
+flash=$((vt + text + rodata + data))
+ram=$((data + bss + uninit + stack))
+fb=$(budget flash budget_bytes); ft=$(budget flash target_bytes)
+rb=$(budget ram budget_bytes); rt=$(budget ram target_bytes)
+
+echo "inference firmware ($elf):"
+echo "  flash: $flash bytes = .vector_table $vt + .text $text + .rodata $rodata + .data $data (budget $fb, target < $ft)"
+echo "  RAM:   $ram bytes = .data $data + .bss $bss + .uninit $uninit + peak stack $stack (budget $rb, target < $rt)"
+
+fail=0
+if [ "$flash" -gt "$fb" ]; then echo "check-size: flash $flash > budget $fb"; fail=1; fi
+if [ "$ram" -gt "$rb" ]; then echo "check-size: RAM $ram > budget $rb"; fail=1; fi
+if [ "$fb" -ge "$ft" ] || [ "$rb" -ge "$rt" ]; then echo "check-size: a budget is not below its target"; fail=1; fi
+if [ "$fail" -ne 0 ]; then exit 1; fi
+echo "check-size: within budget"

@@ -1,0 +1,67 @@
+#!/usr/bin/env bash
+# CI entry point of the firmware crate: installs what it needs (qemu-system-arm, the Rust target,
+# readelf), builds the firmware for both memory layouts, runs the on-target tests under QEMU on
+# mps2-an386 and netduinoplus2, checks that a corrupt bank is rejected cleanly, prints the cost
+# report, and checks the size budget. Run from anywhere: `bash csp-embedded/run-qemu-tests.sh`.
+set -euo pipefail
+cd "$(dirname "$0")"
+
+as_root() { if [ "$(id -u)" = 0 ]; then "$@"; else sudo "$@"; fi; }
+apt_updated=0
+apt_install() {
+  if [ "$apt_updated" = 0 ]; then as_root apt-get update -qq; apt_updated=1; fi
+  as_root env DEBIAN_FRONTEND=noninteractive apt-get install -y -qq "$@"
+}
+command -v qemu-system-arm >/dev/null || apt_install qemu-system-arm
+command -v readelf >/dev/null || apt_install binutils
+if command -v rustup >/dev/null && ! rustup target list --installed | grep -qx thumbv7em-none-eabihf; then
+  rustup target add thumbv7em-none-eabihf
+fi
+qemu-system-arm --version | head -1
+
+NETDUINO="timeout 60 qemu-system-arm -cpu cortex-m4 -machine netduinoplus2 -nographic -semihosting-config enable=on,target=native -icount shift=0 -kernel"
+
+echo "== lint"
+cargo fmt --check
+cargo clippy --all-targets -- -D warnings
+cargo clippy --all-targets --features mps2-full -- -D warnings
+cargo clippy --all-targets --features stm32f405 -- -D warnings
+
+echo "== build: mps2-an386 layout (256 KiB flash / 64 KiB RAM) and STM32F405 layout (1 MiB / 128 KiB)"
+cargo build --release --features stm32f405
+cargo build --release
+
+echo "== a corrupt or incompatible bank is reported and ends with exit code 2"
+bad=target/bad-banks
+mkdir -p "$bad"
+python_free_patch() { # copy $1 to $2 and overwrite byte at offset $3 with the octal escape $4
+  cp "$1" "$2"; printf "$4" | dd of="$2" bs=1 seek="$3" conv=notrunc status=none; }
+python_free_patch banks/default.bin "$bad/checksum.bin" 40 '\377'
+python_free_patch banks/default.bin "$bad/version.bin" 4 '\002'
+head -c 100 banks/default.bin > "$bad/truncated.bin"
+for b in checksum version truncated; do
+  set +e
+  out=$(CSP_BANK="$bad/$b.bin" cargo run -q --release 2>/dev/null)
+  rc=$?
+  set -e
+  echo "$b: exit $rc: $out"
+  if [ "$rc" != 2 ] || ! grep -q "bank rejected" <<<"$out"; then
+    echo "run-qemu-tests: a $b-corrupted bank was not rejected cleanly"; exit 1
+  fi
+done
+
+echo "== inference firmware on mps2-an386 and on netduinoplus2 (STM32F405)"
+cargo run -q --release
+CARGO_TARGET_THUMBV7EM_NONE_EABIHF_RUNNER="$NETDUINO" cargo run -q --release --features stm32f405
+
+echo "== on-target tests on mps2-an386 (dev and release profiles)"
+cargo test
+cargo test --release
+echo "== on-target tests on netduinoplus2 (STM32F405 layout)"
+CARGO_TARGET_THUMBV7EM_NONE_EABIHF_RUNNER="$NETDUINO" cargo test --release --features stm32f405
+
+echo "== cost report (instructions per action; timings are reported, never asserted)"
+cargo run -q --profile bench-report --features mps2-full --bin report
+
+echo "== size check"
+./check-size.sh

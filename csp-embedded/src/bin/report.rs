@@ -1,0 +1,402 @@
+//! Cost report: instructions per action on the Cortex-M4F, under QEMU's mps2-an386 with
+//! `-icount shift=0`.
+//!
+//! QEMU's DWT cycle counter reads 0, so time is SysTick: with `-icount shift=0` each instruction
+//! is one nanosecond of virtual time and SysTick (on the 25 MHz core clock) advances once every
+//! 40 instructions. The ratio is calibrated here with a loop of known length (`subs`/`bne`), and
+//! each candidate runs many actions on the same observations so the 40-instruction resolution
+//! averages out; the cost of the measuring loop itself is measured and subtracted.
+//!
+//! Candidates, each producing the deployed action in `[-1, 1]`:
+//! - (a) the compiled CSP policy of the bank (`policy.act`), context selected once;
+//! - (b) the masked dense evaluation of the full arch-0 network for CartPole (n = 4: 535
+//!   weights, 39 biases) with the same policy's mask, and with a fully-on mask;
+//! - (c) a PEARL-sized MLP policy: [observation, 5-d z] = 9 inputs, three hidden layers of 300,
+//!   ReLU, f32, mean head only, tanh; its 183,601 parameters (734 KB) are generated
+//!   deterministically into RAM at start-up, which is why this binary links with the board's
+//!   whole memory (feature `mps2-full`): no microcontroller of the CSP class holds it;
+//! - (d) the floor: a hand-written Rust function of the same formula as (a).
+//!
+//! Run: `cargo run --profile bench-report --features mps2-full --bin report`.
+#![no_std]
+#![no_main]
+
+use core::hint::black_box;
+use core::sync::atomic::{AtomicU32, Ordering};
+use cortex_m::peripheral::SYST;
+use cortex_m::peripheral::syst::SystClkSource;
+use cortex_m_rt::{entry, exception};
+use cortex_m_semihosting::hprintln;
+use csp_core::ActionMap;
+use csp_core::dense::{NetworkParams, evaluate};
+use csp_core::plants::cartpole::observe;
+use csp_embedded::golden::GOLDEN;
+use csp_embedded::{BANK_BLOB, app, empty_bank, floor, host};
+use panic_semihosting as _;
+
+csp_embedded::fault_handler!();
+
+/// SysTick wraps (every 2^24 ticks).
+static WRAPS: AtomicU32 = AtomicU32::new(0);
+
+#[exception]
+fn SysTick() {
+    WRAPS.fetch_add(1, Ordering::Relaxed);
+}
+
+/// SysTick ticks since it was started (counting down from 2^24 - 1, wraps counted).
+fn now() -> u64 {
+    loop {
+        let w = WRAPS.load(Ordering::Relaxed);
+        let v = SYST::get_current();
+        if WRAPS.load(Ordering::Relaxed) == w {
+            return (u64::from(w) << 24) + u64::from(0x00FF_FFFF - v);
+        }
+    }
+}
+
+/// Exactly `2 * n` instructions (`subs`, `bne`) for `n >= 1`.
+#[inline(always)]
+fn spin(n: u32) {
+    // SAFETY: a register-only countdown loop.
+    unsafe {
+        core::arch::asm!(
+            "2:",
+            "subs {0}, {0}, #1",
+            "bne 2b",
+            inout(reg) n => _,
+            options(nomem, nostack)
+        );
+    }
+}
+
+/// Ticks of `iters` calls of `body`.
+#[inline(never)]
+fn ticks(iters: u32, mut body: impl FnMut(usize)) -> u64 {
+    let t0 = now();
+    for i in 0..iters {
+        body(i as usize);
+    }
+    now() - t0
+}
+
+/// Instructions per tick as a ratio: `CAL_INSTR` instructions took `cal_ticks` ticks.
+const CAL_INSTR: u64 = 4_000_000;
+
+struct Clock {
+    cal_ticks: u64,
+}
+
+impl Clock {
+    /// Instructions per call of `body` over `iters` calls, net of the loop measured alone.
+    fn per_call(&self, iters: u32, obs: &[[f32; 4]; 16], body: impl FnMut(usize)) -> u64 {
+        let t = ticks(iters, body);
+        let base = ticks(iters, |i| {
+            black_box(&obs[i & 15]);
+            black_box(0.0f32);
+        });
+        t.saturating_sub(base) * CAL_INSTR / self.cal_ticks / u64::from(iters)
+    }
+}
+
+/// Parameters of the PEARL-sized policy.
+const PEARL_IN: usize = 9;
+const PEARL_H: usize = 300;
+const PEARL_W: [usize; 4] = [
+    PEARL_IN * PEARL_H,
+    PEARL_H * PEARL_H,
+    PEARL_H * PEARL_H,
+    PEARL_H,
+];
+const PEARL_B: [usize; 4] = [PEARL_H, PEARL_H, PEARL_H, 1];
+const PEARL_LEN: usize = PEARL_W[0]
+    + PEARL_W[1]
+    + PEARL_W[2]
+    + PEARL_W[3]
+    + PEARL_B[0]
+    + PEARL_B[1]
+    + PEARL_B[2]
+    + PEARL_B[3];
+
+/// The MLP's parameters (734 KB of RAM), filled at start-up.
+static mut PEARL: [f32; PEARL_LEN] = [0.0; PEARL_LEN];
+
+/// xorshift32: deterministic pseudo-random bits.
+struct XorShift(u32);
+
+impl XorShift {
+    fn next(&mut self) -> u32 {
+        self.0 ^= self.0 << 13;
+        self.0 ^= self.0 >> 17;
+        self.0 ^= self.0 << 5;
+        self.0
+    }
+
+    /// Uniform in `[-scale, scale)`.
+    fn uniform(&mut self, scale: f32) -> f32 {
+        ((self.next() >> 8) as f32 * (2.0 / 16_777_216.0) - 1.0) * scale
+    }
+}
+
+/// One dense layer `y = act(W x + b)`, `W` row-major (output, input).
+#[inline(always)]
+fn layer(w: &[f32], b: &[f32], x: &[f32], y: &mut [f32], relu: bool) {
+    for ((yo, row), bias) in y.iter_mut().zip(w.chunks_exact(x.len())).zip(b) {
+        let mut acc = *bias;
+        for (wi, xi) in row.iter().zip(x) {
+            acc += wi * xi;
+        }
+        *yo = if relu && acc < 0.0 { 0.0 } else { acc };
+    }
+}
+
+/// The PEARL-sized policy's deterministic action `tanh(mean(obs, z))`.
+#[inline(never)]
+fn pearl_action(p: &[f32; PEARL_LEN], obs: &[f32; 4], z: &[f32; 5]) -> f32 {
+    let mut x = [0.0f32; PEARL_IN];
+    x[..4].copy_from_slice(obs);
+    x[4..].copy_from_slice(z);
+    let (w, rest) = p.split_at(PEARL_W[0] + PEARL_W[1] + PEARL_W[2] + PEARL_W[3]);
+    let (w1, w) = w.split_at(PEARL_W[0]);
+    let (w2, w) = w.split_at(PEARL_W[1]);
+    let (w3, w4) = w.split_at(PEARL_W[2]);
+    let (b1, rest) = rest.split_at(PEARL_H);
+    let (b2, rest) = rest.split_at(PEARL_H);
+    let (b3, b4) = rest.split_at(PEARL_H);
+    let (mut h1, mut h2) = ([0.0f32; PEARL_H], [0.0f32; PEARL_H]);
+    layer(w1, b1, &x, &mut h1, true);
+    layer(w2, b2, &h1, &mut h2, true);
+    layer(w3, b3, &h2, &mut h1, true);
+    let mut out = [0.0f32];
+    layer(w4, b4, &h1, &mut out, false);
+    libm::tanhf(out[0])
+}
+
+/// `num / den` with three decimals, as integers.
+fn ratio_milli(num: u64, den: u64) -> (u64, u64) {
+    let m = num * 1000 / den.max(1);
+    (m / 1000, m % 1000)
+}
+
+#[entry]
+fn main() -> ! {
+    let Some(mut cp) = cortex_m::Peripherals::take() else {
+        host::exit(host::EXIT_FAILED)
+    };
+    cp.SYST.set_clock_source(SystClkSource::Core);
+    cp.SYST.set_reload(0x00FF_FFFF);
+    cp.SYST.clear_current();
+    cp.SYST.enable_interrupt();
+    cp.SYST.enable_counter();
+
+    let mut bank = empty_bank();
+    if let Err(e) = bank.decode_into(BANK_BLOB) {
+        hprintln!("report: bank rejected: {}", host::blob_error_text(e));
+        host::exit(host::EXIT_BAD_BANK)
+    }
+    let Some(pg) = GOLDEN.policies.first() else {
+        hprintln!(
+            "report: the bank has no golden vectors (the dense network of (b) comes from them)"
+        );
+        host::exit(host::EXIT_FAILED)
+    };
+    let Ok(policy) = bank.select(pg.context_id) else {
+        host::exit(host::EXIT_EVAL)
+    };
+
+    // Observations: the first 16 steps of the policy's own episode.
+    let mut obs = [[0.0f32; 4]; 16];
+    let Some(params) = app::plant(&policy.context().values) else {
+        host::exit(host::EXIT_NOT_CARTPOLE)
+    };
+    let mut s = app::START;
+    obs[0] = observe(&s);
+    let mut k = 1;
+    let _ = app::run_episode(&policy, &params, s, 15, |_, _, st| {
+        s = *st;
+        if k < 16 {
+            obs[k] = observe(&s);
+            k += 1;
+        }
+    });
+
+    // Calibration: 2n instructions for n = 2,000,001 and n = 1.
+    let t_long = ticks(1, |_| spin(black_box(2_000_001)));
+    let t_short = ticks(1, |_| spin(black_box(1)));
+    let clock = Clock {
+        cal_ticks: t_long.saturating_sub(t_short).max(1),
+    };
+
+    // (a) The compiled policy.
+    let mut out = [0.0f32];
+    let a = clock.per_call(4096, &obs, |i| {
+        let _ = policy.act(black_box(&obs[i & 15]), &mut out);
+        black_box(out[0]);
+    });
+    // (a') Context switch on every action: select by id, then act.
+    let ids: [u32; 2] = [
+        pg.context_id,
+        GOLDEN
+            .policies
+            .get(1)
+            .map_or(pg.context_id, |p| p.context_id),
+    ];
+    let a_switch = clock.per_call(4096, &obs, |i| {
+        if let Ok(p) = bank.select(black_box(ids[i & 1])) {
+            let _ = p.act(black_box(&obs[i & 15]), &mut out);
+        }
+        black_box(out[0]);
+    });
+
+    // (b) The masked dense network the policy was compiled from, and a fully-on mask.
+    let arch = bank.header().arch;
+    let (mut w, mut m, mut b) = ([0.0f32; 535], [false; 535], [0.0f32; 39]);
+    for &(k, bits) in pg.weights {
+        w[k as usize] = f32::from_bits(bits);
+        m[k as usize] = true;
+    }
+    for &(k, bits) in pg.biases {
+        b[k as usize] = f32::from_bits(bits);
+    }
+    let map = policy.program(0).map_or(ActionMap::UNIT, |p| p.map);
+    let dense_mask = clock.per_call(256, &obs, |i| {
+        let net = NetworkParams {
+            weights: &w,
+            mask: &m,
+            biases: &b,
+        };
+        let v = evaluate(&arch, &net, black_box(&obs[i & 15])).unwrap_or(0.0);
+        black_box(map.apply(libm::tanhf(v)));
+    });
+    let active = m.iter().filter(|&&x| x).count();
+    let mut rng = XorShift(0x2545_F491);
+    let (mut wf, mf, mut bf) = ([0.0f32; 535], [true; 535], [0.0f32; 39]);
+    wf.iter_mut().for_each(|x| *x = rng.uniform(0.5));
+    bf.iter_mut().for_each(|x| *x = rng.uniform(0.1));
+    let dense_full = clock.per_call(256, &obs, |i| {
+        let net = NetworkParams {
+            weights: &wf,
+            mask: &mf,
+            biases: &bf,
+        };
+        let v = evaluate(&arch, &net, black_box(&obs[i & 15])).unwrap_or(0.0);
+        black_box(map.apply(libm::tanhf(v)));
+    });
+
+    // (c) The PEARL-sized MLP, weights generated into RAM.
+    // SAFETY: the only reference ever made to PEARL, made once here before any use.
+    let Some(pearl) = (unsafe { (&raw mut PEARL).as_mut() }) else {
+        host::exit(host::EXIT_FAILED)
+    };
+    let mut rng = XorShift(0x9E37_79B9);
+    let mut at = 0;
+    for (l, &nw) in PEARL_W.iter().enumerate() {
+        // Uniform in +-1/sqrt(fan_in), PyTorch's default initialisation of a linear layer.
+        let scale = if l == 0 { 0.333_333_34 } else { 0.057_735_03 };
+        pearl[at..at + nw]
+            .iter_mut()
+            .for_each(|x| *x = rng.uniform(scale));
+        at += nw;
+    }
+    for &nb in &PEARL_B {
+        pearl[at..at + nb]
+            .iter_mut()
+            .for_each(|x| *x = rng.uniform(0.05));
+        at += nb;
+    }
+    let pearl: &[f32; PEARL_LEN] = pearl;
+    let z = [0.3f32, -0.1, 0.7, 0.05, -0.4];
+    let c = clock.per_call(8, &obs, |i| {
+        black_box(pearl_action(pearl, black_box(&obs[i & 15]), &z));
+    });
+
+    // (d) The floor.
+    let d = clock.per_call(4096, &obs, |i| {
+        black_box(floor::cartpole_action(black_box(&obs[i & 15])));
+    });
+
+    // Breakdown of (a) against (d): the interpreter without the squash, the affine sum alone,
+    // and the squash alone.
+    let a_expr = clock.per_call(4096, &obs, |i| {
+        let _ = policy.expressions(black_box(&obs[i & 15]), &mut out);
+        black_box(out[0]);
+    });
+    let d_sum = clock.per_call(4096, &obs, |i| {
+        black_box(floor::cartpole_sum(black_box(&obs[i & 15])));
+    });
+    let tanh = clock.per_call(4096, &obs, |i| {
+        black_box(libm::tanhf(black_box(obs[i & 15][2])));
+    });
+
+    let cal = clock.cal_ticks;
+    let ipt = ratio_milli(CAL_INSTR, cal);
+    hprintln!(
+        "CSP cost report: instructions per action, Cortex-M4F (QEMU mps2-an386, -icount shift=0)"
+    );
+    hprintln!(
+        "SysTick calibration: {} instructions in {} ticks = {}.{:03} instructions/tick",
+        CAL_INSTR,
+        cal,
+        ipt.0,
+        ipt.1
+    );
+    hprintln!(
+        "bank: {} policies, {} bytes; (a) is context {}",
+        bank.len(),
+        BANK_BLOB.len(),
+        pg.context_id
+    );
+    hprintln!("| candidate | instructions/action | vs (d) |");
+    hprintln!("|---|---:|---:|");
+    let row = |name: &str, v: u64| {
+        let r = ratio_milli(v, d);
+        hprintln!("| {} | {} | {}.{:03}x |", name, v, r.0, r.1);
+    };
+    row("(a) compiled CSP policy (policy.act)", a);
+    row(
+        "(a') select(context id) + act, switching every action",
+        a_switch,
+    );
+    hprintln!(
+        "| (b) masked dense arch-0, n=4 (535 W, 39 B), policy's mask ({} active) | {} | {}.{:03}x |",
+        active,
+        dense_mask,
+        ratio_milli(dense_mask, d).0,
+        ratio_milli(dense_mask, d).1
+    );
+    row(
+        "(b') masked dense arch-0, fully-on mask (535 active)",
+        dense_full,
+    );
+    hprintln!(
+        "| (c) PEARL MLP 9-300-300-300-1, ReLU, f32 ({} parameters) | {} | {}.{:03}x |",
+        PEARL_LEN,
+        c,
+        ratio_milli(c, d).0,
+        ratio_milli(c, d).1
+    );
+    row(
+        "(d) hand-written tanh(c1*theta + c2*theta_dot + b), the floor",
+        d,
+    );
+    hprintln!(
+        "breakdown: policy.expressions (checks + program, no squash) {}, affine sum alone {}, libm::tanhf alone {}",
+        a_expr,
+        d_sum,
+        tanh
+    );
+    let ca = ratio_milli(c, a);
+    let ad = ratio_milli(a, d);
+    let ca_ok = c >= 1000 * a;
+    let ad_ok = 2 * a <= 3 * d;
+    hprintln!(
+        "(c)/(a) = {}.{:03}x (target >= 1000x: {}); (a)/(d) = {}.{:03}x (target <= 1.5x: {})",
+        ca.0,
+        ca.1,
+        if ca_ok { "met" } else { "NOT met" },
+        ad.0,
+        ad.1,
+        if ad_ok { "met" } else { "NOT met" }
+    );
+    host::exit(host::EXIT_OK)
+}

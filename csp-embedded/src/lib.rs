@@ -1,0 +1,51 @@
+//! Firmware library of the CSP policy bank on a Cortex-M4F.
+//!
+//! The bank the host exported (a csp-core blob) is embedded at build time (`CSP_BANK`, see
+//! `build.rs`), decoded at start-up into fixed-capacity pools ([`Bank`]), and used for
+//! context-switched inference: the application selects the policy of the current context id and
+//! acts on each observation. Nothing here allocates and nothing on the inference path formats a
+//! float; output goes through semihosting ([`host`]) as text and integers only.
+//!
+//! Modules:
+//! - [`app`]: the closed loop of the CartPole plant of csp-core with a bank policy;
+//! - [`golden`]: the golden vectors the host computed for the embedded bank;
+//! - [`floor`]: a hand-written function of the first policy's formula (the cost floor);
+//! - [`host`]: semihosting output without `core::fmt`, and exit codes;
+//! - [`stack`]: peak stack use measured by stack painting.
+#![no_std]
+
+pub mod app;
+pub mod floor;
+pub mod golden;
+pub mod host;
+pub mod stack;
+
+pub use csp_core;
+
+use csp_core::bank::PolicyBank;
+
+/// Policies the firmware's bank holds at most.
+pub const MAX_POLICIES: usize = 8;
+/// Entries of each of the bank's pools (programs, nodes, units, terms).
+pub const POOL: usize = 64;
+
+/// The firmware's policy bank: [`MAX_POLICIES`] policies sharing pools of [`POOL`] entries
+/// (about 3.7 KB of RAM). A blob that needs more is rejected with `BlobError::Capacity`.
+pub type Bank = PolicyBank<MAX_POLICIES, POOL>;
+
+/// The policy-bank blob embedded at build time (`CSP_BANK`, default `banks/default.bin`).
+pub static BANK_BLOB: &[u8] = include_bytes!(concat!(env!("OUT_DIR"), "/bank.bin"));
+
+/// The file the blob was read from at build time.
+pub const BANK_FILE: &str = env!("CSP_BANK_FILE");
+
+/// An empty [`Bank`], to decode a blob into in place with `decode_into` (decoding by value with
+/// `Bank::decode` moves the whole bank, several KB, through the stack more than once).
+pub fn empty_bank() -> Bank {
+    // Arch 0 with one input and one action always exists; decode_into replaces the header.
+    let arch = csp_core::Arch::new(csp_core::ArchKind::Arranged0, 1);
+    match arch.map(|a| Bank::new(a, 1)) {
+        Ok(Ok(bank)) => bank,
+        _ => unreachable!("arch 0 with one input and one action is valid"),
+    }
+}

@@ -1,0 +1,93 @@
+//! The inference firmware: decodes the embedded policy bank and runs context-switched CartPole
+//! control, one episode per context of the bank.
+//!
+//! For each context id (in bank order, as a supervisor would announce task changes) it selects
+//! that context's policy and balances csp-core's CartPole plant with the context's force and pole
+//! length for [`app::STEPS`] steps. It prints one summary line (integers only) with the peak
+//! stack measured by stack painting, and exits with 0 when every policy kept the pole up.
+//!
+//! A corrupt or incompatible bank is reported (`bank rejected: <reason>`) and ends the program
+//! with exit code [`host::EXIT_BAD_BANK`]; nothing panics on bad input.
+#![no_std]
+#![no_main]
+
+use cortex_m_rt::entry;
+use csp_embedded::host::{self, Out};
+use csp_embedded::{BANK_BLOB, app, stack};
+
+csp_embedded::fault_handler!();
+
+/// Reports a panic without `core::fmt` and exits with [`host::EXIT_PANIC`].
+#[panic_handler]
+fn panic(_: &core::panic::PanicInfo) -> ! {
+    Out::stdout().str("csp-embedded: panic").nl();
+    host::exit(host::EXIT_PANIC)
+}
+
+#[entry]
+fn main() -> ! {
+    let mut out = Out::stdout();
+    let mut bank = csp_embedded::empty_bank();
+    if let Err(e) = bank.decode_into(BANK_BLOB) {
+        out.str("csp-embedded: bank rejected: ")
+            .str(host::blob_error_text(e))
+            .nl();
+        host::exit(host::EXIT_BAD_BANK)
+    }
+    if !app::is_cartpole(&bank) || bank.is_empty() {
+        out.str("csp-embedded: not a CartPole bank (4 observations, 1 action)")
+            .nl();
+        host::exit(host::EXIT_NOT_CARTPOLE)
+    }
+    let (mut balanced, mut steps) = (0u32, 0u64);
+    for index in 0..bank.len() {
+        // The context the supervisor announces; the firmware switches by id.
+        let Some(id) = bank.policy(index).map(|p| p.context().id) else {
+            continue;
+        };
+        let Ok(policy) = bank.select(id) else {
+            out.str("csp-embedded: no policy for context ").u32(id).nl();
+            host::exit(host::EXIT_EVAL)
+        };
+        let Some(params) = app::plant(&policy.context().values) else {
+            out.str("csp-embedded: context ")
+                .u32(id)
+                .str(" has no (force_mag, length)")
+                .nl();
+            host::exit(host::EXIT_NOT_CARTPOLE)
+        };
+        match app::run_episode(&policy, &params, app::START, app::STEPS, |_, _, _| {}) {
+            Ok(n) => {
+                steps += n as u64;
+                if n == app::STEPS {
+                    balanced += 1;
+                } else {
+                    out.str("csp-embedded: context ")
+                        .u32(id)
+                        .str(" fell after ");
+                    out.u64(n as u64).str(" steps").nl();
+                }
+            }
+            Err(_) => {
+                out.str("csp-embedded: evaluation error in context ")
+                    .u32(id)
+                    .nl();
+                host::exit(host::EXIT_EVAL)
+            }
+        }
+    }
+    out.str("csp-embedded: contexts=").u64(bank.len() as u64);
+    out.str(" balanced=")
+        .u32(balanced)
+        .str(" steps=")
+        .u64(steps);
+    out.str(" stack_peak=").u64(stack::peak_bytes() as u64);
+    out.str(" stack_region=")
+        .u64(stack::region_bytes() as u64)
+        .nl();
+    host::exit(if balanced as usize == bank.len() {
+        host::EXIT_OK
+    } else {
+        host::EXIT_FAILED
+    })
+}

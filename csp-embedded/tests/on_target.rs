@@ -1,0 +1,654 @@
+//! On-target tests, run on the Cortex-M4F under QEMU by `cargo test` (a `harness = false` test
+//! with its own entry point). Each test prints one line; the last line is `N passed, M failed`
+//! and the exit status is non-zero when any test failed.
+//!
+//! The golden vectors were computed by csp-core on the host (x86); here the device recomputes
+//! them and compares bit for bit (`f32::to_bits`, `f64::to_bits`).
+#![no_std]
+#![no_main]
+
+use core::hint::black_box;
+use cortex_m_rt::entry;
+use cortex_m_semihosting::hprintln;
+use csp_core::blob::{FRAME_LEN, crc32};
+use csp_core::dense::{NetworkParams, evaluate};
+use csp_core::plants::cartpole::CartPoleState;
+use csp_core::{BlobError, CapacityError, EvalError, PolicyBank};
+use csp_embedded::golden::{GOLDEN, PolicyGolden};
+use csp_embedded::{BANK_BLOB, Bank, app, empty_bank, floor, host};
+use panic_semihosting as _;
+
+csp_embedded::fault_handler!();
+
+/// Why a test failed: what, and up to three values (printed in hexadecimal).
+struct Fail {
+    what: &'static str,
+    vals: [u64; 3],
+}
+
+enum Outcome {
+    Pass,
+    Skip(&'static str),
+}
+
+type TestResult = Result<Outcome, Fail>;
+
+fn fail(what: &'static str, a: u64, b: u64, c: u64) -> Fail {
+    Fail {
+        what,
+        vals: [a, b, c],
+    }
+}
+
+macro_rules! ensure {
+    ($cond:expr, $what:expr) => {
+        ensure!($cond, $what, 0, 0, 0)
+    };
+    ($cond:expr, $what:expr, $a:expr, $b:expr, $c:expr) => {
+        if !$cond {
+            return Err(fail($what, $a as u64, $b as u64, $c as u64));
+        }
+    };
+}
+
+/// The embedded bank, decoded in place.
+fn bank() -> Result<Bank, Fail> {
+    let mut bank = empty_bank();
+    bank.decode_into(BANK_BLOB)
+        .map_err(|_| fail("the embedded bank does not decode", 0, 0, 0))?;
+    Ok(bank)
+}
+
+/// The golden policies, or a skip when the bank came without golden vectors.
+fn golden() -> Result<Result<&'static [PolicyGolden], Outcome>, Fail> {
+    if GOLDEN.policies.is_empty() {
+        return Ok(Err(Outcome::Skip("no golden vectors for this bank")));
+    }
+    let crc = u32::from_le_bytes([BANK_BLOB[12], BANK_BLOB[13], BANK_BLOB[14], BANK_BLOB[15]]);
+    ensure!(
+        crc == GOLDEN.bank_crc,
+        "the golden vectors belong to another bank",
+        crc,
+        GOLDEN.bank_crc,
+        0
+    );
+    Ok(Ok(GOLDEN.policies))
+}
+
+macro_rules! golden_or_skip {
+    () => {
+        match golden()? {
+            Ok(g) => g,
+            Err(skip) => return Ok(skip),
+        }
+    };
+}
+
+fn obs_of(bits: &[u32; 4]) -> [f32; 4] {
+    bits.map(f32::from_bits)
+}
+
+fn bank_decodes_with_golden_contexts() -> TestResult {
+    let bank = bank()?;
+    let g = golden_or_skip!();
+    ensure!(
+        bank.len() == g.len(),
+        "policy count differs from the golden",
+        bank.len(),
+        g.len(),
+        0
+    );
+    ensure!(
+        bank.len() >= 3,
+        "fewer than three policies",
+        bank.len(),
+        0,
+        0
+    );
+    ensure!(app::is_cartpole(&bank), "not a CartPole bank");
+    for (i, pg) in g.iter().enumerate() {
+        let p = bank
+            .policy(i)
+            .ok_or(fail("policy missing", i as u64, 0, 0))?;
+        ensure!(
+            p.context().id == pg.context_id,
+            "context id",
+            i,
+            p.context().id,
+            pg.context_id
+        );
+        let v = &p.context().values;
+        ensure!(
+            v.len() == pg.context_values.len(),
+            "context value count",
+            i,
+            v.len(),
+            0
+        );
+        for (k, (x, &bits)) in v.iter().zip(pg.context_values).enumerate() {
+            ensure!(x.to_bits() == bits, "context value bits", i, k, x.to_bits());
+        }
+    }
+    Ok(Outcome::Pass)
+}
+
+fn golden_actions_bit_exact() -> TestResult {
+    let bank = bank()?;
+    let g = golden_or_skip!();
+    for (i, pg) in g.iter().enumerate() {
+        let p = bank
+            .policy(i)
+            .ok_or(fail("policy missing", i as u64, 0, 0))?;
+        for (k, o) in pg.observations.iter().enumerate() {
+            let obs = obs_of(o);
+            let (mut e, mut a) = ([0.0f32], [0.0f32]);
+            p.expressions(&obs, &mut e)
+                .map_err(|_| fail("expressions failed", i as u64, k as u64, 0))?;
+            p.act(&obs, &mut a)
+                .map_err(|_| fail("act failed", i as u64, k as u64, 0))?;
+            let (ge, ga) = (pg.expressions[k], pg.actions[k]);
+            ensure!(
+                e[0].to_bits() == ge,
+                "expression bits (policy, obs, device)",
+                i,
+                k,
+                e[0].to_bits()
+            );
+            ensure!(
+                a[0].to_bits() == ga,
+                "action bits (policy, obs, device)",
+                i,
+                k,
+                a[0].to_bits()
+            );
+        }
+    }
+    Ok(Outcome::Pass)
+}
+
+/// The flat network a golden policy was compiled from.
+struct Net {
+    w: [f32; 535],
+    m: [bool; 535],
+    b: [f32; 39],
+}
+
+fn golden_net(pg: &PolicyGolden) -> Net {
+    let mut net = Net {
+        w: [0.0; 535],
+        m: [false; 535],
+        b: [0.0; 39],
+    };
+    for &(k, bits) in pg.weights {
+        net.w[k as usize] = f32::from_bits(bits);
+        net.m[k as usize] = true;
+    }
+    for &(k, bits) in pg.biases {
+        net.b[k as usize] = f32::from_bits(bits);
+    }
+    net
+}
+
+fn dense_network_matches_golden() -> TestResult {
+    let g = golden_or_skip!();
+    let arch = csp_core::Arch::new(csp_core::ArchKind::Arranged0, 4)
+        .map_err(|_| fail("arch 0 for n = 4", 0, 0, 0))?;
+    ensure!(
+        arch.num_weights() == 535 && arch.num_biases() == 39,
+        "arch-0 sizes for n = 4"
+    );
+    for (i, pg) in g.iter().enumerate() {
+        let net = golden_net(pg);
+        let params = NetworkParams {
+            weights: &net.w,
+            mask: &net.m,
+            biases: &net.b,
+        };
+        for (k, o) in pg.observations.iter().enumerate() {
+            let v = evaluate(&arch, &params, &obs_of(o))
+                .map_err(|_| fail("dense evaluation failed", i as u64, k as u64, 0))?;
+            ensure!(
+                v.to_bits() == pg.expressions[k],
+                "dense bits (policy, obs, device)",
+                i,
+                k,
+                v.to_bits()
+            );
+        }
+    }
+    Ok(Outcome::Pass)
+}
+
+fn floor_matches_first_policy() -> TestResult {
+    let g = golden_or_skip!();
+    let pg = &g[0];
+    ensure!(
+        pg.coefs == [floor::C1.to_bits(), floor::C2.to_bits(), floor::B.to_bits()],
+        "floor coefficients"
+    );
+    for (k, o) in pg.observations.iter().enumerate() {
+        let a = floor::cartpole_action(black_box(&obs_of(o)));
+        ensure!(
+            a.to_bits() == pg.actions[k],
+            "floor action bits (obs, device)",
+            k,
+            a.to_bits(),
+            0
+        );
+    }
+    Ok(Outcome::Pass)
+}
+
+fn context_switching_across_contexts() -> TestResult {
+    let bank = bank()?;
+    let g = golden_or_skip!();
+    let n = g.len();
+    let mut seen = [false; csp_embedded::MAX_POLICIES];
+    let mut last = usize::MAX;
+    let mut switches = 0;
+    for k in 0..120usize {
+        // A scrambled schedule that changes context on most steps and visits every one.
+        let j = (k * 7 + k / 3) % n;
+        let pg = &g[j];
+        let p = bank
+            .select(pg.context_id)
+            .map_err(|_| fail("select failed", pg.context_id as u64, 0, 0))?;
+        ensure!(
+            p.index() == j,
+            "select picked the wrong policy",
+            pg.context_id,
+            p.index(),
+            j
+        );
+        let o = k % pg.observations.len();
+        let mut a = [0.0f32];
+        p.act(&obs_of(&pg.observations[o]), &mut a)
+            .map_err(|_| fail("act failed", j as u64, o as u64, 0))?;
+        ensure!(
+            a[0].to_bits() == pg.actions[o],
+            "action after a switch (policy, obs, device)",
+            j,
+            o,
+            a[0].to_bits()
+        );
+        seen[j] = true;
+        if j != last {
+            switches += 1;
+        }
+        last = j;
+    }
+    let distinct = seen.iter().filter(|&&s| s).count();
+    ensure!(
+        distinct >= 3,
+        "fewer than three contexts visited",
+        distinct,
+        0,
+        0
+    );
+    ensure!(switches >= 60, "too few context switches", switches, 0, 0);
+    Ok(Outcome::Pass)
+}
+
+fn unknown_context_is_an_error() -> TestResult {
+    let bank = bank()?;
+    let id = (0..u32::MAX)
+        .find(|id| bank.iter().all(|p| p.context().id != *id))
+        .unwrap_or(0);
+    ensure!(
+        matches!(bank.select(id), Err(EvalError::NoSuchPolicy)),
+        "unknown context accepted",
+        id,
+        0,
+        0
+    );
+    ensure!(
+        bank.policy(bank.len()).is_none(),
+        "policy index past the end accepted"
+    );
+    Ok(Outcome::Pass)
+}
+
+fn non_finite_observation_is_rejected() -> TestResult {
+    let bank = bank()?;
+    let p = bank.policy(0).ok_or(fail("empty bank", 0, 0, 0))?;
+    let mut a = [7.0f32];
+    let r = p.act(&[0.0, 0.0, f32::NAN, 0.0], &mut a);
+    ensure!(
+        r == Err(EvalError::NonFiniteObservation { index: 2 }),
+        "NaN observation accepted"
+    );
+    let r = p.act(&[f32::INFINITY, 0.0, 0.0, 0.0], &mut a);
+    ensure!(
+        r == Err(EvalError::NonFiniteObservation { index: 0 }),
+        "infinite observation accepted"
+    );
+    ensure!(a[0] == 7.0, "output touched on error");
+    ensure!(
+        p.act(&[0.0; 3], &mut a) == Err(EvalError::ObservationLength),
+        "short observation accepted"
+    );
+    Ok(Outcome::Pass)
+}
+
+/// A copy of the embedded blob in RAM, to corrupt.
+struct Copy {
+    buf: [u8; 2048],
+    len: usize,
+}
+
+impl Copy {
+    fn new() -> Result<Self, Fail> {
+        let len = BANK_BLOB.len();
+        ensure!(
+            len < 2048 && len > FRAME_LEN,
+            "blob does not fit the test buffer",
+            len,
+            0,
+            0
+        );
+        let mut buf = [0u8; 2048];
+        buf[..len].copy_from_slice(BANK_BLOB);
+        Ok(Copy { buf, len })
+    }
+
+    fn bytes(&self) -> &[u8] {
+        &self.buf[..self.len]
+    }
+
+    /// Rewrites the frame's CRC so that only the payload change is seen.
+    fn fix_crc(&mut self) {
+        let crc = crc32(&self.buf[FRAME_LEN..self.len]);
+        self.buf[12..16].copy_from_slice(&crc.to_le_bytes());
+    }
+}
+
+fn expect_err(bytes: &[u8], want: BlobError) -> Result<(), Fail> {
+    let mut bank = empty_bank();
+    match bank.decode_into(bytes) {
+        Err(e) if e == want => Ok(()),
+        Err(_) => Err(fail(
+            "rejected with the wrong error",
+            bytes.len() as u64,
+            0,
+            0,
+        )),
+        Ok(()) => Err(fail("corrupt blob accepted", bytes.len() as u64, 0, 0)),
+    }
+}
+
+fn corrupt_checksum_is_rejected() -> TestResult {
+    let mut c = Copy::new()?;
+    let mid = FRAME_LEN + (c.len - FRAME_LEN) / 2;
+    c.buf[mid] ^= 0x40;
+    expect_err(c.bytes(), BlobError::Checksum)?;
+    let mut c = Copy::new()?;
+    c.buf[13] ^= 0x01;
+    expect_err(c.bytes(), BlobError::Checksum)?;
+    Ok(Outcome::Pass)
+}
+
+fn truncated_blob_is_rejected() -> TestResult {
+    let c = Copy::new()?;
+    expect_err(&c.bytes()[..c.len - 1], BlobError::Truncated)?;
+    expect_err(&c.bytes()[..FRAME_LEN], BlobError::Truncated)?;
+    expect_err(&c.bytes()[..10], BlobError::Truncated)?;
+    expect_err(&[], BlobError::Truncated)?;
+    Ok(Outcome::Pass)
+}
+
+fn wrong_version_is_rejected() -> TestResult {
+    let mut c = Copy::new()?;
+    c.buf[4..6].copy_from_slice(&2u16.to_le_bytes());
+    expect_err(c.bytes(), BlobError::UnsupportedVersion { found: 2 })?;
+    c.buf[4..6].copy_from_slice(&0xFFFFu16.to_le_bytes());
+    expect_err(c.bytes(), BlobError::UnsupportedVersion { found: 0xFFFF })?;
+    Ok(Outcome::Pass)
+}
+
+fn bad_magic_is_rejected() -> TestResult {
+    let mut c = Copy::new()?;
+    c.buf[0] = b'X';
+    expect_err(c.bytes(), BlobError::BadMagic)?;
+    Ok(Outcome::Pass)
+}
+
+fn trailing_bytes_are_rejected() -> TestResult {
+    let mut c = Copy::new()?;
+    c.len += 1;
+    expect_err(c.bytes(), BlobError::TrailingBytes)?;
+    Ok(Outcome::Pass)
+}
+
+fn malformed_record_with_valid_crc_is_rejected() -> TestResult {
+    // Payload byte 0 is the architecture kind: 0x7F names none.
+    let mut c = Copy::new()?;
+    c.buf[FRAME_LEN] = 0x7F;
+    c.fix_crc();
+    expect_err(c.bytes(), BlobError::Malformed)?;
+    // Drop the payload's last byte and shorten the declared length to match: a record ends early.
+    let mut c = Copy::new()?;
+    c.len -= 1;
+    let payload = (c.len - FRAME_LEN) as u32;
+    c.buf[8..12].copy_from_slice(&payload.to_le_bytes());
+    c.fix_crc();
+    expect_err(c.bytes(), BlobError::Truncated)?;
+    Ok(Outcome::Pass)
+}
+
+fn capacity_too_small_is_rejected() -> TestResult {
+    let n = bank()?.len();
+    ensure!(n >= 2, "bank too small for this test", n, 0, 0);
+    let r = PolicyBank::<1, 64>::decode(BANK_BLOB).map(|_| ());
+    ensure!(
+        r == Err(BlobError::Capacity(CapacityError::Policies)),
+        "too many policies accepted"
+    );
+    let r = PolicyBank::<8, 1>::decode(BANK_BLOB).map(|_| ());
+    ensure!(
+        r == Err(BlobError::Capacity(CapacityError::Pool)),
+        "too small pools accepted"
+    );
+    Ok(Outcome::Pass)
+}
+
+fn failed_decode_leaves_bank_empty_then_recovers() -> TestResult {
+    let mut bank = bank()?;
+    let n = bank.len();
+    let mut c = Copy::new()?;
+    c.buf[FRAME_LEN] ^= 0xFF;
+    ensure!(
+        bank.decode_into(c.bytes()) == Err(BlobError::Checksum),
+        "corrupt blob accepted"
+    );
+    ensure!(
+        bank.is_empty(),
+        "a failed decode left policies behind",
+        bank.len(),
+        0,
+        0
+    );
+    ensure!(bank.select(1).is_err(), "select on an empty bank succeeded");
+    ensure!(
+        bank.decode_into(BANK_BLOB).is_ok(),
+        "good blob rejected after a bad one"
+    );
+    ensure!(
+        bank.len() == n,
+        "policy count after recovery",
+        bank.len(),
+        n,
+        0
+    );
+    Ok(Outcome::Pass)
+}
+
+fn closed_loop_matches_host_trajectory() -> TestResult {
+    let bank = bank()?;
+    let g = golden_or_skip!();
+    ensure!(
+        GOLDEN.steps == app::STEPS,
+        "golden episode length",
+        GOLDEN.steps,
+        app::STEPS,
+        0
+    );
+    for (i, pg) in g.iter().enumerate() {
+        let p = bank
+            .select(pg.context_id)
+            .map_err(|_| fail("select failed", i as u64, 0, 0))?;
+        let params = app::plant(&p.context().values).ok_or(fail(
+            "no plant for the context",
+            i as u64,
+            0,
+            0,
+        ))?;
+        ensure!(
+            pg.trajectory_states.len() == app::STEPS + 1,
+            "golden trajectory length",
+            i,
+            0,
+            0
+        );
+        let s0: CartPoleState = pg.trajectory_states[0].map(f64::from_bits);
+        let mut first_bad: Option<(usize, u64)> = None;
+        let balanced = app::run_episode(&p, &params, s0, app::STEPS, |t, a, s| {
+            if first_bad.is_some() {
+                return;
+            }
+            if a.to_bits() != pg.trajectory_actions[t] {
+                first_bad = Some((t, u64::from(a.to_bits())));
+            } else if s.map(f64::to_bits) != pg.trajectory_states[t + 1] {
+                first_bad = Some((t, s[2].to_bits()));
+            }
+        })
+        .map_err(|_| fail("evaluation error in the loop", i as u64, 0, 0))?;
+        if let Some((t, got)) = first_bad {
+            return Err(fail(
+                "trajectory differs from the host (policy, step, device bits)",
+                i as u64,
+                t as u64,
+                got,
+            ));
+        }
+        ensure!(
+            balanced == app::STEPS,
+            "the pole fell (policy, steps)",
+            i,
+            balanced,
+            0
+        );
+    }
+    Ok(Outcome::Pass)
+}
+
+fn app_start_balances_every_context() -> TestResult {
+    let bank = bank()?;
+    ensure!(
+        bank.len() >= 3,
+        "fewer than three contexts",
+        bank.len(),
+        0,
+        0
+    );
+    for p in bank.iter() {
+        let id = p.context().id;
+        let params =
+            app::plant(&p.context().values).ok_or(fail("no plant for context", id as u64, 0, 0))?;
+        let n = app::run_episode(&p, &params, app::START, app::STEPS, |_, _, _| {})
+            .map_err(|_| fail("evaluation error", id as u64, 0, 0))?;
+        ensure!(n == app::STEPS, "the pole fell (context, steps)", id, n, 0);
+    }
+    Ok(Outcome::Pass)
+}
+
+/// A named test.
+type Test = (&'static str, fn() -> TestResult);
+
+const TESTS: &[Test] = &[
+    (
+        "bank_decodes_with_golden_contexts",
+        bank_decodes_with_golden_contexts,
+    ),
+    ("golden_actions_bit_exact", golden_actions_bit_exact),
+    ("dense_network_matches_golden", dense_network_matches_golden),
+    ("floor_matches_first_policy", floor_matches_first_policy),
+    (
+        "context_switching_across_contexts",
+        context_switching_across_contexts,
+    ),
+    ("unknown_context_is_an_error", unknown_context_is_an_error),
+    (
+        "non_finite_observation_is_rejected",
+        non_finite_observation_is_rejected,
+    ),
+    ("corrupt_checksum_is_rejected", corrupt_checksum_is_rejected),
+    ("truncated_blob_is_rejected", truncated_blob_is_rejected),
+    ("wrong_version_is_rejected", wrong_version_is_rejected),
+    ("bad_magic_is_rejected", bad_magic_is_rejected),
+    ("trailing_bytes_are_rejected", trailing_bytes_are_rejected),
+    (
+        "malformed_record_with_valid_crc_is_rejected",
+        malformed_record_with_valid_crc_is_rejected,
+    ),
+    (
+        "capacity_too_small_is_rejected",
+        capacity_too_small_is_rejected,
+    ),
+    (
+        "failed_decode_leaves_bank_empty_then_recovers",
+        failed_decode_leaves_bank_empty_then_recovers,
+    ),
+    (
+        "closed_loop_matches_host_trajectory",
+        closed_loop_matches_host_trajectory,
+    ),
+    (
+        "app_start_balances_every_context",
+        app_start_balances_every_context,
+    ),
+];
+
+#[entry]
+fn main() -> ! {
+    hprintln!(
+        "running {} on-target tests (bank: {} bytes, {} golden policies)",
+        TESTS.len(),
+        BANK_BLOB.len(),
+        GOLDEN.policies.len()
+    );
+    let (mut passed, mut failed, mut skipped) = (0u32, 0u32, 0u32);
+    for (name, test) in TESTS {
+        match test() {
+            Ok(Outcome::Pass) => {
+                passed += 1;
+                hprintln!("test {} ... ok", name);
+            }
+            Ok(Outcome::Skip(why)) => {
+                skipped += 1;
+                hprintln!("test {} ... skipped ({})", name, why);
+            }
+            Err(f) => {
+                failed += 1;
+                let [a, b, c] = f.vals;
+                hprintln!(
+                    "test {} ... FAILED: {} [{:#x}, {:#x}, {:#x}]",
+                    name,
+                    f.what,
+                    a,
+                    b,
+                    c
+                );
+            }
+        }
+    }
+    if skipped > 0 {
+        hprintln!("{} passed, {} failed, {} skipped", passed, failed, skipped);
+    } else {
+        hprintln!("{} passed, {} failed", passed, failed);
+    }
+    host::exit(if failed == 0 {
+        host::EXIT_OK
+    } else {
+        host::EXIT_FAILED
+    })
+}

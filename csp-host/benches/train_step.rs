@@ -1,0 +1,58 @@
+//! One full meta-training gradient step (encoder, twin critics, policy, target update) at the
+//! paper's sizes for cartpole-fl-ood: meta-batch 10, 256 RL rows and 100 context rows per task,
+//! critics 300x3, encoder 200x3, policy 300x3, latent 5.
+//!
+//! Run with `cargo bench -p csp-host --bench train_step`; pin to one core with
+//! `taskset -c 0 cargo bench ...`. Throughput is reported as steps per second.
+
+use criterion::{Criterion, Throughput, criterion_group, criterion_main};
+use csp_host::nn::rng::{normals, seeded};
+use csp_host::nn::train_device;
+use csp_host::policies::pearl_mlp::{PearlMlpConfig, PearlMlpPolicy};
+use csp_host::sac::{Sac, SacConfig, SacSizes, StepBatch};
+use std::time::Duration;
+
+fn paper_batch(t: usize, b: usize, c: usize, n: usize, a: usize) -> StepBatch {
+    let mut rng = seeded(1, 0);
+    StepBatch {
+        tasks: t,
+        rows: b,
+        obs: normals(&mut rng, t * b * n),
+        actions: normals(&mut rng, t * b * a).iter().map(|x| x.tanh()).collect(),
+        rewards: vec![1.0; t * b],
+        next_obs: normals(&mut rng, t * b * n),
+        terminals: (0..t * b).map(|i| if i % 50 == 0 { 1.0 } else { 0.0 }).collect(),
+        context_rows: c,
+        context: normals(&mut rng, t * c * (2 * n + a + 1)),
+    }
+}
+
+fn bench(c: &mut Criterion) {
+    let (n, a, l) = (4, 1, 5);
+    let dev = train_device();
+    let mut rng = seeded(0, 0);
+    let pcfg = PearlMlpConfig { obs_dim: n, action_dim: a, latent_dim: l, hidden: vec![300; 3], mean_reg: 1e-3, std_reg: 1e-3 };
+    let mut policy = PearlMlpPolicy::new(pcfg, &mut rng, &dev);
+    let sizes = SacSizes {
+        obs_dim: n,
+        action_dim: a,
+        latent_dim: l,
+        context_dim: 2 * n + a + 1,
+        q_hidden: vec![300; 3],
+        encoder_hidden: vec![200; 3],
+    };
+    let mut sac = Sac::new(SacConfig::paper(), &sizes, &policy, &mut rng, &dev);
+    let batch = paper_batch(10, 256, 100, n, a);
+    let mut g = c.benchmark_group("train_step");
+    g.throughput(Throughput::Elements(1));
+    g.sample_size(10);
+    g.warm_up_time(Duration::from_secs(3));
+    g.measurement_time(Duration::from_secs(20));
+    g.bench_function("cartpole_paper_sizes", |bch| {
+        bch.iter(|| sac.step(&mut policy, &batch, &mut rng, &dev));
+    });
+    g.finish();
+}
+
+criterion_group!(benches, bench);
+criterion_main!(benches);

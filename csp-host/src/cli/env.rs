@@ -1,0 +1,233 @@
+//! `csp envs` (the environment table) and `csp env rollout` (step an env through given actions,
+//! for debugging and for comparison with Gymnasium).
+
+use super::CliResult;
+use clap::{Args, Subcommand};
+use csp_host::envs::{self, EnvSpec, MetaEnv};
+use std::fmt::Write as _;
+use std::io::Read as _;
+use std::path::PathBuf;
+
+/// Arguments of `csp envs`.
+#[derive(Args)]
+#[command(after_help = "Examples:\n  csp envs\n  csp envs --json")]
+pub struct EnvsArgs {
+    /// Print the table as JSON: one object per environment with its sizes, episode length, task
+    /// counts and, per task parameter, the default and the train and test intervals ([lo, hi)).
+    #[arg(long)]
+    json: bool,
+}
+
+/// The `csp env` subcommands.
+#[derive(Subcommand)]
+pub enum EnvCommand {
+    /// Step one environment through a given action sequence and print, as a JSON array, what each
+    /// step returns: `{"obs": [...], "reward": r, "terminated": b, "truncated": b}`.
+    ///
+    /// Actions are the policy's, in [-1, 1] (values beyond are clipped, as in training), mapped
+    /// onto the env's own action box. Every action in the file is played, also after a step that
+    /// terminates or truncates (Gymnasium's behaviour: CartPole pays 0 after termination) unless
+    /// --stop-on-done is given.
+    #[command(after_help = ROLLOUT_EXAMPLES)]
+    Rollout(RolloutArgs),
+}
+
+const ROLLOUT_EXAMPLES: &str = "\
+Examples:
+  echo '[0.5, -1, 1, 0.25]' > acts.json
+  csp env rollout --env cartpole-fl-ood --task '{\"force_mag\": 12.0, \"length\": 0.6}' \\
+      --state '[0.01, 0, 0.02, 0]' --actions acts.json
+  csp env rollout --env pendulum-params --task '{\"g\": 9.81}' --state '[3.14, 0]' --actions acts.json
+  csp env rollout --env pendulum-params --task-index 42 --seed 1 --actions - < acts.json
+
+Output of the first example (one object per action; the f32 observations are written exactly, as
+the f64 numbers they convert to, so Python reads the same values Gymnasium returns):
+  [
+  {\"obs\":[0.009999999776482582,0.11678300052881241,0.019999999552965164,-0.14104987680912018],
+   \"reward\":1.0,\"terminated\":false,\"truncated\":false},
+  ...
+  ]";
+
+/// Arguments of `csp env rollout`.
+#[derive(Args)]
+pub struct RolloutArgs {
+    /// Environment id (`csp envs` lists them).
+    #[arg(long, value_name = "ID")]
+    env: String,
+    /// Task parameters as a JSON object, e.g. '{"force_mag": 12.0, "length": 0.6}'. Parameters
+    /// left out take the Gymnasium default; without --task and --task-index every parameter does.
+    #[arg(long, value_name = "JSON", conflicts_with = "task_index")]
+    task: Option<String>,
+    /// Use task N of the env's task list (train tasks first, test tasks last) for --seed.
+    #[arg(long, value_name = "N")]
+    task_index: Option<usize>,
+    /// Seed of the task list (for --task-index) and of the initial state (without --state).
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// Initial physical state as a JSON array: [x, x_dot, theta, theta_dot] for CartPole,
+    /// [theta, theta_dot] for Pendulum (`csp envs` shows each env's). Without it the env resets
+    /// from its own initial-state distribution with --seed.
+    #[arg(long, value_name = "JSON")]
+    state: Option<String>,
+    /// JSON file with the actions: an array with one entry per step, each an array of A numbers
+    /// or, for one-dimensional actions, a plain number. `-` reads standard input.
+    #[arg(long, value_name = "FILE")]
+    actions: PathBuf,
+    /// Stop after the first step that sets `terminated` or `truncated`.
+    #[arg(long)]
+    stop_on_done: bool,
+}
+
+/// Runs `csp envs`.
+pub fn envs(args: EnvsArgs) -> CliResult {
+    if args.json {
+        println!("{}", serde_json::to_string_pretty(envs::env_specs())?);
+    } else {
+        print!("{}", envs_table(envs::env_specs()));
+    }
+    Ok(())
+}
+
+fn intervals(ranges: &[(f64, f64)]) -> String {
+    ranges
+        .iter()
+        .map(|(lo, hi)| format!("[{lo}, {hi})"))
+        .collect::<Vec<_>>()
+        .join(" or ")
+}
+
+fn envs_table(specs: &[EnvSpec]) -> String {
+    let mut out = String::new();
+    for s in specs {
+        let split = if s.test_out_of_distribution {
+            "out of distribution"
+        } else {
+            "same distribution"
+        };
+        let _ = writeln!(out, "{} (Gymnasium {}): {}", s.id, s.gym_id, s.summary);
+        let _ = writeln!(
+            out,
+            "  obs {} {}, action {} in [-1, 1], {} steps, {} train + {} test tasks ({split})",
+            s.obs_dim,
+            s.obs_doc,
+            s.action_dim,
+            s.max_path_length,
+            s.num_train_tasks,
+            s.num_test_tasks
+        );
+        let _ = writeln!(out, "  state {}", s.state_doc);
+        for p in s.params {
+            let _ = writeln!(
+                out,
+                "  {:<10} default {:<5} train {:<14} test {:<26} {}",
+                p.name,
+                p.default,
+                intervals(p.train),
+                intervals(p.test),
+                p.doc
+            );
+        }
+        let _ = writeln!(out, "  example --task '{}'", s.example_task());
+    }
+    out
+}
+
+/// Runs a `csp env` subcommand.
+pub fn run(cmd: EnvCommand) -> CliResult {
+    match cmd {
+        EnvCommand::Rollout(args) => rollout(args),
+    }
+}
+
+fn parse_json(what: &str, text: &str) -> Result<serde_json::Value, String> {
+    serde_json::from_str(text).map_err(|e| format!("--{what} is not valid JSON ({e}): `{text}`"))
+}
+
+fn read_actions(path: &PathBuf, action_dim: usize) -> Result<Vec<Vec<f32>>, String> {
+    let name = path.display();
+    let text = if path.as_os_str() == "-" {
+        let mut s = String::new();
+        std::io::stdin()
+            .read_to_string(&mut s)
+            .map_err(|e| format!("cannot read actions from standard input: {e}"))?;
+        s
+    } else {
+        std::fs::read_to_string(path)
+            .map_err(|e| format!("cannot read actions file `{name}`: {e}"))?
+    };
+    let value: serde_json::Value = serde_json::from_str(&text)
+        .map_err(|e| format!("actions file `{name}` is not valid JSON: {e}"))?;
+    let list = value
+        .as_array()
+        .ok_or_else(|| format!("actions file `{name}` must hold a JSON array of actions"))?;
+    let number = |v: &serde_json::Value, t: usize| {
+        v.as_f64()
+            .map(|x| x as f32)
+            .ok_or_else(|| format!("action {t} in `{name}`: `{v}` is not a number"))
+    };
+    list.iter()
+        .enumerate()
+        .map(|(t, entry)| match entry {
+            serde_json::Value::Array(values) => {
+                if values.len() != action_dim {
+                    return Err(format!(
+                        "action {t} in `{name}` has {} values, the environment takes {action_dim}",
+                        values.len()
+                    ));
+                }
+                values.iter().map(|v| number(v, t)).collect()
+            }
+            v if action_dim == 1 => Ok(vec![number(v, t)?]),
+            v => Err(format!(
+                "action {t} in `{name}`: expected an array of {action_dim} numbers, got `{v}`"
+            )),
+        })
+        .collect()
+}
+
+fn rollout(args: RolloutArgs) -> CliResult {
+    let spec = envs::env_spec(&args.env)?;
+    let mut env = envs::make_env(spec.id, args.seed)?;
+    match (&args.task, args.task_index) {
+        (_, Some(i)) => env.set_task(i)?,
+        (Some(text), None) => {
+            env.set_task_params(&spec.task_from_json(&parse_json("task", text)?)?)?
+        }
+        (None, None) => env.set_task_params(&spec.task_from_json(&serde_json::json!({}))?)?,
+    }
+    let actions = read_actions(&args.actions, env.action_dim())?;
+    match &args.state {
+        Some(text) => {
+            env.reset_to_state(&parse_json("state", text)?)?;
+        }
+        None => {
+            env.reset(args.seed);
+        }
+    }
+    let lines = play(env.as_mut(), &actions, args.stop_on_done)?;
+    println!("[\n{}\n]", lines.join(",\n"));
+    Ok(())
+}
+
+/// Plays `actions` and returns one JSON object (as text) per step.
+fn play(
+    env: &mut dyn MetaEnv,
+    actions: &[Vec<f32>],
+    stop_on_done: bool,
+) -> Result<Vec<String>, String> {
+    let mut lines = Vec::with_capacity(actions.len());
+    for (t, a) in actions.iter().enumerate() {
+        let step = env.step(a).map_err(|e| format!("step {t}: {e}"))?;
+        let line = serde_json::json!({
+            "obs": step.obs,
+            "reward": step.reward,
+            "terminated": step.terminated,
+            "truncated": step.truncated,
+        });
+        lines.push(line.to_string());
+        if stop_on_done && (step.terminated || step.truncated) {
+            break;
+        }
+    }
+    Ok(lines)
+}

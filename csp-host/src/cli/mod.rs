@@ -1,0 +1,52 @@
+//! Argument parsing and dispatch of the `csp` subcommands.
+
+use clap::{Parser, Subcommand};
+use std::process::ExitCode;
+
+mod env;
+mod train;
+
+/// Train contextual symbolic policies (CSP) and their neural baselines with PEARL + SAC, and
+/// export them as compact policy banks for microcontrollers.
+#[derive(Parser)]
+#[command(name = "csp", version, about, long_about = None)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// List the environments with their task parameters and ranges.
+    Envs(env::EnvsArgs),
+    /// Tools for one environment (rollouts for debugging and comparison with Gymnasium).
+    #[command(subcommand)]
+    Env(env::EnvCommand),
+    /// Meta-train a policy (PEARL + SAC) on an environment's train tasks, evaluating on its test
+    /// tasks; or evaluate the LQR oracle with the same protocol.
+    Train(train::TrainArgs),
+    /// Evaluate a run's checkpoint on its test tasks with the authors' protocol.
+    Eval(train::EvalArgs),
+}
+
+/// Parses the command line, runs the subcommand and turns an error into a readable message and a
+/// non-zero exit code.
+pub fn run() -> ExitCode {
+    let cli = Cli::parse();
+    let result = match cli.command {
+        Command::Envs(args) => env::envs(args),
+        Command::Env(cmd) => env::run(cmd),
+        Command::Train(args) => train::train(args),
+        Command::Eval(args) => train::eval(args),
+    };
+    match result {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("error: {e:#}");
+            ExitCode::FAILURE
+        }
+    }
+}
+
+/// The error type of the CLI layer: any library error, with its message.
+pub type CliResult = Result<(), Box<dyn std::error::Error>>;

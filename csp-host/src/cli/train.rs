@@ -1,0 +1,139 @@
+//! `csp train` and `csp eval`.
+
+use super::CliResult;
+use clap::Args;
+use csp_host::eval::evaluate_run;
+use csp_host::train::{Progress, TrainOptions, Trainer, start};
+use indicatif::{ProgressBar, ProgressStyle};
+use std::path::PathBuf;
+
+const TRAIN_EXAMPLES: &str = "\
+Examples:
+  csp train --env cartpole-fl-ood --policy pearl --preset quick --seed 0 --out runs/pearl-s0
+  csp train --env cartpole-fl-ood --policy lqr --seed 0 --out runs/lqr-s0
+  csp train --env cartpole-fl-ood --policy pearl --out runs/tiny \\
+      --set num_iterations=3 --set num_train_steps_per_itr=20 --set q_hidden=32,32
+  csp train --resume runs/pearl-s0
+
+Files written into --out: config.toml (resolved configuration), metrics.csv (one row per
+iteration: iteration, env steps, wall seconds, test return, train return, each loss term),
+curve.png and curve.svg (test return against env steps), checkpoint.bin (everything a resumed run
+needs to continue to the same result).";
+
+/// Arguments of `csp train`.
+#[derive(Args)]
+#[command(after_help = TRAIN_EXAMPLES)]
+pub struct TrainArgs {
+    /// Environment id (`csp envs` lists them).
+    #[arg(long, value_name = "ID", required_unless_present = "resume")]
+    env: Option<String>,
+    /// Policy: `pearl` (tanh-Gaussian MLP, meta-trained) or `lqr` (the oracle controller of
+    /// cartpole-fl-ood, evaluated with the same protocol, not trained).
+    #[arg(long, default_value = "pearl")]
+    policy: String,
+    /// Preset: `quick` (the project's own values, for a 2-core laptop) or `paper` (the authors').
+    #[arg(long, default_value = "quick")]
+    preset: String,
+    /// Seed of everything: task list, initialisation, data, minibatches, evaluation.
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// Run folder.
+    #[arg(long, value_name = "DIR", required_unless_present = "resume")]
+    out: Option<PathBuf>,
+    /// Override one configuration value, e.g. `--set meta_batch=4` or `--set q_hidden=64,64`.
+    /// Repeatable; an unknown key or an out-of-range value is an error that lists the choices.
+    #[arg(long = "set", value_name = "KEY=VALUE")]
+    set: Vec<String>,
+    /// Overwrite an existing run folder.
+    #[arg(long)]
+    force: bool,
+    /// Continue the run in DIR from its checkpoint (the other options are taken from it).
+    #[arg(long, value_name = "DIR", conflicts_with_all = ["env", "out", "set", "force"])]
+    resume: Option<PathBuf>,
+    /// Stop after this many iterations of this invocation (a checkpoint is written), for
+    /// splitting a run into pieces.
+    #[arg(long, value_name = "N", hide = true)]
+    stop_after: Option<usize>,
+    /// No progress bar.
+    #[arg(long)]
+    quiet: bool,
+}
+
+/// Arguments of `csp eval`.
+#[derive(Args)]
+#[command(after_help = "Examples:\n  csp eval runs/pearl-s0\n  csp eval runs/pearl-s0 --num-evals 5")]
+pub struct EvalArgs {
+    /// A run folder written by `csp train`.
+    dir: PathBuf,
+    /// Runs per task (default: the run's num_evals).
+    #[arg(long)]
+    num_evals: Option<usize>,
+}
+
+/// Runs `csp train`.
+pub fn train(args: TrainArgs) -> CliResult {
+    let (mut trainer, dir) = match &args.resume {
+        Some(dir) => (Trainer::load(dir)?, dir.clone()),
+        None => {
+            let opts = TrainOptions {
+                env: args.env.clone().expect("clap requires --env"),
+                policy: args.policy.clone(),
+                preset: args.preset.clone(),
+                seed: args.seed,
+                overrides: args.set.clone(),
+                out: args.out.clone().expect("clap requires --out"),
+                force: args.force,
+            };
+            (start(&opts)?, opts.out)
+        }
+    };
+    let total = trainer.total_iterations() as u64;
+    let bar = if args.quiet { ProgressBar::hidden() } else { ProgressBar::new(total) };
+    bar.set_style(
+        ProgressStyle::with_template("{bar:30} it {pos}/{len} | {msg} | {elapsed_precise} ETA {eta_precise}")
+            .expect("valid template"),
+    );
+    bar.set_position(trainer.iteration as u64);
+    let mut report = |p: &Progress| {
+        bar.set_position(p.done as u64);
+        let ret = p.last_test_return.map(|r| format!("{r:.1}")).unwrap_or_else(|| "-".into());
+        bar.set_message(format!("env steps {} | test return {ret}", p.env_steps));
+    };
+    trainer.run(&dir, args.stop_after, &mut report)?;
+    bar.finish();
+    let last = trainer.metrics.iter().rev().find_map(|r| r.test_return);
+    println!(
+        "{}: {} iterations, {} env steps, test return {}",
+        dir.display(),
+        trainer.iteration,
+        trainer.env_steps,
+        last.map(|r| format!("{r:.2}")).unwrap_or_else(|| "-".into())
+    );
+    Ok(())
+}
+
+/// Runs `csp eval`.
+pub fn eval(args: EvalArgs) -> CliResult {
+    let r = evaluate_run(&args.dir, args.num_evals)?;
+    println!(
+        "{} / {} (seed {}), checkpoint after {} iterations; protocol: {} runs per task, score = return of the last trajectory",
+        r.config.env, r.config.policy, r.config.seed, r.iteration, r.config.train.num_evals.max(args.num_evals.unwrap_or(0))
+    );
+    let has_lqr = r.lqr.is_some();
+    println!("{:>5}  {:>10}{}  task", "task", "return", if has_lqr { "         lqr   ratio" } else { "" });
+    for (i, (e, name)) in r.tasks.iter().zip(&r.task_names).enumerate() {
+        match &r.lqr {
+            Some(l) => {
+                let lm = l[i].mean();
+                let ratio = if lm != 0.0 { format!("{:6.1}%", 100.0 * e.mean() / lm) } else { "     -".into() };
+                println!("{:>5}  {:>10.2}  {:>10.2}  {ratio}  {name}", e.task, e.mean(), lm);
+            }
+            None => println!("{:>5}  {:>10.2}  {name}", e.task, e.mean()),
+        }
+    }
+    match r.lqr_mean() {
+        Some(l) => println!("mean   {:>10.2}  {:>10.2}  {:6.1}%", r.mean(), l, 100.0 * r.mean() / l),
+        None => println!("mean   {:>10.2}", r.mean()),
+    }
+    Ok(())
+}

@@ -1,0 +1,287 @@
+//! The table of environments: ids, sizes, task parameters with their sampling ranges, and a
+//! constructor for each. `csp envs` prints it; [`make_env`] builds from it.
+
+use super::{EnvError, MetaEnv, Task, cartpole, pendulum};
+
+/// One physical parameter that varies across an env's tasks.
+///
+/// Ranges are unions of half-open intervals `[lo, hi)`; a parameter is sampled by picking one
+/// interval with equal probability and then a uniform value inside it.
+#[derive(Clone, Copy, Debug, serde::Serialize)]
+pub struct ParamSpec {
+    /// Name, as tasks and `--task` JSON spell it (the Gymnasium attribute where there is one).
+    pub name: &'static str,
+    /// What the parameter is, with its unit.
+    pub doc: &'static str,
+    /// The value of the Gymnasium original; a `--task` that leaves the parameter out gets it.
+    pub default: f64,
+    /// Intervals the training tasks are drawn from.
+    pub train: &'static [(f64, f64)],
+    /// Intervals the test tasks are drawn from.
+    pub test: &'static [(f64, f64)],
+    /// Whether the value must be strictly positive (masses, lengths).
+    pub positive: bool,
+}
+
+/// Static description of one environment.
+#[derive(Clone, Copy, Debug, serde::Serialize)]
+pub struct EnvSpec {
+    /// The id, as the CLI and presets name it.
+    pub id: &'static str,
+    /// The Gymnasium environment whose dynamics, observation and reward it reproduces.
+    pub gym_id: &'static str,
+    /// One line on what varies.
+    pub summary: &'static str,
+    /// Observation size n.
+    pub obs_dim: usize,
+    /// Action size A (actions are in `[-1, 1]^A`).
+    pub action_dim: usize,
+    /// What the observation holds, in order.
+    pub obs_doc: &'static str,
+    /// The shape of the JSON physical state that `reset_to_state` (and `csp env rollout --state`)
+    /// takes.
+    pub state_doc: &'static str,
+    /// Episode length: `truncated` is set from this step on.
+    pub max_path_length: usize,
+    /// Number of training tasks (the front of the task list).
+    pub num_train_tasks: usize,
+    /// Number of test tasks (the back of the task list).
+    pub num_test_tasks: usize,
+    /// Whether the test tasks come from ranges disjoint from the training ranges.
+    pub test_out_of_distribution: bool,
+    /// The task parameters, in the order tasks list them.
+    pub params: &'static [ParamSpec],
+    /// Builds the env with the task list of `seed`.
+    #[serde(skip)]
+    pub make: fn(u64) -> Box<dyn MetaEnv>,
+}
+
+impl EnvSpec {
+    /// Builds a task of this env from a JSON object of parameter values.
+    ///
+    /// Parameters that the object leaves out take their Gymnasium default; an unknown key is an
+    /// error that names the valid keys. The task gets id `u32::MAX` (it is not from the list).
+    pub fn task_from_json(&self, value: &serde_json::Value) -> Result<Task, EnvError> {
+        let invalid = |why: String| EnvError::Invalid { what: "task", why };
+        let obj = value.as_object().ok_or_else(|| {
+            invalid(format!(
+                "expected a JSON object such as {}, got `{value}`",
+                self.example_task()
+            ))
+        })?;
+        for (key, v) in obj {
+            if !self.params.iter().any(|p| p.name == key) {
+                return Err(invalid(format!(
+                    "unknown parameter `{key}` for {}; valid keys: {}",
+                    self.id,
+                    self.param_names()
+                )));
+            }
+            if v.as_f64().is_none() {
+                return Err(invalid(format!(
+                    "parameter `{key}` must be a number, got `{v}`"
+                )));
+            }
+        }
+        let task = Task {
+            id: u32::MAX,
+            params: self
+                .params
+                .iter()
+                .map(|p| {
+                    let v = obj
+                        .get(p.name)
+                        .and_then(|v| v.as_f64())
+                        .unwrap_or(p.default);
+                    (p.name.to_string(), v)
+                })
+                .collect(),
+        };
+        self.param_values(&task)?;
+        Ok(task)
+    }
+
+    /// Checks `task` against this env's parameters and returns their values in spec order.
+    ///
+    /// Every parameter must be present exactly once, finite, and positive where the spec says so;
+    /// unknown names are an error that lists the valid ones.
+    pub fn param_values(&self, task: &Task) -> Result<Vec<f64>, EnvError> {
+        let invalid = |why: String| EnvError::Invalid { what: "task", why };
+        for (name, _) in &task.params {
+            if !self.params.iter().any(|p| p.name == name) {
+                return Err(invalid(format!(
+                    "unknown parameter `{name}` for {}; valid keys: {}",
+                    self.id,
+                    self.param_names()
+                )));
+            }
+        }
+        self.params
+            .iter()
+            .map(|p| {
+                let mut found = task.params.iter().filter(|(n, _)| n == p.name);
+                let (_, v) = found.next().ok_or_else(|| {
+                    invalid(format!("parameter `{}` is missing for {}", p.name, self.id))
+                })?;
+                if found.next().is_some() {
+                    return Err(invalid(format!("parameter `{}` is given twice", p.name)));
+                }
+                if !v.is_finite() || (p.positive && *v <= 0.0) {
+                    let need = if p.positive {
+                        "a finite number > 0"
+                    } else {
+                        "a finite number"
+                    };
+                    return Err(invalid(format!(
+                        "parameter `{}` must be {need}, got {v}",
+                        p.name
+                    )));
+                }
+                Ok(*v)
+            })
+            .collect()
+    }
+
+    /// The parameter names, comma separated.
+    pub fn param_names(&self) -> String {
+        self.params
+            .iter()
+            .map(|p| p.name)
+            .collect::<Vec<_>>()
+            .join(", ")
+    }
+
+    /// A `--task` JSON object with the default values, for messages and help.
+    pub fn example_task(&self) -> String {
+        let fields: Vec<String> = self
+            .params
+            .iter()
+            .map(|p| format!("\"{}\": {:?}", p.name, p.default))
+            .collect();
+        format!("{{{}}}", fields.join(", "))
+    }
+}
+
+/// Samples one value from a union of half-open intervals: an interval with equal probability,
+/// then a uniform value in it.
+pub(crate) fn sample_from(rng: &mut impl rand::Rng, intervals: &[(f64, f64)]) -> f64 {
+    let (lo, hi) = if intervals.len() == 1 {
+        intervals[0]
+    } else {
+        intervals[rng.random_range(0..intervals.len())]
+    };
+    rng.random_range(lo..hi)
+}
+
+/// Draws the task list of an env: `num_train` tasks from the train ranges, then `num_test` from the
+/// test ranges, each parameter independently, in the order of `params`.
+pub(crate) fn sample_tasks(
+    seed: u64,
+    params: &[ParamSpec],
+    num_train: usize,
+    num_test: usize,
+) -> Vec<Task> {
+    use rand::SeedableRng;
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+    (0..num_train + num_test)
+        .map(|i| Task {
+            id: i as u32,
+            params: params
+                .iter()
+                .map(|p| {
+                    let ranges = if i < num_train { p.train } else { p.test };
+                    (p.name.to_string(), sample_from(&mut rng, ranges))
+                })
+                .collect(),
+        })
+        .collect()
+}
+
+static SPECS: [EnvSpec; 2] = [cartpole::SPEC, pendulum::SPEC];
+
+/// All environments, in the order `csp envs` lists them.
+pub fn env_specs() -> &'static [EnvSpec] {
+    &SPECS
+}
+
+/// The spec of environment `id`.
+pub fn env_spec(id: &str) -> Result<&'static EnvSpec, EnvError> {
+    env_specs()
+        .iter()
+        .find(|s| s.id == id)
+        .ok_or_else(|| EnvError::UnknownEnv {
+            id: id.to_string(),
+            valid: env_specs()
+                .iter()
+                .map(|s| s.id)
+                .collect::<Vec<_>>()
+                .join(", "),
+        })
+}
+
+/// Builds environment `id` with the task list of `seed` (the list is a pure function of the seed).
+pub fn make_env(id: &str, seed: u64) -> Result<Box<dyn MetaEnv>, EnvError> {
+    Ok((env_spec(id)?.make)(seed))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn specs_match_envs() {
+        for spec in env_specs() {
+            let env = make_env(spec.id, 3).unwrap();
+            assert_eq!(env.id(), spec.id);
+            assert_eq!(env.obs_dim(), spec.obs_dim);
+            assert_eq!(env.action_dim(), spec.action_dim);
+            assert_eq!(env.max_path_length(), spec.max_path_length);
+            assert_eq!(env.num_train_tasks(), spec.num_train_tasks);
+            assert_eq!(
+                env.tasks().len(),
+                spec.num_train_tasks + spec.num_test_tasks
+            );
+            for task in env.tasks() {
+                spec.param_values(task).unwrap();
+            }
+        }
+    }
+
+    #[test]
+    fn unknown_env_lists_valid_ids() {
+        let e = make_env("nope", 0).err().unwrap().to_string();
+        assert!(
+            e.contains("cartpole-fl-ood") && e.contains("pendulum-params"),
+            "{e}"
+        );
+    }
+
+    #[test]
+    fn task_json() {
+        let spec = env_spec("cartpole-fl-ood").unwrap();
+        let t = spec
+            .task_from_json(&serde_json::json!({"length": 0.6}))
+            .unwrap();
+        assert_eq!(t.get("force_mag"), Some(10.0));
+        assert_eq!(t.get("length"), Some(0.6));
+        let e = spec
+            .task_from_json(&serde_json::json!({"mass": 1}))
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.contains("`mass`") && e.contains("valid keys: force_mag, length"),
+            "{e}"
+        );
+        let e = spec
+            .task_from_json(&serde_json::json!({"length": -1}))
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("> 0"), "{e}");
+        let e = spec
+            .task_from_json(&serde_json::json!([1]))
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("JSON object"), "{e}");
+        assert_eq!(spec.example_task(), r#"{"force_mag": 10.0, "length": 0.5}"#);
+    }
+}

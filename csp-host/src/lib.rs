@@ -1,0 +1,17 @@
+//! Host side of CSP: environments, PEARL + SAC meta-training of contextual policies, export.
+//!
+//! The data's way reads straight through the modules: [`envs`] -> replay buffers and context
+//! encoder -> policies -> training and evaluation.
+
+pub mod bank;
+pub mod config;
+pub mod envs;
+pub mod eval;
+pub mod io;
+pub mod lqr;
+pub mod nn;
+pub mod pearl;
+pub mod plot;
+pub mod policies;
+pub mod sac;
+pub mod train;

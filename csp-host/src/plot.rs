@@ -1,0 +1,104 @@
+//! Learning curves as PNG and SVG (plotters).
+
+use plotters::prelude::*;
+use std::path::Path;
+
+/// Errors of plotting.
+#[derive(Debug, thiserror::Error)]
+#[non_exhaustive]
+pub enum PlotError {
+    /// Drawing failed.
+    #[error("plotting failed: {0}")]
+    Draw(String),
+    /// Writing the file failed.
+    #[error("writing {path}: {source}")]
+    Io {
+        /// The file.
+        path: String,
+        /// The cause.
+        source: std::io::Error,
+    },
+}
+
+/// One curve: a name and `(x, y)` points.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Series {
+    /// Legend label.
+    pub label: String,
+    /// Points.
+    pub points: Vec<(f64, f64)>,
+}
+
+fn draw<DB: DrawingBackend>(root: DrawingArea<DB, plotters::coord::Shift>, title: &str, series: &[Series]) -> Result<(), PlotError>
+where
+    DB::ErrorType: 'static,
+{
+    let e = |x: &dyn std::fmt::Display| PlotError::Draw(x.to_string());
+    root.fill(&WHITE).map_err(|x| e(&x))?;
+    let pts = series.iter().flat_map(|s| s.points.iter());
+    let (mut x0, mut x1, mut y0, mut y1) = (f64::MAX, f64::MIN, f64::MAX, f64::MIN);
+    for &(x, y) in pts {
+        x0 = x0.min(x);
+        x1 = x1.max(x);
+        y0 = y0.min(y);
+        y1 = y1.max(y);
+    }
+    if x0 > x1 {
+        (x0, x1, y0, y1) = (0.0, 1.0, 0.0, 1.0);
+    }
+    if x1 - x0 < 1e-9 {
+        x1 = x0 + 1.0;
+    }
+    let pad = ((y1 - y0) * 0.05).max(1e-3);
+    let mut chart = ChartBuilder::on(&root)
+        .caption(title, ("sans-serif", 20))
+        .margin(10)
+        .x_label_area_size(40)
+        .y_label_area_size(60)
+        .build_cartesian_2d(x0..x1, (y0 - pad)..(y1 + pad))
+        .map_err(|x| e(&x))?;
+    chart
+        .configure_mesh()
+        .x_desc("environment steps")
+        .y_desc("return")
+        .draw()
+        .map_err(|x| e(&x))?;
+    let colors = [BLUE, RED, BLACK, GREEN, MAGENTA];
+    for (i, s) in series.iter().enumerate() {
+        let c = colors[i % colors.len()];
+        chart
+            .draw_series(LineSeries::new(s.points.iter().copied(), c.stroke_width(2)))
+            .map_err(|x| e(&x))?
+            .label(s.label.clone())
+            .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], c.stroke_width(2)));
+    }
+    chart
+        .configure_series_labels()
+        .background_style(WHITE.mix(0.8))
+        .border_style(BLACK)
+        .position(SeriesLabelPosition::LowerRight)
+        .draw()
+        .map_err(|x| e(&x))?;
+    root.present().map_err(|x| e(&x))?;
+    Ok(())
+}
+
+/// Writes `<stem>.svg` and `<stem>.png` into `dir`, each atomically.
+pub fn write_curve(dir: &Path, stem: &str, title: &str, series: &[Series]) -> Result<(), PlotError> {
+    let mut svg = String::new();
+    {
+        let root = SVGBackend::with_string(&mut svg, (800, 500)).into_drawing_area();
+        draw(root, title, series)?;
+    }
+    let svg_path = dir.join(format!("{stem}.svg"));
+    crate::io::write_atomic(&svg_path, svg.as_bytes())
+        .map_err(|source| PlotError::Io { path: svg_path.display().to_string(), source })?;
+    // The bitmap backend writes to a path; draw to a temporary name and rename over the target.
+    let tmp = dir.join(format!(".{stem}.{}.tmp.png", std::process::id()));
+    {
+        let root = BitMapBackend::new(&tmp, (800, 500)).into_drawing_area();
+        draw(root, title, series)?;
+    }
+    let png_path = dir.join(format!("{stem}.png"));
+    std::fs::rename(&tmp, &png_path).map_err(|source| PlotError::Io { path: png_path.display().to_string(), source })
+}

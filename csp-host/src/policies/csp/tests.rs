@@ -1,0 +1,161 @@
+use super::*;
+use crate::nn::rng::seeded;
+use crate::nn::{infer_device, tensor2, to_scalar, train_device};
+use csp_core::dense::evaluate_trace;
+
+fn small(arch: ArchKind) -> CspPolicy {
+    let mut cfg = CspConfig::paper(4, 2, 5);
+    cfg.arch = arch;
+    cfg.context_hidden = 16;
+    cfg.std_hidden = 8;
+    CspPolicy::new(cfg, &mut seeded(0, 0), &train_device())
+}
+
+#[test]
+fn schedules_match_the_reference() {
+    assert_eq!(temperature(0, 25, 0.03), 1.0);
+    assert!((temperature(25, 25, 0.03) - 0.03).abs() < 1e-7);
+    assert!((temperature(100, 25, 0.03) - 0.03).abs() < 1e-7);
+    assert!((temperature(10, 20, 0.03) - (0.97 * 0.5 + 0.03)).abs() < 1e-6);
+    assert_eq!(target_ratio(0, 25, 0.002), 1.0);
+    assert!((target_ratio(25, 25, 0.002) - 0.002).abs() < 1e-7);
+    // Parabolic: at half way the ratio has fallen by a quarter of its range.
+    let half = target_ratio(10, 20, 0.0);
+    assert!((half - 0.75).abs() < 1e-6);
+}
+
+/// The autograd forward with a hard mask equals csp-core's masked dense evaluation, and the
+/// penalty equals the mean over rows of csp-core's reference penalty.
+#[test]
+fn autograd_forward_equals_csp_core() {
+    let device = infer_device();
+    let mut rng = seeded(5, 1);
+    for kind in ArchKind::ALL {
+        for n in [4usize, 11] {
+            let arch = Arch::new(kind, n).unwrap();
+            let (w, b) = (arch.num_weights(), arch.num_biases());
+            let nets = 3;
+            let rows = 7;
+            let weights: Vec<f32> = (0..nets * w).map(|_| rng.random_range(-1.5..1.5)).collect();
+            let mask: Vec<bool> = (0..nets * w).map(|_| rng.random::<f32>() < 0.05).collect();
+            let biases: Vec<f32> = (0..nets * b).map(|_| rng.random_range(-1.0..1.0)).collect();
+            let obs: Vec<f32> = (0..nets * rows * n).map(|_| rng.random_range(-2.0..2.0)).collect();
+            let w_eff: Vec<f32> = weights
+                .iter()
+                .zip(&mask)
+                .map(|(&v, &m)| if m { v } else { 0.0 })
+                .collect();
+            let out = symbolic::forward(
+                &arch,
+                tensor3(obs.clone(), [nets, rows, n], &device),
+                tensor2(w_eff, nets, w, &device),
+                tensor2(biases.clone(), nets, b, &device),
+                true,
+            );
+            let got = to_vec(out.output);
+            let mut pen = 0.0f64;
+            for k in 0..nets {
+                let p = NetworkParams {
+                    weights: &weights[k * w..(k + 1) * w],
+                    mask: &mask[k * w..(k + 1) * w],
+                    biases: &biases[k * b..(k + 1) * b],
+                };
+                for r in 0..rows {
+                    let o = &obs[(k * rows + r) * n..(k * rows + r + 1) * n];
+                    let t = evaluate_trace(&arch, &p, o).unwrap();
+                    pen += t.penalty as f64;
+                    let g = got[k * rows + r];
+                    // Matrix products sum in another order than csp-core's input-order sum; the
+                    // stacked mul/div/exp layers amplify that rounding (csp-reference.md 13.3).
+                    let tol = 1e-3 * t.output.abs().max(1.0);
+                    assert!(
+                        (g - t.output).abs() <= tol,
+                        "{kind:?} n={n} net {k} row {r}: autograd {g} vs csp-core {}",
+                        t.output
+                    );
+                }
+            }
+            let pen = pen / (nets * rows) as f64;
+            let got_pen = to_scalar(out.penalty) as f64;
+            assert!(
+                (got_pen - pen).abs() <= 1e-4 * pen.abs().max(1.0),
+                "{kind:?}: penalty {got_pen} vs {pen}"
+            );
+        }
+    }
+}
+
+#[test]
+fn training_forward_has_the_right_shapes_and_gradients() {
+    let mut p = small(ArchKind::Arranged0);
+    let dev = train_device();
+    let (t, b) = (3, 5);
+    let mut rng = seeded(2, 2);
+    let obs = tensor3(normals(&mut rng, t * b * 4), [t, b, 4], &dev);
+    let z = tensor2(normals(&mut rng, t * 5), t, 5, &dev);
+    let out = p.forward_train(obs.clone(), z.clone(), &mut rng);
+    assert_eq!(out.samples, 2);
+    assert_eq!(out.action.dims(), [2 * t, b, 2]);
+    assert_eq!(out.log_prob.dims(), [2 * t, b, 1]);
+    assert_eq!(out.extra_losses.len(), p.extra_loss_names().len());
+    let mut loss = out.log_prob.mean() + out.action.sum().mul_scalar(0.1);
+    for e in out.extra_losses {
+        loss = loss + e;
+    }
+    let grads = loss.backward();
+    for param in p.params() {
+        let g = param.grad(&grads).expect("every parameter gets a gradient");
+        assert!(g.iter().all(|v| v.is_finite()), "{}", param.name());
+        assert!(g.iter().any(|v| *v != 0.0), "{} has a zero gradient", param.name());
+    }
+    let (a, lp) = p.forward_target(obs, z, &mut rng);
+    assert_eq!(a.dims(), [t, b, 2]);
+    assert_eq!(lp.dims(), [t, b, 1]);
+}
+
+#[test]
+fn rollout_acts_through_csp_core() {
+    let mut p = small(ArchKind::Arranged0);
+    let mut rng = seeded(3, 3);
+    let z = [0.3f32, -0.2, 0.1, 0.0, 0.5];
+    p.set_rollout_z(&z, &mut rng);
+    let (g, mask) = p.rollout_policy();
+    // The selector starts with logits near 3: about 95% of the weights are on.
+    let on = mask.iter().filter(|m| **m).count() as f64 / mask.len() as f64;
+    assert!((0.9..0.99).contains(&on), "{on}");
+    let obs = [0.01f32, -0.02, 0.03, 0.04];
+    let means = p.symbolic_means(g, mask, &obs);
+    let (g, mask) = (g.clone(), mask.to_vec());
+    let act = p.act(&obs, true, &mut rng);
+    let w = p.arch().num_weights();
+    let b = p.arch().num_biases();
+    for d in 0..2 {
+        let params = NetworkParams {
+            weights: &g.weights[d * w..(d + 1) * w],
+            mask: &mask[d * w..(d + 1) * w],
+            biases: &g.biases[d * b..(d + 1) * b],
+        };
+        let m = evaluate(p.arch(), &params, &obs).unwrap();
+        assert_eq!(means[d], m);
+        assert_eq!(act[d], m.tanh());
+    }
+    assert!(p.rollout_selected_paths() > 100.0);
+}
+
+#[test]
+fn l1_ablation_prunes_after_hard_epoch() {
+    let mut cfg = CspConfig::paper(4, 1, 5);
+    cfg.selector = Selector::L1;
+    cfg.context_hidden = 8;
+    cfg.hard_epoch = 2;
+    let mut p = CspPolicy::new(cfg, &mut seeded(0, 0), &train_device());
+    let mut rng = seeded(1, 1);
+    p.set_rollout_z(&[0.0; 5], &mut rng);
+    assert!(p.rollout_policy().1.iter().all(|m| *m));
+    p.begin_iteration(2);
+    p.set_rollout_z(&[0.0; 5], &mut rng);
+    let (g, mask) = p.rollout_policy();
+    for (w, m) in g.weights.iter().zip(mask) {
+        assert_eq!(*m, w.abs() >= 0.01);
+    }
+}

@@ -1,0 +1,343 @@
+//! `csp envs` and `csp env rollout` through the real binary, including their error messages.
+
+use csp_host::envs;
+use serde_json::Value;
+use std::path::PathBuf;
+use std::process::{Command, Output};
+
+fn csp(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_csp"))
+        .args(args)
+        .output()
+        .expect("run csp")
+}
+
+fn stdout(o: &Output) -> String {
+    String::from_utf8_lossy(&o.stdout).into_owned()
+}
+
+fn stderr(o: &Output) -> String {
+    String::from_utf8_lossy(&o.stderr).into_owned()
+}
+
+/// A file in a per-test temporary folder.
+fn temp_file(test: &str, name: &str, contents: &str) -> PathBuf {
+    let dir = std::env::temp_dir().join(format!("csp-cli-env-{}-{test}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let p = dir.join(name);
+    std::fs::write(&p, contents).unwrap();
+    p
+}
+
+/// Runs csp, expects failure and returns stderr.
+fn fails(args: &[&str]) -> String {
+    let o = csp(args);
+    assert!(
+        !o.status.success(),
+        "csp {args:?} should fail; stdout {}",
+        stdout(&o)
+    );
+    let e = stderr(&o);
+    assert!(e.starts_with("error: "), "{e}");
+    e
+}
+
+fn rollout_json(args: &[&str]) -> Vec<Value> {
+    let o = csp(args);
+    assert!(o.status.success(), "csp {args:?}: {}", stderr(&o));
+    let v: Value = serde_json::from_str(&stdout(&o)).expect("stdout is JSON");
+    v.as_array().expect("a JSON array").clone()
+}
+
+#[test]
+fn envs_lists_ids_and_parameters() {
+    let o = csp(&["envs"]);
+    assert!(o.status.success());
+    let text = stdout(&o);
+    for word in [
+        "cartpole-fl-ood",
+        "pendulum-params",
+        "force_mag",
+        "length",
+        "CartPole-v1",
+    ] {
+        assert!(text.contains(word), "{word} missing from:\n{text}");
+    }
+    assert!(text.contains("[1, 5) or [15, 20)"), "{text}");
+
+    let o = csp(&["envs", "--json"]);
+    assert!(o.status.success());
+    let v: Value = serde_json::from_str(&stdout(&o)).unwrap();
+    let list = v.as_array().unwrap();
+    assert_eq!(list.len(), envs::env_specs().len());
+    let cp = list.iter().find(|e| e["id"] == "cartpole-fl-ood").unwrap();
+    assert_eq!(cp["obs_dim"], 4);
+    assert_eq!(cp["num_train_tasks"], 40);
+    assert_eq!(cp["params"][0]["name"], "force_mag");
+    assert_eq!(
+        cp["params"][0]["test"],
+        serde_json::json!([[1.0, 5.0], [15.0, 20.0]])
+    );
+    let pe = list.iter().find(|e| e["id"] == "pendulum-params").unwrap();
+    assert_eq!(pe["state_doc"], "[theta, theta_dot]");
+}
+
+#[test]
+fn cartpole_rollout_matches_the_library() {
+    let acts = temp_file("cartpole", "acts.json", "[0.5, [-1], 1, 0.25, 3.0]");
+    let out = rollout_json(&[
+        "env",
+        "rollout",
+        "--env",
+        "cartpole-fl-ood",
+        "--task",
+        r#"{"force_mag": 12.0, "length": 0.6}"#,
+        "--state",
+        "[0.01, 0, 0.02, 0]",
+        "--actions",
+        acts.to_str().unwrap(),
+    ]);
+    assert_eq!(out.len(), 5);
+    let mut env = envs::make_env("cartpole-fl-ood", 0).unwrap();
+    let spec = envs::env_spec("cartpole-fl-ood").unwrap();
+    env.set_task_params(
+        &spec
+            .task_from_json(&serde_json::json!({"force_mag": 12.0, "length": 0.6}))
+            .unwrap(),
+    )
+    .unwrap();
+    env.reset_to_state(&serde_json::json!([0.01, 0, 0.02, 0]))
+        .unwrap();
+    for (got, a) in out.iter().zip([0.5f32, -1.0, 1.0, 0.25, 3.0]) {
+        let want = env.step(&[a]).unwrap();
+        let obs: Vec<f32> = got["obs"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|x| x.as_f64().unwrap() as f32)
+            .collect();
+        assert_eq!(obs, want.obs);
+        assert_eq!(got["reward"].as_f64().unwrap(), want.reward);
+        assert_eq!(got["terminated"].as_bool().unwrap(), want.terminated);
+        assert_eq!(got["truncated"].as_bool().unwrap(), want.truncated);
+    }
+}
+
+#[test]
+fn rollout_reproduces_a_gymnasium_trace() {
+    let path = concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/tests/fixtures/gym/pendulum_light_spin.json"
+    );
+    let trace: Value = serde_json::from_str(&std::fs::read_to_string(path).unwrap()).unwrap();
+    let acts = temp_file("trace", "acts.json", &trace["actions"].to_string());
+    let out = rollout_json(&[
+        "env",
+        "rollout",
+        "--env",
+        "pendulum-params",
+        "--task",
+        &trace["task"].to_string(),
+        "--state",
+        &trace["state"].to_string(),
+        "--actions",
+        acts.to_str().unwrap(),
+    ]);
+    let steps = trace["steps"].as_array().unwrap();
+    assert_eq!(out.len(), steps.len());
+    for (got, want) in out.iter().zip(steps) {
+        assert_eq!(got, want, "CLI output and Gymnasium trace differ");
+    }
+}
+
+#[test]
+fn rollout_defaults_and_options() {
+    // No --task and no --state: Gymnasium's parameters, a seeded reset; deterministic.
+    let acts = temp_file("defaults", "acts.json", "[0, 0, 0]");
+    let a = acts.to_str().unwrap();
+    let one = rollout_json(&["env", "rollout", "--env", "pendulum-params", "--actions", a]);
+    let two = rollout_json(&["env", "rollout", "--env", "pendulum-params", "--actions", a]);
+    assert_eq!(one, two);
+    assert_eq!(one.len(), 3);
+    let other = rollout_json(&[
+        "env",
+        "rollout",
+        "--env",
+        "pendulum-params",
+        "--seed",
+        "5",
+        "--actions",
+        a,
+    ]);
+    assert_ne!(one, other);
+    // A task of the list.
+    let listed = rollout_json(&[
+        "env",
+        "rollout",
+        "--env",
+        "cartpole-fl-ood",
+        "--task-index",
+        "45",
+        "--actions",
+        a,
+    ]);
+    assert_eq!(listed.len(), 3);
+    // --stop-on-done stops at the terminating step.
+    let acts = temp_file(
+        "defaults",
+        "many.json",
+        &serde_json::json!(vec![1.0; 50]).to_string(),
+    );
+    let many = [
+        "env",
+        "rollout",
+        "--env",
+        "cartpole-fl-ood",
+        "--state",
+        "[0, 0, 0.2, 2.0]",
+        "--actions",
+        acts.to_str().unwrap(),
+    ];
+    let all = rollout_json(&many);
+    assert_eq!(all.len(), 50);
+    let mut stop = many.to_vec();
+    stop.push("--stop-on-done");
+    let stopped = rollout_json(&stop);
+    assert_eq!(stopped.len(), 1);
+    assert_eq!(stopped[0]["terminated"], true);
+    assert_eq!(stopped[0]["reward"], 1.0);
+    assert_eq!(all[1]["reward"], 0.0, "Gymnasium pays 0 after termination");
+}
+
+#[test]
+fn rollout_errors_are_clear() {
+    let acts = temp_file("errors", "acts.json", "[0.1, 0.2]");
+    let a = acts.to_str().unwrap();
+    let base = |extra: &[&'static str]| {
+        let mut v = vec!["env", "rollout", "--actions", a];
+        v.extend_from_slice(extra);
+        fails(&v)
+    };
+
+    let e = base(&["--env", "cartpole"]);
+    assert!(e.contains("unknown environment `cartpole`"), "{e}");
+    assert!(
+        e.contains("cartpole-fl-ood") && e.contains("pendulum-params"),
+        "{e}"
+    );
+
+    let e = base(&["--env", "cartpole-fl-ood", "--task", r#"{"force": 3}"#]);
+    assert!(e.contains("unknown parameter `force`"), "{e}");
+    assert!(e.contains("valid keys: force_mag, length"), "{e}");
+
+    let e = base(&[
+        "--env",
+        "pendulum-params",
+        "--task",
+        r#"{"g": 9.8, "mass": 2}"#,
+    ]);
+    assert!(e.contains("valid keys: g, m, l"), "{e}");
+
+    let e = base(&["--env", "cartpole-fl-ood", "--task", "{force_mag: 3}"]);
+    assert!(e.contains("--task is not valid JSON"), "{e}");
+
+    let e = base(&["--env", "cartpole-fl-ood", "--task", r#"{"length": 0}"#]);
+    assert!(e.contains("`length` must be a finite number > 0"), "{e}");
+
+    let e = base(&["--env", "cartpole-fl-ood", "--state", "[0.1, 0.2]"]);
+    assert!(
+        e.contains("expected 4 values [x, x_dot, theta, theta_dot], got 2"),
+        "{e}"
+    );
+
+    let e = base(&[
+        "--env",
+        "pendulum-params",
+        "--state",
+        "[0.1, 0.2, 0.3, 0.4]",
+    ]);
+    assert!(
+        e.contains("expected 2 values [theta, theta_dot], got 4"),
+        "{e}"
+    );
+
+    let e = base(&["--env", "cartpole-fl-ood", "--task-index", "50"]);
+    assert!(
+        e.contains("task index 50 is out of range (the env has 50 tasks)"),
+        "{e}"
+    );
+
+    let missing = std::env::temp_dir().join("csp-cli-env-no-such-dir/acts.json");
+    let e = fails(&[
+        "env",
+        "rollout",
+        "--env",
+        "cartpole-fl-ood",
+        "--actions",
+        missing.to_str().unwrap(),
+    ]);
+    assert!(
+        e.contains("cannot read actions file") && e.contains("acts.json"),
+        "{e}"
+    );
+
+    // 1e300 is a finite JSON number but not a finite f32.
+    let inf = temp_file("errors", "inf.json", "[0.1, [1e300]]");
+    let e = fails(&[
+        "env",
+        "rollout",
+        "--env",
+        "cartpole-fl-ood",
+        "--actions",
+        inf.to_str().unwrap(),
+    ]);
+    assert!(
+        e.contains("step 1: action value 0 is not finite (inf)"),
+        "{e}"
+    );
+
+    let wide = temp_file("errors", "wide.json", "[[0.1, 0.2]]");
+    let e = fails(&[
+        "env",
+        "rollout",
+        "--env",
+        "pendulum-params",
+        "--actions",
+        wide.to_str().unwrap(),
+    ]);
+    assert!(e.contains("has 2 values, the environment takes 1"), "{e}");
+
+    let text = temp_file("errors", "text.json", r#"["left"]"#);
+    let e = fails(&[
+        "env",
+        "rollout",
+        "--env",
+        "pendulum-params",
+        "--actions",
+        text.to_str().unwrap(),
+    ]);
+    assert!(e.contains("`\"left\"` is not a number"), "{e}");
+
+    let bad = temp_file("errors", "bad.json", "[0.1,");
+    let e = fails(&[
+        "env",
+        "rollout",
+        "--env",
+        "pendulum-params",
+        "--actions",
+        bad.to_str().unwrap(),
+    ]);
+    assert!(e.contains("is not valid JSON"), "{e}");
+}
+
+#[test]
+fn help_has_an_example() {
+    let o = csp(&["env", "rollout", "--help"]);
+    assert!(o.status.success());
+    let h = stdout(&o);
+    assert!(h.contains("csp env rollout --env cartpole-fl-ood"), "{h}");
+    assert!(
+        h.contains("--task") && h.contains("--state") && h.contains("--actions"),
+        "{h}"
+    );
+}

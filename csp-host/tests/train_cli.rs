@@ -1,0 +1,183 @@
+//! `csp train` / `csp eval` through the real binary.
+
+use csp_host::envs::make_env;
+use csp_host::nn::rng::seeded;
+use csp_host::train::Trainer;
+use rand::Rng as _;
+use std::path::{Path, PathBuf};
+use std::process::Command;
+
+fn csp() -> Command {
+    Command::new(env!("CARGO_BIN_EXE_csp"))
+}
+
+fn tmp(name: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(format!("csp-train-cli-{}-{name}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&d);
+    d
+}
+
+/// Settings that make a run take seconds.
+const TINY: &[&str] = &[
+    "num_iterations=4",
+    "num_initial_steps=200",
+    "num_tasks_sample=2",
+    "num_steps_prior=100",
+    "num_extra_rl_steps_posterior=100",
+    "num_train_steps_per_itr=30",
+    "meta_batch=4",
+    "batch_size=32",
+    "embedding_batch_size=16",
+    "policy_hidden=16,16",
+    "q_hidden=32,32",
+    "encoder_hidden=16",
+    "eval_every=2",
+    "checkpoint_every=2",
+];
+
+fn train(out: &Path, extra: &[&str]) -> std::process::Output {
+    let mut c = csp();
+    c.args(["train", "--env", "cartpole-fl-ood", "--policy", "pearl", "--seed", "3", "--quiet", "--out"]).arg(out);
+    for s in TINY.iter().chain(extra) {
+        c.args(["--set", s]);
+    }
+    c.output().expect("csp runs")
+}
+
+fn ok(o: &std::process::Output) {
+    assert!(o.status.success(), "stderr: {}\nstdout: {}", String::from_utf8_lossy(&o.stderr), String::from_utf8_lossy(&o.stdout));
+}
+
+/// metrics.csv without the wall-clock column.
+fn metrics_without_wall(dir: &Path) -> Vec<String> {
+    let text = std::fs::read_to_string(dir.join("metrics.csv")).unwrap();
+    text.lines()
+        .map(|l| l.split(',').enumerate().filter(|(i, _)| *i != 2).map(|(_, v)| v).collect::<Vec<_>>().join(","))
+        .collect()
+}
+
+#[test]
+fn tiny_run_writes_its_files_and_resume_continues_to_the_same_result() {
+    let full = tmp("full");
+    ok(&train(&full, &[]));
+    for f in ["config.toml", "metrics.csv", "curve.png", "curve.svg", "checkpoint.bin"] {
+        assert!(full.join(f).exists(), "{f} missing");
+    }
+    let m = metrics_without_wall(&full);
+    assert_eq!(m.len(), 5, "header + 4 iterations: {m:?}");
+    assert!(m[0].starts_with("iteration,env_steps,test_return,train_return,q_loss,kl,policy_loss"));
+
+    let split = tmp("split");
+    ok(&train(&split, &[]));
+    // Re-run the same thing in two pieces.
+    let split2 = tmp("split2");
+    let mut c = csp();
+    c.args(["train", "--env", "cartpole-fl-ood", "--policy", "pearl", "--seed", "3", "--quiet", "--stop-after", "1", "--out"]).arg(&split2);
+    for s in TINY {
+        c.args(["--set", s]);
+    }
+    ok(&c.output().unwrap());
+    assert_eq!(metrics_without_wall(&split2).len(), 2);
+    ok(&csp().args(["train", "--quiet", "--resume"]).arg(&split2).output().unwrap());
+    assert_eq!(metrics_without_wall(&split2), m);
+    let a = Trainer::load(&full).unwrap();
+    let b = Trainer::load(&split2).unwrap();
+    assert_eq!(a.policy.snapshot(), b.policy.snapshot());
+    assert_eq!(a.sac.as_ref().unwrap().state(), b.sac.as_ref().unwrap().state());
+    assert_eq!(metrics_without_wall(&split), m, "same seed, same result");
+    for d in [full, split, split2] {
+        let _ = std::fs::remove_dir_all(d);
+    }
+}
+
+/// Mean return of uniformly random actions on the test tasks (one episode per task).
+fn random_policy_return() -> f64 {
+    let mut env = make_env("cartpole-fl-ood", 3).unwrap();
+    let mut rng = seeded(99, 0);
+    let ntrain = env.num_train_tasks();
+    let ntasks = env.tasks().len();
+    let mut total = 0.0;
+    let mut episodes = 0;
+    for t in ntrain..ntasks {
+        env.set_task(t).unwrap();
+        for _ in 0..5 {
+            env.reset(rng.random());
+            loop {
+                let s = env.step(&[rng.random_range(-1.0..1.0)]).unwrap();
+                total += s.reward;
+                if s.terminated || s.truncated {
+                    break;
+                }
+            }
+            episodes += 1;
+        }
+    }
+    total / episodes as f64
+}
+
+#[test]
+fn a_short_run_beats_a_random_policy() {
+    let out = tmp("learn");
+    ok(&train(
+        &out,
+        &[
+            "num_iterations=6",
+            "num_train_steps_per_itr=150",
+            "meta_batch=4",
+            "batch_size=64",
+            "policy_hidden=32,32",
+            "q_hidden=64,64",
+            "eval_every=6",
+        ],
+    ));
+    let text = std::fs::read_to_string(out.join("metrics.csv")).unwrap();
+    let last = text.lines().last().unwrap();
+    let test_return: f64 = last.split(',').nth(3).unwrap().parse().unwrap();
+    let random = random_policy_return();
+    assert!(test_return > 2.0 * random, "trained {test_return} vs random {random}");
+    let _ = std::fs::remove_dir_all(out);
+}
+
+#[test]
+fn errors_name_the_problem() {
+    let out = tmp("errors");
+    let o = csp().args(["train", "--env", "cartpole-fl-ood", "--out"]).arg(&out).args(["--set", "metabatch=2"]).output().unwrap();
+    assert!(!o.status.success());
+    let e = String::from_utf8_lossy(&o.stderr);
+    assert!(e.contains("metabatch") && e.contains("meta_batch"), "{e}");
+
+    let o = csp().args(["train", "--env", "cartpole-fl-ood", "--out"]).arg(&out).args(["--set", "soft_target_tau=0"]).output().unwrap();
+    assert!(!o.status.success());
+    assert!(String::from_utf8_lossy(&o.stderr).contains("soft_target_tau"));
+
+    let o = csp().args(["train", "--env", "cartpole-fl-ood", "--policy", "hyperx", "--out"]).arg(&out).output().unwrap();
+    assert!(!o.status.success());
+    assert!(String::from_utf8_lossy(&o.stderr).contains("valid policies: pearl, lqr"));
+
+    let o = csp().args(["train", "--env", "pendulum-params", "--policy", "lqr", "--out"]).arg(&out).output().unwrap();
+    assert!(!o.status.success());
+    assert!(String::from_utf8_lossy(&o.stderr).contains("not available"));
+
+    // A run folder is never overwritten without --force.
+    ok(&csp().args(["train", "--env", "cartpole-fl-ood", "--policy", "lqr", "--quiet", "--out"]).arg(&out).output().unwrap());
+    let o = csp().args(["train", "--env", "cartpole-fl-ood", "--policy", "lqr", "--quiet", "--out"]).arg(&out).output().unwrap();
+    assert!(!o.status.success());
+    assert!(String::from_utf8_lossy(&o.stderr).contains("--force"));
+    ok(&csp().args(["train", "--env", "cartpole-fl-ood", "--policy", "lqr", "--quiet", "--force", "--out"]).arg(&out).output().unwrap());
+    let _ = std::fs::remove_dir_all(out);
+}
+
+#[test]
+fn lqr_is_evaluated_with_the_protocol_and_eval_prints_per_task_returns() {
+    let out = tmp("lqr");
+    ok(&csp().args(["train", "--env", "cartpole-fl-ood", "--policy", "lqr", "--quiet", "--out"]).arg(&out).output().unwrap());
+    let o = csp().arg("eval").arg(&out).output().unwrap();
+    ok(&o);
+    let s = String::from_utf8_lossy(&o.stdout);
+    // Ten OOD test tasks (40..49), one line each, and the mean.
+    for t in 40..50 {
+        assert!(s.contains(&format!("task {t} force_mag=")), "{s}");
+    }
+    assert!(s.contains("mean"));
+    let _ = std::fs::remove_dir_all(out);
+}

@@ -1,0 +1,22 @@
+#!/usr/bin/env bash
+# Installs what the builds and tests need on a fresh Debian machine: the bare-metal Rust targets
+# and QEMU for the on-target tests. Idempotent: does nothing that is already done.
+set -euo pipefail
+
+targets=(thumbv6m-none-eabi thumbv7m-none-eabi thumbv7em-none-eabihf)
+installed=$(rustup target list --installed)
+for t in "${targets[@]}"; do
+  grep -qx "$t" <<<"$installed" || rustup target add "$t"
+done
+rustup component list --installed | grep -q '^clippy' || rustup component add clippy
+rustup component list --installed | grep -q '^rustfmt' || rustup component add rustfmt
+
+apt_pkgs=()
+command -v qemu-system-arm >/dev/null || apt_pkgs+=(qemu-system-arm)
+if [ ${#apt_pkgs[@]} -gt 0 ]; then
+  SUDO=""
+  [ "$(id -u)" -eq 0 ] || SUDO=sudo
+  export DEBIAN_FRONTEND=noninteractive
+  $SUDO apt-get update -qq
+  $SUDO apt-get install -y -qq --no-install-recommends "${apt_pkgs[@]}"
+fi

@@ -1,0 +1,30 @@
+#!/usr/bin/env bash
+# Runs every test of the project: formatting and lints, the host workspace's tests (unit,
+# property, Gymnasium parity, CLI, end-to-end), the no_std builds of csp-core for three Cortex-M
+# targets, and the firmware's on-target tests and size budget under QEMU.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+
+bash scripts/setup.sh
+
+echo "== format and lints"
+cargo fmt --all -- --check
+(cd csp-embedded && cargo fmt --all -- --check)
+cargo clippy --workspace --all-targets -- -D warnings
+
+echo "== csp-core builds without std for Cortex-M0+, M3 and M4F"
+for t in thumbv6m-none-eabi thumbv7m-none-eabi thumbv7em-none-eabihf; do
+  cargo build -q -p csp-core --features plants --target "$t"
+done
+if cargo tree -p csp-core --features plants --target thumbv6m-none-eabi -e features,normal \
+    | grep -q 'feature "std"'; then
+  echo "csp-core pulls a std feature on thumbv6m-none-eabi:" >&2
+  cargo tree -p csp-core --features plants --target thumbv6m-none-eabi -e features,normal >&2
+  exit 1
+fi
+
+echo "== host tests"
+cargo test --workspace
+
+echo "== firmware under QEMU"
+bash csp-embedded/run-qemu-tests.sh

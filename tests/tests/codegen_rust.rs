@@ -1,0 +1,52 @@
+//! `csp codegen --lang rust` output compiles as `no_std`-style plain functions (the committed
+//! fixture below is included into this test) and computes csp-core's actions bit for bit.
+//!
+//! The fixture is the codegen of `random_bank(Arranged0, 5, 2, 4, 0.04, 1)`; the first test fails
+//! if codegen output changes, and `CSP_UPDATE_FIXTURES=1 cargo test -p csp-tests --test
+//! codegen_rust` rewrites it.
+
+use csp_core::arch::ArchKind;
+use csp_host::bank::{Lang, codegen, random_bank, splitmix_unit};
+
+#[path = "../fixtures/generated_bank.rs"]
+mod generated;
+
+const FIXTURE: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/fixtures/generated_bank.rs");
+
+#[test]
+fn committed_codegen_is_current() {
+    let bank = random_bank(ArchKind::Arranged0, 5, 2, 4, 0.04, 1);
+    let fresh = codegen(&bank, Lang::Rust);
+    if std::env::var_os("CSP_UPDATE_FIXTURES").is_some() {
+        std::fs::write(FIXTURE, &fresh).unwrap();
+    }
+    let committed = std::fs::read_to_string(FIXTURE).unwrap();
+    assert!(
+        committed == fresh,
+        "codegen output changed: run CSP_UPDATE_FIXTURES=1 cargo test -p csp-tests --test codegen_rust"
+    );
+}
+
+#[test]
+fn generated_rust_is_bit_identical_to_csp_core() {
+    let bank = random_bank(ArchKind::Arranged0, 5, 2, 4, 0.04, 1);
+    let mut state = 7u64;
+    let mut checked = 0;
+    for i in 0..5000u32 {
+        let id = 10 + i % 5;
+        let obs: [f32; 5] = core::array::from_fn(|_| splitmix_unit(&mut state) * 6.0 - 3.0);
+        let mut got = [0.0f32; 2];
+        let known = generated::csp_act(id, &obs, &mut got);
+        match bank.select(id) {
+            Err(_) => assert!(!known, "context {id} is not in the bank"),
+            Ok(p) => {
+                assert!(known);
+                let mut want = [0.0f32; 2];
+                p.act(&obs, &mut want).unwrap();
+                assert_eq!(got.map(f32::to_bits), want.map(f32::to_bits), "context {id} obs {obs:?}");
+                checked += 1;
+            }
+        }
+    }
+    assert_eq!(checked, 4000);
+}

@@ -1,0 +1,93 @@
+//! Host side of the firmware crate (`csp-embedded`): its committed fixtures are what
+//! `make-firmware-bank` makes now, the bank decodes on the host, and the host and the firmware
+//! build csp-core against the same `libm` (the golden vectors are compared bit for bit on the
+//! device, so both sides must run the same floating-point code).
+//!
+//! The on-target half runs under QEMU: `csp-embedded/run-qemu-tests.sh`.
+
+#[allow(dead_code)]
+#[path = "../src/bin/make-firmware-bank/bank.rs"]
+mod bank;
+
+use std::path::PathBuf;
+
+fn embedded() -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../csp-embedded")
+}
+
+#[test]
+fn committed_fixtures_are_up_to_date() {
+    let fx = bank::generate().expect("the generator runs");
+    let dir = embedded().join("banks");
+    let blob = std::fs::read(dir.join("default.bin")).expect("banks/default.bin is committed");
+    let golden =
+        std::fs::read_to_string(dir.join("default.golden.rs")).expect("golden file is committed");
+    let hint = "stale firmware fixtures: run `cargo run -p csp-tests --bin make-firmware-bank`";
+    assert!(blob == fx.blob, "{hint} (default.bin)");
+    assert!(golden == fx.golden, "{hint} (default.golden.rs)");
+}
+
+#[test]
+fn committed_bank_has_three_cartpole_contexts() {
+    let blob = std::fs::read(embedded().join("banks/default.bin")).expect("committed bank");
+    let bank = bank::Bank::decode(&blob).expect("the committed bank decodes");
+    assert!(bank.len() >= 3);
+    assert_eq!(bank.n_obs(), 4);
+    assert_eq!(bank.n_actions(), 1);
+    let mut plants = Vec::new();
+    for p in bank.iter() {
+        let v = &p.context().values;
+        assert_eq!(v.len(), 2, "context values are (force_mag, length)");
+        plants.push((v[0].to_bits(), v[1].to_bits()));
+        // Every policy is c1*theta + c2*theta_dot + b: 2 multiplications, 2 additions.
+        let cost = p.cost(0).expect("one action");
+        assert_eq!((cost.muls, cost.adds, cost.transcendental), (2, 2, 0));
+    }
+    plants.sort_unstable();
+    plants.dedup();
+    assert!(plants.len() >= 3, "at least three different plants");
+}
+
+#[test]
+fn every_policy_balances_its_context_on_the_host() {
+    let blob = std::fs::read(embedded().join("banks/default.bin")).expect("committed bank");
+    let bank = bank::Bank::decode(&blob).expect("the committed bank decodes");
+    for (i, p) in bank.iter().enumerate() {
+        let params = bank::plant(&p.context().values);
+        let s0 = bank::initial_state(&mut bank::SplitMix(0x1A17_0000 + u64::from(p.context().id)));
+        let ep = bank::rollout(&params, s0, |o| {
+            let mut a = [0.0f32];
+            p.act(o, &mut a).expect("finite observation");
+            a[0]
+        });
+        assert_eq!(ep.balanced, bank::STEPS, "policy {i} fell");
+    }
+}
+
+fn locked_version(lock: &str, name: &str) -> Option<String> {
+    let mut lines = lock.lines();
+    while let Some(l) = lines.next() {
+        if l == format!("name = \"{name}\"") {
+            return lines
+                .next()
+                .map(|v| v.trim_start_matches("version = ").trim_matches('"').into());
+        }
+    }
+    None
+}
+
+#[test]
+fn host_and_firmware_lock_the_same_float_code() {
+    let host =
+        std::fs::read_to_string(PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../Cargo.lock"))
+            .expect("workspace Cargo.lock");
+    let fw = std::fs::read_to_string(embedded().join("Cargo.lock")).expect("firmware Cargo.lock");
+    for name in ["libm", "postcard", "heapless"] {
+        let (h, f) = (locked_version(&host, name), locked_version(&fw, name));
+        assert!(h.is_some(), "{name} is in the workspace lock");
+        assert_eq!(
+            h, f,
+            "{name}: the firmware must lock the host's version (cd csp-embedded && cargo update -p {name} --precise ...)"
+        );
+    }
+}
