@@ -51,6 +51,18 @@ fn main() {
         );
     }
     fs::write(out.join("bank.bin"), &blob).expect("write bank.bin");
+    // The same bank as generated code (csp-core's codegen): plain functions, no interpreter.
+    // A bank that does not decode gets a generated module without policies; the firmware
+    // reports the decode error at run time.
+    let mut generated = String::new();
+    match csp_core::PolicyBank::<64, 2048>::decode(&blob) {
+        Ok(decoded) => csp_core::codegen::write(&decoded, csp_core::codegen::Lang::Rust, &mut generated)
+            .expect("writing to a String cannot fail"),
+        Err(_) => generated.push_str(
+            "/// The bank did not decode: no generated policies.\npub fn csp_act(_: u32, _: &[f32; 4], _: &mut [f32; 1]) -> bool { false }\n",
+        ),
+    }
+    fs::write(out.join("generated_bank.rs"), generated).expect("write generated_bank.rs");
     println!("cargo:rustc-env=CSP_BANK_FILE={}", bank.display());
 
     // Golden vectors.

@@ -190,6 +190,12 @@ pub struct Arch {
 }
 
 impl Arch {
+    /// Arch 0 for a single input: the header of an empty bank.
+    pub const EMPTY: Arch = Arch {
+        kind: ArchKind::Arranged0,
+        n_inputs: 1,
+    };
+
     /// The architecture `kind` for observations of `n_inputs` values.
     pub const fn new(kind: ArchKind, n_inputs: usize) -> Result<Self, ArchError> {
         if n_inputs == 0 || n_inputs > MAX_INPUTS {

@@ -40,6 +40,8 @@ impl ActionMap {
 
     /// Maps `a` in `[-1, 1]` onto `[low, high]`.
     #[inline]
+    // Not `f32::clamp`: it panics on an inverted box, and this must not panic on any input.
+    #[allow(clippy::manual_clamp)]
     pub fn apply(&self, a: f32) -> f32 {
         let a = if a < -1.0 {
             -1.0
@@ -48,11 +50,11 @@ impl ActionMap {
         } else {
             a
         };
-        let y = if self.low == -self.high {
-            a * self.high
-        } else {
-            self.low + (a + 1.0) * 0.5 * (self.high - self.low)
-        };
+        if self.low == -self.high {
+            // |a| <= 1, so a * high lies in the box: no second clip.
+            return a * self.high;
+        }
+        let y = self.low + (a + 1.0) * 0.5 * (self.high - self.low);
         if y < self.low {
             self.low
         } else if y > self.high {
@@ -226,6 +228,22 @@ impl<const P: usize, const N: usize> PolicyBank<P, N> {
         &self.terms
     }
 
+    /// An empty bank of arch 0 for one observation and one action dimension, to
+    /// [`PolicyBank::decode_into`] a blob into without moving a bank through the stack.
+    pub const fn empty() -> Self {
+        Self {
+            header: BankHeader {
+                arch: Arch::EMPTY,
+                n_actions: 1,
+            },
+            policies: Vec::new(),
+            programs: Vec::new(),
+            nodes: Vec::new(),
+            units: Vec::new(),
+            terms: Vec::new(),
+        }
+    }
+
     /// The policy at position `index`.
     pub fn policy(&self, index: usize) -> Option<PolicyRef<'_, P, N>> {
         (index < self.policies.len()).then_some(PolicyRef { bank: self, index })
@@ -283,27 +301,34 @@ impl<const P: usize, const N: usize> PolicyBank<P, N> {
         // Validated at build and decode time: every index is in range.
         for t in self.terms.get(start..end).unwrap_or(&[]) {
             let s = t.src as usize;
-            acc += if t.src == CONST_SRC {
-                t.coef
-            } else if s < n {
-                t.coef * obs[s]
-            } else {
-                t.coef * nodes.get(s - n).copied().unwrap_or(0.0)
+            // Observation terms first: the common case, and the only one of affine policies.
+            acc += match obs.get(s) {
+                Some(x) => t.coef * x,
+                None if t.src == CONST_SRC => t.coef,
+                None => t.coef * nodes.get(s - n).copied().unwrap_or(0.0),
             };
         }
         acc + unit.bias
     }
 
     /// Evaluates program `prog` for `obs`: the pre-squash expression value.
+    #[inline]
     pub(crate) fn eval_program(&self, prog: &Program, obs: &[f32]) -> f32 {
         let out = match self.units.get(prog.output_unit as usize) {
             Some(u) => u,
             None => return 0.0,
         };
         if prog.n_nodes == 0 {
-            // Affine policies (CartPole's form) need no node buffer.
+            // Affine policies (CartPole's form) need no node buffer, and stay out of the node
+            // evaluator's large stack frame.
             return self.eval_unit(out, obs, &[]);
         }
+        self.eval_nodes(prog, out, obs)
+    }
+
+    /// Evaluates a program with operator nodes.
+    #[inline(never)]
+    fn eval_nodes(&self, prog: &Program, out: &Unit, obs: &[f32]) -> f32 {
         let mut vals = [0.0f32; MAX_OPS];
         let first = prog.first_node as usize;
         let nodes = self
@@ -361,10 +386,8 @@ impl<'a, const P: usize, const N: usize> PolicyRef<'a, P, N> {
     /// Pre-squash expression values, one per action dimension.
     pub fn expressions(&self, obs: &[f32], out: &mut [f32]) -> Result<(), EvalError> {
         self.check(obs, out)?;
-        for (dim, o) in out.iter_mut().enumerate() {
-            if let Some(p) = self.program(dim) {
-                *o = self.bank.eval_program(p, obs);
-            }
+        for (o, p) in out.iter_mut().zip(self.programs()) {
+            *o = self.bank.eval_program(p, obs);
         }
         Ok(())
     }
@@ -374,12 +397,19 @@ impl<'a, const P: usize, const N: usize> PolicyRef<'a, P, N> {
     /// A NaN or infinite observation is an error and leaves `out` untouched.
     pub fn act(&self, obs: &[f32], out: &mut [f32]) -> Result<(), EvalError> {
         self.check(obs, out)?;
-        for (dim, o) in out.iter_mut().enumerate() {
-            if let Some(p) = self.program(dim) {
-                *o = p.map.apply(libm::tanhf(self.bank.eval_program(p, obs)));
-            }
+        for (o, p) in out.iter_mut().zip(self.programs()) {
+            *o = p.map.apply(libm::tanhf(self.bank.eval_program(p, obs)));
         }
         Ok(())
+    }
+
+    /// The programs of every action dimension, in order.
+    fn programs(&self) -> &'a [Program] {
+        let first = self.bank.policies[self.index].first_program as usize;
+        self.bank
+            .programs
+            .get(first..first + self.bank.n_actions())
+            .unwrap_or(&[])
     }
 
     fn check(&self, obs: &[f32], out: &[f32]) -> Result<(), EvalError> {
@@ -404,9 +434,19 @@ mod tests {
     fn action_map() {
         for a in [-1.0f32, -0.3337, 0.0, 1e-8, 0.999] {
             assert_eq!(ActionMap::UNIT.apply(a), a, "the unit box is the identity");
-            assert_eq!(ActionMap { low: -2.0, high: 2.0 }.apply(a), 2.0 * a);
+            assert_eq!(
+                ActionMap {
+                    low: -2.0,
+                    high: 2.0
+                }
+                .apply(a),
+                2.0 * a
+            );
         }
-        let m = ActionMap { low: 0.0, high: 4.0 };
+        let m = ActionMap {
+            low: 0.0,
+            high: 4.0,
+        };
         assert_eq!(m.apply(-1.0), 0.0);
         assert_eq!(m.apply(0.0), 2.0);
         assert_eq!(m.apply(1.0), 4.0);

@@ -221,9 +221,11 @@ impl<const P: usize, const N: usize> PolicyBank<P, N> {
     }
 
     /// Decodes a blob into a new bank.
+    ///
+    /// The bank is returned by value; on a microcontroller prefer a static or long-lived
+    /// [`PolicyBank::empty`] and [`PolicyBank::decode_into`], which never move it.
     pub fn decode(bytes: &[u8]) -> Result<Self, BlobError> {
-        let arch = Arch::new(ArchKind::Arranged0, 1).map_err(|_| BlobError::InvalidHeader)?;
-        let mut bank = Self::new(arch, 1).map_err(BlobError::Capacity)?;
+        let mut bank = Self::empty();
         bank.decode_into(bytes)?;
         Ok(bank)
     }

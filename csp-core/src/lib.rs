@@ -43,6 +43,7 @@
 pub mod arch;
 pub mod bank;
 pub mod blob;
+pub mod codegen;
 pub mod compile;
 pub mod cost;
 pub mod dense;

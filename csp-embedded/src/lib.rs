@@ -16,6 +16,19 @@
 
 pub mod app;
 pub mod floor;
+/// The embedded bank as generated code (`csp codegen --lang rust`, run by the build script):
+/// `csp_act(context_id, obs, out)` with no interpreter, bit-identical to csp-core.
+#[allow(
+    clippy::all,
+    unused_parens,
+    unused_mut,
+    unused_variables,
+    dead_code,
+    missing_docs
+)]
+pub mod generated {
+    include!(concat!(env!("OUT_DIR"), "/generated_bank.rs"));
+}
 pub mod golden;
 pub mod host;
 pub mod stack;

@@ -219,6 +219,36 @@ fn dense_network_matches_golden() -> TestResult {
     Ok(Outcome::Pass)
 }
 
+fn generated_code_matches_golden() -> TestResult {
+    // The build script's codegen of the same bank: plain functions, no interpreter, same bits.
+    let g = golden_or_skip!();
+    for pg in g {
+        for (k, o) in pg.observations.iter().enumerate() {
+            let mut out = [0.0f32];
+            ensure!(
+                csp_embedded::generated::csp_act(pg.context_id, black_box(&obs_of(o)), &mut out),
+                "generated dispatcher knows the context",
+                k,
+                pg.context_id,
+                0
+            );
+            ensure!(
+                out[0].to_bits() == pg.actions[k],
+                "generated action bits (obs, device, host)",
+                k,
+                out[0].to_bits(),
+                pg.actions[k]
+            );
+        }
+    }
+    let mut out = [0.0f32];
+    ensure!(
+        !csp_embedded::generated::csp_act(u32::MAX, &[0.0; 4], &mut out),
+        "generated dispatcher rejects an unknown context"
+    );
+    Ok(Outcome::Pass)
+}
+
 fn floor_matches_first_policy() -> TestResult {
     let g = golden_or_skip!();
     let pg = &g[0];
@@ -571,6 +601,10 @@ const TESTS: &[Test] = &[
     ),
     ("golden_actions_bit_exact", golden_actions_bit_exact),
     ("dense_network_matches_golden", dense_network_matches_golden),
+    (
+        "generated_code_matches_golden",
+        generated_code_matches_golden,
+    ),
     ("floor_matches_first_policy", floor_matches_first_policy),
     (
         "context_switching_across_contexts",

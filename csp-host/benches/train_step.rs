@@ -18,10 +18,15 @@ fn paper_batch(t: usize, b: usize, c: usize, n: usize, a: usize) -> StepBatch {
         tasks: t,
         rows: b,
         obs: normals(&mut rng, t * b * n),
-        actions: normals(&mut rng, t * b * a).iter().map(|x| x.tanh()).collect(),
+        actions: normals(&mut rng, t * b * a)
+            .iter()
+            .map(|x| x.tanh())
+            .collect(),
         rewards: vec![1.0; t * b],
         next_obs: normals(&mut rng, t * b * n),
-        terminals: (0..t * b).map(|i| if i % 50 == 0 { 1.0 } else { 0.0 }).collect(),
+        terminals: (0..t * b)
+            .map(|i| if i % 50 == 0 { 1.0 } else { 0.0 })
+            .collect(),
         context_rows: c,
         context: normals(&mut rng, t * c * (2 * n + a + 1)),
     }
@@ -31,7 +36,14 @@ fn bench(c: &mut Criterion) {
     let (n, a, l) = (4, 1, 5);
     let dev = train_device();
     let mut rng = seeded(0, 0);
-    let pcfg = PearlMlpConfig { obs_dim: n, action_dim: a, latent_dim: l, hidden: vec![300; 3], mean_reg: 1e-3, std_reg: 1e-3 };
+    let pcfg = PearlMlpConfig {
+        obs_dim: n,
+        action_dim: a,
+        latent_dim: l,
+        hidden: vec![300; 3],
+        mean_reg: 1e-3,
+        std_reg: 1e-3,
+    };
     let mut policy = PearlMlpPolicy::new(pcfg, &mut rng, &dev);
     let sizes = SacSizes {
         obs_dim: n,

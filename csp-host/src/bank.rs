@@ -3,10 +3,9 @@
 
 use crate::io::write_atomic;
 use csp_core::arch::Arch;
-use csp_core::bank::{ActionMap, CONST_SRC, Context, PolicyBank, Program, Unit};
+use csp_core::bank::{ActionMap, Context, PolicyBank};
 use csp_core::blob::BlobError;
 use csp_core::dense::NetworkParams;
-use csp_core::ops::Op;
 use std::fmt::Write as _;
 use std::path::Path;
 
@@ -143,7 +142,10 @@ pub fn random_bank(
             if d % 2 == 0 {
                 ActionMap::UNIT
             } else {
-                ActionMap { low: 0.0, high: 3.0 }
+                ActionMap {
+                    low: 0.0,
+                    high: 3.0,
+                }
             }
         })
         .collect();
@@ -154,7 +156,9 @@ pub fn random_bank(
 pub fn encode(bank: &HostBank) -> Vec<u8> {
     let mut buf = vec![0u8; bank.encoded_len_bound()];
     // The bound is an upper bound of the encoded size, so encoding cannot run out of room.
-    let n = bank.encode(&mut buf).expect("buffer sized by encoded_len_bound");
+    let n = bank
+        .encode(&mut buf)
+        .expect("buffer sized by encoded_len_bound");
     buf.truncate(n);
     buf
 }
@@ -173,11 +177,7 @@ pub fn read_bank(path: &Path) -> Result<Box<HostBank>, BankError> {
         path: path.display().to_string(),
         source,
     })?;
-    let mut bank = Box::new(HostBank::new(
-        Arch::new(csp_core::ArchKind::Arranged0, 1).expect("valid"),
-        1,
-    )
-    .expect("valid"));
+    let mut bank = Box::new(HostBank::empty());
     bank.decode_into(&bytes).map_err(|source| {
         let hint = match source {
             BlobError::BadMagic => describe_foreign(&bytes),
@@ -249,215 +249,20 @@ pub fn describe(bank: &HostBank, names: &[&str], param_names: &[String]) -> Stri
 /// Per action dimension, the number of selected paths in each policy of the bank.
 pub fn selected_path_table(bank: &HostBank) -> Vec<Vec<usize>> {
     bank.iter()
-        .map(|p| (0..bank.n_actions()).filter_map(|d| p.selected_paths(d)).collect())
+        .map(|p| {
+            (0..bank.n_actions())
+                .filter_map(|d| p.selected_paths(d))
+                .collect()
+        })
         .collect()
 }
 
 /// Target language of [`codegen`].
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub enum Lang {
-    /// `no_std` Rust using the `libm` crate (bit-identical to csp-core).
-    Rust,
-    /// C99 using `<math.h>` (within the platform libm's rounding of csp-core).
-    C,
-}
+pub use csp_core::codegen::Lang;
 
-fn lit(v: f32, lang: Lang) -> String {
-    if v.is_nan() || v.is_infinite() {
-        // Banks hold finite values only (validated); keep the generated code valid regardless.
-        return match lang {
-            Lang::Rust => "0.0f32".into(),
-            Lang::C => "0.0f".into(),
-        };
-    }
-    let mut s = format!("{v:?}");
-    if !s.contains('.') && !s.contains('e') {
-        s.push_str(".0");
-    }
-    match lang {
-        Lang::Rust => format!("({s}f32)"),
-        Lang::C => format!("({s}f)"),
-    }
-}
-
-struct Gen<'a> {
-    lang: Lang,
-    bank: &'a HostBank,
-    out: String,
-}
-
-impl Gen<'_> {
-    fn unit_expr(&self, u: &Unit) -> String {
-        // The same additions in the same order as csp-core: init, each term, then the bias.
-        let mut e = lit(u.init, self.lang);
-        let s = u.first_term as usize;
-        for t in &self.bank.terms()[s..s + u.n_terms as usize] {
-            if t.src == CONST_SRC {
-                e = format!("({e} + {})", lit(t.coef, self.lang));
-            } else {
-                e = format!("({e} + {} * v[{}])", lit(t.coef, self.lang), t.src);
-            }
-        }
-        format!("({e} + {})", lit(u.bias, self.lang))
-    }
-
-    fn program(&mut self, fname: &str, prog: &Program) {
-        let n = self.bank.n_obs();
-        let slots = n + prog.n_nodes as usize;
-        let units = self.bank.units();
-        let nodes = self.bank.nodes();
-        match self.lang {
-            Lang::Rust => {
-                let _ = writeln!(self.out, "#[inline]\nfn {fname}(obs: &[f32; {n}]) -> f32 {{");
-                let _ = writeln!(self.out, "    let mut v = [0.0f32; {slots}];");
-                let _ = writeln!(self.out, "    v[..{n}].copy_from_slice(obs);");
-            }
-            Lang::C => {
-                let _ = writeln!(self.out, "static float {fname}(const float obs[{n}]) {{");
-                let _ = writeln!(self.out, "    float v[{slots}];");
-                let _ = writeln!(self.out, "    for (int i = 0; i < {n}; i++) v[i] = obs[i];");
-                let _ = writeln!(self.out, "    (void)v;");
-            }
-        }
-        for i in 0..prog.n_nodes as usize {
-            let node = nodes[prog.first_node as usize + i];
-            let args: Vec<String> = (0..node.op.arity())
-                .map(|a| self.unit_expr(&units[node.first_unit as usize + a]))
-                .collect();
-            let f = op_fn(node.op);
-            let _ = writeln!(self.out, "    v[{}] = {f}({});", n + i, args.join(", "));
-        }
-        let out = self.unit_expr(&units[prog.output_unit as usize]);
-        let _ = match self.lang {
-            Lang::Rust => writeln!(self.out, "    {out}"),
-            Lang::C => writeln!(self.out, "    return {out};"),
-        };
-        let _ = writeln!(self.out, "}}\n");
-    }
-}
-
-fn op_fn(op: Op) -> &'static str {
-    match op {
-        Op::Mul => "csp_smul",
-        Op::Div => "csp_sdiv",
-        Op::Log => "csp_slog",
-        Op::Exp => "csp_sexp",
-        Op::Sin => "csp_sin",
-        Op::Cos => "csp_cos",
-        Op::Identity => "csp_id",
-        Op::IfElse => "csp_ifelse",
-        Op::Tanh => "csp_tanh",
-        Op::Relu => "csp_relu",
-    }
-}
-
-const RUST_PRELUDE: &str = r#"// Generated by `csp codegen`: the policies of a CSP bank as plain functions. Same operations in
-// the same order as csp-core's evaluation, with the `libm` crate, so the actions are bit-identical.
-#![allow(clippy::all, unused_parens, unused_variables, unused_mut, dead_code)]
-
-#[inline] fn clip(x: f32, lo: f32, hi: f32) -> f32 { if x < lo { lo } else if x > hi { hi } else { x } }
-#[inline] fn csp_smul(a: f32, b: f32) -> f32 { clip(a, -100.0, 100.0) * clip(b, -100.0, 100.0) }
-#[inline] fn csp_sdiv(a: f32, b: f32) -> f32 { if b >= 0.01 { a / b } else { 0.0 } }
-#[inline] fn csp_slog(x: f32) -> f32 { libm::logf(if x < 0.001 { 0.001 } else { x }) }
-#[inline] fn csp_sexp(x: f32) -> f32 { libm::expf(clip(x, -10.0, 4.0)) }
-#[inline] fn csp_sin(x: f32) -> f32 { libm::sinf(x) }
-#[inline] fn csp_cos(x: f32) -> f32 { libm::cosf(x) }
-#[inline] fn csp_id(x: f32) -> f32 { x }
-#[inline] fn csp_tanh(x: f32) -> f32 { libm::tanhf(x) }
-#[inline] fn csp_relu(x: f32) -> f32 { if x > 0.0 { x } else { 0.0 } }
-#[inline] fn csp_ifelse(c: f32, a: f32, b: f32) -> f32 { let s = 1.0 / (1.0 + libm::expf(-c)); s * a + (1.0 - s) * b }
-#[inline] fn csp_map(a: f32, low: f32, high: f32) -> f32 {
-    let a = clip(a, -1.0, 1.0);
-    let y = if low == -high { a * high } else { low + (a + 1.0) * 0.5 * (high - low) };
-    clip(y, low, high)
-}
-"#;
-
-const C_PRELUDE: &str = r#"/* Generated by `csp codegen`: the policies of a CSP bank as plain C99 functions. Same operations
- * in the same order as csp-core's evaluation; compile with -ffp-contract=off (no fused
- * multiply-add). Transcendental functions come from the platform's <math.h>, so results agree with
- * csp-core to within that library's rounding. */
-#include <math.h>
-#include <stdint.h>
-
-static inline float csp_clip(float x, float lo, float hi) { return x < lo ? lo : (x > hi ? hi : x); }
-static inline float csp_smul(float a, float b) { return csp_clip(a, -100.0f, 100.0f) * csp_clip(b, -100.0f, 100.0f); }
-static inline float csp_sdiv(float a, float b) { return b >= 0.01f ? a / b : 0.0f; }
-static inline float csp_slog(float x) { return logf(x < 0.001f ? 0.001f : x); }
-static inline float csp_sexp(float x) { return expf(csp_clip(x, -10.0f, 4.0f)); }
-static inline float csp_sin(float x) { return sinf(x); }
-static inline float csp_cos(float x) { return cosf(x); }
-static inline float csp_id(float x) { return x; }
-static inline float csp_tanh(float x) { return tanhf(x); }
-static inline float csp_relu(float x) { return x > 0.0f ? x : 0.0f; }
-static inline float csp_ifelse(float c, float a, float b) { float s = 1.0f / (1.0f + expf(-c)); return s * a + (1.0f - s) * b; }
-static inline float csp_map(float a, float low, float high) {
-    a = csp_clip(a, -1.0f, 1.0f);
-    float y = (low == -high) ? a * high : low + (a + 1.0f) * 0.5f * (high - low);
-    return csp_clip(y, low, high);
-}
-"#;
-
-/// Generates the bank as code: one function per context and action dimension, one `act` per
-/// context, and a dispatcher `csp_act(context_id, obs, out)` that returns false for an unknown
-/// context.
+/// Generates the bank as code (see [`csp_core::codegen`]).
 pub fn codegen(bank: &HostBank, lang: Lang) -> String {
-    let mut g = Gen {
-        lang,
-        bank,
-        out: String::new(),
-    };
-    g.out.push_str(match lang {
-        Lang::Rust => RUST_PRELUDE,
-        Lang::C => C_PRELUDE,
-    });
-    g.out.push('\n');
-    let n = bank.n_obs();
-    let a = bank.n_actions();
-    for p in bank.iter() {
-        let id = p.context().id;
-        for d in 0..a {
-            if let Some(prog) = p.program(d) {
-                let prog = *prog;
-                g.program(&format!("csp_ctx{id}_a{d}"), &prog);
-            }
-        }
-        match lang {
-            Lang::Rust => {
-                let _ = writeln!(g.out, "/// The action of context {id}.\npub fn csp_ctx{id}(obs: &[f32; {n}], out: &mut [f32; {a}]) {{");
-            }
-            Lang::C => {
-                let _ = writeln!(g.out, "void csp_ctx{id}(const float obs[{n}], float out[{a}]) {{");
-            }
-        }
-        for d in 0..a {
-            let m = p.program(d).map(|p| p.map).unwrap_or(ActionMap::UNIT);
-            let call = format!(
-                "csp_map(csp_tanh(csp_ctx{id}_a{d}(obs)), {}, {})",
-                lit(m.low, lang),
-                lit(m.high, lang)
-            );
-            let _ = writeln!(g.out, "    out[{d}] = {call};");
-        }
-        let _ = writeln!(g.out, "}}\n");
-    }
-    match lang {
-        Lang::Rust => {
-            let _ = writeln!(g.out, "/// Acts with the policy of `context`; `false` for an unknown context.\npub fn csp_act(context: u32, obs: &[f32; {n}], out: &mut [f32; {a}]) -> bool {{\n    match context {{");
-            for p in bank.iter() {
-                let id = p.context().id;
-                let _ = writeln!(g.out, "        {id} => csp_ctx{id}(obs, out),");
-            }
-            let _ = writeln!(g.out, "        _ => return false,\n    }}\n    true\n}}");
-        }
-        Lang::C => {
-            let _ = writeln!(g.out, "/* Acts with the policy of `context`; returns 0 for an unknown context. */\nint csp_act(uint32_t context, const float obs[{n}], float out[{a}]) {{\n    switch (context) {{");
-            for p in bank.iter() {
-                let id = p.context().id;
-                let _ = writeln!(g.out, "    case {id}u: csp_ctx{id}(obs, out); return 1;");
-            }
-            let _ = writeln!(g.out, "    default: return 0;\n    }}\n}}");
-        }
-    }
-    g.out
+    let mut out = String::new();
+    csp_core::codegen::write(bank, lang, &mut out).expect("writing to a String cannot fail");
+    out
 }

@@ -9,7 +9,9 @@ use serde::{Deserialize, Serialize};
 #[non_exhaustive]
 pub enum ConfigError {
     /// No preset of that name for that env.
-    #[error("no preset `{preset}` for env `{env}`; valid presets: {valid}; envs with presets: {envs}")]
+    #[error(
+        "no preset `{preset}` for env `{env}`; valid presets: {valid}; envs with presets: {envs}"
+    )]
     UnknownPreset {
         /// Env asked for.
         env: String,
@@ -124,6 +126,116 @@ pub struct TrainConfig {
     pub replay_buffer_size: usize,
     /// Write a checkpoint every this many iterations (and at the end).
     pub checkpoint_every: usize,
+    /// CSP: symbolic layout (`arch0`, `arch1`, or the ablations `dense`, `plain`, `tanh`, `relu`).
+    #[serde(default = "d::csp_arch")]
+    pub csp_arch: String,
+    /// CSP: iteration at which the temperature and the sparsity target stop annealing.
+    #[serde(default = "d::csp_hard_epoch")]
+    pub csp_hard_epoch: usize,
+    /// CSP: final temperature of the relaxed masks.
+    #[serde(default = "d::csp_final_temp")]
+    pub csp_final_temp: f32,
+    /// CSP: final expected fraction of active paths.
+    #[serde(default = "d::csp_target_ratio")]
+    pub csp_target_ratio: f32,
+    /// CSP: weight of the selection hinge (`spls`).
+    #[serde(default = "d::csp_spls")]
+    pub csp_spls: f32,
+    /// CSP: weight of the logit box constraint.
+    #[serde(default = "d::csp_constrain_scale")]
+    pub csp_constrain_scale: f32,
+    /// CSP: weight of the operator penalties.
+    #[serde(default = "d::csp_penalty_scale")]
+    pub csp_penalty_scale: f32,
+    /// CSP: weight of the L1 term on the generated weights.
+    #[serde(default = "d::csp_l1_scale")]
+    pub csp_l1_scale: f32,
+    /// CSP: policy gradient-norm clip.
+    #[serde(default = "d::csp_grad_norm")]
+    pub csp_grad_norm: f32,
+    /// CSP: relaxed masks per gradient step.
+    #[serde(default = "d::csp_sample_num")]
+    pub csp_sample_num: usize,
+    /// CSP: straight-through hard masks (the paper) instead of soft ones (the authors' code).
+    #[serde(default)]
+    pub csp_straight_through: bool,
+    /// CSP: `path` (the path selector) or `l1` (the L1 ablation).
+    #[serde(default = "d::csp_selector")]
+    pub csp_selector: String,
+    /// CSP: final L1 scale of the `l1` selector ablation.
+    #[serde(default = "d::csp_l1_max_scale")]
+    pub csp_l1_max_scale: f32,
+    /// CSP: hidden width of the generator and selector MLPs.
+    #[serde(default = "d::csp_context_hidden")]
+    pub csp_context_hidden: usize,
+    /// CSP: hidden width of the log-std net.
+    #[serde(default = "d::csp_std_hidden")]
+    pub csp_std_hidden: usize,
+    /// Hyper: hidden width of the generated primary network.
+    #[serde(default = "d::hyper_primary_hidden")]
+    pub hyper_primary_hidden: usize,
+    /// Hyper: width of the hypernetwork's residual trunk.
+    #[serde(default = "d::hyper_hidden")]
+    pub hyper_hidden: usize,
+    /// Hyper: residual blocks of the hypernetwork.
+    #[serde(default = "d::hyper_blocks")]
+    pub hyper_blocks: usize,
+}
+
+/// Defaults of the policy-specific keys: the authors' CSP values (README launch line) and the
+/// project's Hyper sizes.
+mod d {
+    pub fn csp_arch() -> String {
+        "arch0".into()
+    }
+    pub fn csp_hard_epoch() -> usize {
+        25
+    }
+    pub fn csp_final_temp() -> f32 {
+        0.03
+    }
+    pub fn csp_target_ratio() -> f32 {
+        0.002
+    }
+    pub fn csp_spls() -> f32 {
+        0.25
+    }
+    pub fn csp_constrain_scale() -> f32 {
+        0.001
+    }
+    pub fn csp_penalty_scale() -> f32 {
+        1.0
+    }
+    pub fn csp_l1_scale() -> f32 {
+        0.01
+    }
+    pub fn csp_grad_norm() -> f32 {
+        0.5
+    }
+    pub fn csp_sample_num() -> usize {
+        2
+    }
+    pub fn csp_selector() -> String {
+        "path".into()
+    }
+    pub fn csp_l1_max_scale() -> f32 {
+        0.1
+    }
+    pub fn csp_context_hidden() -> usize {
+        64
+    }
+    pub fn csp_std_hidden() -> usize {
+        64
+    }
+    pub fn hyper_primary_hidden() -> usize {
+        256
+    }
+    pub fn hyper_hidden() -> usize {
+        256
+    }
+    pub fn hyper_blocks() -> usize {
+        2
+    }
 }
 
 /// A whole run's configuration, as `config.toml` records it.
@@ -146,25 +258,53 @@ pub struct RunConfig {
 
 /// The presets compiled into the binary: (env, name, TOML).
 pub const PRESETS: &[(&str, &str, &str)] = &[
-    ("cartpole-fl-ood", "paper", include_str!("../presets/cartpole-fl-ood/paper.toml")),
-    ("cartpole-fl-ood", "quick", include_str!("../presets/cartpole-fl-ood/quick.toml")),
-    ("pendulum-params", "paper", include_str!("../presets/pendulum-params/paper.toml")),
-    ("pendulum-params", "quick", include_str!("../presets/pendulum-params/quick.toml")),
+    (
+        "cartpole-fl-ood",
+        "paper",
+        include_str!("../presets/cartpole-fl-ood/paper.toml"),
+    ),
+    (
+        "cartpole-fl-ood",
+        "quick",
+        include_str!("../presets/cartpole-fl-ood/quick.toml"),
+    ),
+    (
+        "pendulum-params",
+        "paper",
+        include_str!("../presets/pendulum-params/paper.toml"),
+    ),
+    (
+        "pendulum-params",
+        "quick",
+        include_str!("../presets/pendulum-params/quick.toml"),
+    ),
 ];
 
 /// The TOML text of a preset.
 pub fn preset_toml(env: &str, preset: &str) -> Result<&'static str, ConfigError> {
-    PRESETS.iter().find(|(e, p, _)| *e == env && *p == preset).map(|(_, _, t)| *t).ok_or_else(|| {
-        let mut envs: Vec<&str> = PRESETS.iter().map(|(e, _, _)| *e).collect();
-        envs.dedup();
-        let valid: Vec<&str> = PRESETS.iter().filter(|(e, _, _)| *e == env).map(|(_, p, _)| *p).collect();
-        ConfigError::UnknownPreset {
-            env: env.into(),
-            preset: preset.into(),
-            valid: if valid.is_empty() { "paper, quick".into() } else { valid.join(", ") },
-            envs: envs.join(", "),
-        }
-    })
+    PRESETS
+        .iter()
+        .find(|(e, p, _)| *e == env && *p == preset)
+        .map(|(_, _, t)| *t)
+        .ok_or_else(|| {
+            let mut envs: Vec<&str> = PRESETS.iter().map(|(e, _, _)| *e).collect();
+            envs.dedup();
+            let valid: Vec<&str> = PRESETS
+                .iter()
+                .filter(|(e, _, _)| *e == env)
+                .map(|(_, p, _)| *p)
+                .collect();
+            ConfigError::UnknownPreset {
+                env: env.into(),
+                preset: preset.into(),
+                valid: if valid.is_empty() {
+                    "paper, quick".into()
+                } else {
+                    valid.join(", ")
+                },
+                envs: envs.join(", "),
+            }
+        })
 }
 
 impl TrainConfig {
@@ -199,17 +339,29 @@ impl TrainConfig {
             _ => unreachable!("a struct serialises to a table"),
         };
         for o in overrides {
-            let (key, value) = o.split_once('=').ok_or_else(|| ConfigError::Syntax(o.clone()))?;
+            let (key, value) = o
+                .split_once('=')
+                .ok_or_else(|| ConfigError::Syntax(o.clone()))?;
             let (key, value) = (key.trim(), value.trim());
             let slot = table.get_mut(key).ok_or_else(|| ConfigError::UnknownKey {
                 key: key.into(),
                 valid: Self::keys().join(", "),
             })?;
-            let err = |expected| ConfigError::Type { key: key.into(), value: value.into(), expected };
+            let err = |expected| ConfigError::Type {
+                key: key.into(),
+                value: value.into(),
+                expected,
+            };
             *slot = match slot {
-                toml::Value::Integer(_) => toml::Value::Integer(value.parse().map_err(|_| err("a non-negative integer"))?),
-                toml::Value::Float(_) => toml::Value::Float(value.parse().map_err(|_| err("a number"))?),
-                toml::Value::Boolean(_) => toml::Value::Boolean(value.parse().map_err(|_| err("true or false"))?),
+                toml::Value::Integer(_) => {
+                    toml::Value::Integer(value.parse().map_err(|_| err("a non-negative integer"))?)
+                }
+                toml::Value::Float(_) => {
+                    toml::Value::Float(value.parse().map_err(|_| err("a number"))?)
+                }
+                toml::Value::Boolean(_) => {
+                    toml::Value::Boolean(value.parse().map_err(|_| err("true or false"))?)
+                }
                 toml::Value::Array(_) => {
                     let inner = value.trim_start_matches('[').trim_end_matches(']');
                     let items: Result<Vec<toml::Value>, _> = inner
@@ -218,12 +370,16 @@ impl TrainConfig {
                         .filter(|s| !s.is_empty())
                         .map(|s| s.parse::<i64>().map(toml::Value::Integer))
                         .collect();
-                    toml::Value::Array(items.map_err(|_| err("a list of integers such as 300,300"))?)
+                    toml::Value::Array(
+                        items.map_err(|_| err("a list of integers such as 300,300"))?,
+                    )
                 }
                 _ => toml::Value::String(value.into()),
             };
         }
-        let c: Self = toml::Value::Table(table).try_into().map_err(|e: toml::de::Error| ConfigError::Toml(e.to_string()))?;
+        let c: Self = toml::Value::Table(table)
+            .try_into()
+            .map_err(|e: toml::de::Error| ConfigError::Toml(e.to_string()))?;
         c.validate()?;
         Ok(c)
     }
@@ -231,14 +387,39 @@ impl TrainConfig {
     /// Checks every value's range.
     pub fn validate(&self) -> Result<(), ConfigError> {
         fn pos(key: &'static str, v: usize) -> Result<(), ConfigError> {
-            if v == 0 { Err(ConfigError::Range { key, value: v.to_string(), range: "at least 1" }) } else { Ok(()) }
+            if v == 0 {
+                Err(ConfigError::Range {
+                    key,
+                    value: v.to_string(),
+                    range: "at least 1",
+                })
+            } else {
+                Ok(())
+            }
         }
-        fn unit(key: &'static str, v: f32, range: &'static str, ok: bool) -> Result<(), ConfigError> {
-            if ok && v.is_finite() { Ok(()) } else { Err(ConfigError::Range { key, value: v.to_string(), range }) }
+        fn unit(
+            key: &'static str,
+            v: f32,
+            range: &'static str,
+            ok: bool,
+        ) -> Result<(), ConfigError> {
+            if ok && v.is_finite() {
+                Ok(())
+            } else {
+                Err(ConfigError::Range {
+                    key,
+                    value: v.to_string(),
+                    range,
+                })
+            }
         }
         fn hidden(key: &'static str, v: &[usize]) -> Result<(), ConfigError> {
             if v.is_empty() || v.contains(&0) {
-                Err(ConfigError::Range { key, value: format!("{v:?}"), range: "a non-empty list of positive sizes" })
+                Err(ConfigError::Range {
+                    key,
+                    value: format!("{v:?}"),
+                    range: "a non-empty list of positive sizes",
+                })
             } else {
                 Ok(())
             }
@@ -272,16 +453,88 @@ impl TrainConfig {
         hidden("policy_hidden", &self.policy_hidden)?;
         hidden("q_hidden", &self.q_hidden)?;
         hidden("encoder_hidden", &self.encoder_hidden)?;
-        unit("discount", self.discount, "in [0, 1]", (0.0..=1.0).contains(&self.discount))?;
-        unit("reward_scale", self.reward_scale, "> 0", self.reward_scale > 0.0)?;
+        unit(
+            "discount",
+            self.discount,
+            "in [0, 1]",
+            (0.0..=1.0).contains(&self.discount),
+        )?;
+        unit(
+            "reward_scale",
+            self.reward_scale,
+            "> 0",
+            self.reward_scale > 0.0,
+        )?;
         unit("alpha", self.alpha, ">= 0", self.alpha >= 0.0)?;
-        unit("soft_target_tau", self.soft_target_tau, "in (0, 1]", self.soft_target_tau > 0.0 && self.soft_target_tau <= 1.0)?;
+        unit(
+            "soft_target_tau",
+            self.soft_target_tau,
+            "in (0, 1]",
+            self.soft_target_tau > 0.0 && self.soft_target_tau <= 1.0,
+        )?;
         unit("kl_lambda", self.kl_lambda, ">= 0", self.kl_lambda >= 0.0)?;
         unit("policy_lr", self.policy_lr, "> 0", self.policy_lr > 0.0)?;
         unit("qf_lr", self.qf_lr, "> 0", self.qf_lr > 0.0)?;
         unit("context_lr", self.context_lr, "> 0", self.context_lr > 0.0)?;
-        unit("policy_mean_reg", self.policy_mean_reg, ">= 0", self.policy_mean_reg >= 0.0)?;
-        unit("policy_std_reg", self.policy_std_reg, ">= 0", self.policy_std_reg >= 0.0)?;
+        unit(
+            "policy_mean_reg",
+            self.policy_mean_reg,
+            ">= 0",
+            self.policy_mean_reg >= 0.0,
+        )?;
+        unit(
+            "policy_std_reg",
+            self.policy_std_reg,
+            ">= 0",
+            self.policy_std_reg >= 0.0,
+        )?;
+        if csp_core::ArchKind::from_name(&self.csp_arch).is_none() {
+            return Err(ConfigError::Range {
+                key: "csp_arch",
+                value: self.csp_arch.clone(),
+                range: "one of arch0, arch1, dense, plain, tanh, relu",
+            });
+        }
+        if !matches!(self.csp_selector.as_str(), "path" | "l1") {
+            return Err(ConfigError::Range {
+                key: "csp_selector",
+                value: self.csp_selector.clone(),
+                range: "path or l1",
+            });
+        }
+        pos("csp_hard_epoch", self.csp_hard_epoch)?;
+        pos("csp_sample_num", self.csp_sample_num)?;
+        pos("csp_context_hidden", self.csp_context_hidden)?;
+        pos("csp_std_hidden", self.csp_std_hidden)?;
+        pos("hyper_primary_hidden", self.hyper_primary_hidden)?;
+        pos("hyper_hidden", self.hyper_hidden)?;
+        unit(
+            "csp_final_temp",
+            self.csp_final_temp,
+            "in (0, 1]",
+            self.csp_final_temp > 0.0 && self.csp_final_temp <= 1.0,
+        )?;
+        unit(
+            "csp_target_ratio",
+            self.csp_target_ratio,
+            "in [0, 1]",
+            (0.0..=1.0).contains(&self.csp_target_ratio),
+        )?;
+        for (key, v) in [
+            ("csp_spls", self.csp_spls),
+            ("csp_constrain_scale", self.csp_constrain_scale),
+            ("csp_penalty_scale", self.csp_penalty_scale),
+            ("csp_l1_scale", self.csp_l1_scale),
+            ("csp_l1_max_scale", self.csp_l1_max_scale),
+        ] {
+            unit(key, v, ">= 0", v >= 0.0)?;
+        }
+        unit(
+            "csp_grad_norm",
+            self.csp_grad_norm,
+            "> 0",
+            self.csp_grad_norm > 0.0,
+        )?;
         Ok(())
     }
 }
@@ -326,17 +579,34 @@ mod tests {
 
     #[test]
     fn overrides_apply_and_errors_name_the_key() {
-        let c = TrainConfig::resolve("cartpole-fl-ood", "quick", &["meta_batch=3".into(), "q_hidden=16,16".into(), "alpha=0.1".into()]).unwrap();
+        let c = TrainConfig::resolve(
+            "cartpole-fl-ood",
+            "quick",
+            &[
+                "meta_batch=3".into(),
+                "q_hidden=16,16".into(),
+                "alpha=0.1".into(),
+            ],
+        )
+        .unwrap();
         assert_eq!(c.meta_batch, 3);
         assert_eq!(c.q_hidden, vec![16, 16]);
         assert_eq!(c.alpha, 0.1);
-        let e = TrainConfig::resolve("cartpole-fl-ood", "quick", &["metabatch=3".into()]).unwrap_err().to_string();
+        let e = TrainConfig::resolve("cartpole-fl-ood", "quick", &["metabatch=3".into()])
+            .unwrap_err()
+            .to_string();
         assert!(e.contains("metabatch") && e.contains("meta_batch"), "{e}");
-        let e = TrainConfig::resolve("cartpole-fl-ood", "quick", &["discount=1.5".into()]).unwrap_err().to_string();
+        let e = TrainConfig::resolve("cartpole-fl-ood", "quick", &["discount=1.5".into()])
+            .unwrap_err()
+            .to_string();
         assert!(e.contains("discount") && e.contains("[0, 1]"), "{e}");
-        let e = TrainConfig::resolve("cartpole-fl-ood", "quick", &["meta_batch=x".into()]).unwrap_err().to_string();
+        let e = TrainConfig::resolve("cartpole-fl-ood", "quick", &["meta_batch=x".into()])
+            .unwrap_err()
+            .to_string();
         assert!(e.contains("meta_batch") && e.contains("integer"), "{e}");
-        let e = TrainConfig::resolve("cartpole-fl-ood", "fast", &[]).unwrap_err().to_string();
+        let e = TrainConfig::resolve("cartpole-fl-ood", "fast", &[])
+            .unwrap_err()
+            .to_string();
         assert!(e.contains("paper, quick"), "{e}");
     }
 }

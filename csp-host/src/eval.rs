@@ -5,7 +5,7 @@ use crate::config::RunConfig;
 use crate::nn::rng::seeded;
 use crate::pearl::protocol::{TaskEval, evaluate_tasks};
 use crate::policies::lqr::LqrOracle;
-use crate::train::{Trainer, TrainError, eval_config};
+use crate::train::{TrainError, Trainer, eval_config};
 use std::path::Path;
 
 /// The evaluation of one run.
@@ -46,15 +46,32 @@ pub fn evaluate_run(dir: &Path, num_evals: Option<usize>) -> Result<RunEval, Tra
         t.cfg.train.num_evals = n.max(1);
     }
     let (tasks, _) = t.evaluate(u64::MAX, false)?;
-    let task_names = tasks.iter().map(|e| t.env.tasks()[e.task].to_string()).collect();
+    let task_names = tasks
+        .iter()
+        .map(|e| t.env.tasks()[e.task].to_string())
+        .collect();
     let lqr = if t.cfg.policy != "lqr" && LqrOracle::supports(&t.cfg.env) {
         let ecfg = eval_config(&t.cfg.train);
         let mut oracle = LqrOracle::new();
         let idx: Vec<usize> = tasks.iter().map(|e| e.task).collect();
         let mut rng = seeded(t.cfg.seed, u64::MAX);
-        Some(evaluate_tasks(t.env.as_mut(), &idx, &mut oracle, None, t.cfg.train.latent_dim, &ecfg, &mut rng)?)
+        Some(evaluate_tasks(
+            t.env.as_mut(),
+            &idx,
+            &mut oracle,
+            None,
+            t.cfg.train.latent_dim,
+            &ecfg,
+            &mut rng,
+        )?)
     } else {
         None
     };
-    Ok(RunEval { config: t.cfg.clone(), iteration: t.iteration, tasks, task_names, lqr })
+    Ok(RunEval {
+        config: t.cfg.clone(),
+        iteration: t.iteration,
+        tasks,
+        task_names,
+        lqr,
+    })
 }

@@ -7,6 +7,7 @@ pub mod bank;
 pub mod config;
 pub mod envs;
 pub mod eval;
+pub mod export;
 pub mod io;
 pub mod lqr;
 pub mod nn;

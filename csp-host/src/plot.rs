@@ -29,7 +29,11 @@ pub struct Series {
     pub points: Vec<(f64, f64)>,
 }
 
-fn draw<DB: DrawingBackend>(root: DrawingArea<DB, plotters::coord::Shift>, title: &str, series: &[Series]) -> Result<(), PlotError>
+fn draw<DB: DrawingBackend>(
+    root: DrawingArea<DB, plotters::coord::Shift>,
+    title: &str,
+    series: &[Series],
+) -> Result<(), PlotError>
 where
     DB::ErrorType: 'static,
 {
@@ -84,15 +88,22 @@ where
 }
 
 /// Writes `<stem>.svg` and `<stem>.png` into `dir`, each atomically.
-pub fn write_curve(dir: &Path, stem: &str, title: &str, series: &[Series]) -> Result<(), PlotError> {
+pub fn write_curve(
+    dir: &Path,
+    stem: &str,
+    title: &str,
+    series: &[Series],
+) -> Result<(), PlotError> {
     let mut svg = String::new();
     {
         let root = SVGBackend::with_string(&mut svg, (800, 500)).into_drawing_area();
         draw(root, title, series)?;
     }
     let svg_path = dir.join(format!("{stem}.svg"));
-    crate::io::write_atomic(&svg_path, svg.as_bytes())
-        .map_err(|source| PlotError::Io { path: svg_path.display().to_string(), source })?;
+    crate::io::write_atomic(&svg_path, svg.as_bytes()).map_err(|source| PlotError::Io {
+        path: svg_path.display().to_string(),
+        source,
+    })?;
     // The bitmap backend writes to a path; draw to a temporary name and rename over the target.
     let tmp = dir.join(format!(".{stem}.{}.tmp.png", std::process::id()));
     {
@@ -100,5 +111,8 @@ pub fn write_curve(dir: &Path, stem: &str, title: &str, series: &[Series]) -> Re
         draw(root, title, series)?;
     }
     let png_path = dir.join(format!("{stem}.png"));
-    std::fs::rename(&tmp, &png_path).map_err(|source| PlotError::Io { path: png_path.display().to_string(), source })
+    std::fs::rename(&tmp, &png_path).map_err(|source| PlotError::Io {
+        path: png_path.display().to_string(),
+        source,
+    })
 }

@@ -396,7 +396,8 @@ mod tests {
                 .forward_const(Tensor::cat(vec![next_obs, next_a, z], 1)),
         );
         let qmin0 = q[0].min(q[2]);
-        let expect0 = 5.0 * 1.0 + 0.99 * (qmin0 - 0.2 * -1.0);
+        let log_pi0 = -1.0;
+        let expect0 = 5.0 * 1.0 + 0.99 * (qmin0 - 0.2 * log_pi0);
         assert!((y[0] - expect0).abs() < 1e-5, "{} vs {expect0}", y[0]);
         // Terminal row: only the scaled reward.
         assert!((y[1] - 10.0).abs() < 1e-6);
@@ -438,5 +439,22 @@ mod tests {
                 assert!((b.values[i] - expect).abs() < 1e-6);
             }
         }
+    }
+}
+
+#[cfg(test)]
+mod layout_tests {
+    use super::*;
+    use crate::nn::{tensor2, to_vec, train_device};
+
+    #[test]
+    fn per_row_repeats_each_task_latent_in_task_major_order() {
+        let dev = train_device();
+        let z = tensor2(vec![1.0, 2.0, 3.0, 4.0, 5.0, 6.0], 3, 2, &dev);
+        let r = to_vec(Sac::per_row(z, 2));
+        assert_eq!(
+            r,
+            vec![1.0, 2.0, 1.0, 2.0, 3.0, 4.0, 3.0, 4.0, 5.0, 6.0, 5.0, 6.0]
+        );
     }
 }

@@ -15,6 +15,8 @@ use crate::nn::{Device, NamedValues, NnError, train_device};
 use crate::pearl::buffer::MultiTaskBuffer;
 use crate::pearl::protocol::{EvalConfig, EvalError, TaskEval, evaluate_tasks};
 use crate::pearl::sampler::{CollectSizes, CollectSpec, collect};
+use crate::policies::csp::{CspConfig, CspPolicy, Selector};
+use crate::policies::hyper::{HyperConfig, HyperPolicy};
 use crate::policies::lqr::LqrOracle;
 use crate::policies::pearl_mlp::{PearlMlpConfig, PearlMlpPolicy};
 use crate::policies::{KINDS, Policy, PolicyError};
@@ -66,7 +68,9 @@ pub enum TrainError {
         env: String,
     },
     /// The run folder exists.
-    #[error("run folder {0} already exists and is not empty; pass --force to overwrite it or --resume to continue it")]
+    #[error(
+        "run folder {0} already exists and is not empty; pass --force to overwrite it or --resume to continue it"
+    )]
     Exists(PathBuf),
     /// File-system failure.
     #[error("{path}: {source}")]
@@ -93,7 +97,10 @@ pub enum TrainError {
 }
 
 fn io_err(path: &Path) -> impl FnOnce(std::io::Error) -> TrainError + '_ {
-    move |source| TrainError::Io { path: path.to_path_buf(), source }
+    move |source| TrainError::Io {
+        path: path.to_path_buf(),
+        source,
+    }
 }
 
 /// One row of `metrics.csv`.
@@ -198,8 +205,51 @@ pub fn build_policy(
             rng,
             device,
         ))),
+        "csp" => {
+            let mut c = CspConfig::paper(obs_dim, action_dim, t.latent_dim);
+            c.arch =
+                csp_core::ArchKind::from_name(&t.csp_arch).ok_or_else(|| ConfigError::Range {
+                    key: "csp_arch",
+                    value: t.csp_arch.clone(),
+                    range: "one of arch0, arch1, dense, plain, tanh, relu",
+                })?;
+            c.context_hidden = t.csp_context_hidden;
+            c.std_hidden = t.csp_std_hidden;
+            c.hard_epoch = t.csp_hard_epoch;
+            c.final_temp = t.csp_final_temp;
+            c.target_ratio = t.csp_target_ratio;
+            c.spls = t.csp_spls;
+            c.constrain_scale = t.csp_constrain_scale;
+            c.penalty_scale = t.csp_penalty_scale;
+            c.l1_scale = t.csp_l1_scale;
+            c.grad_norm = t.csp_grad_norm;
+            c.sample_num = t.csp_sample_num;
+            c.straight_through = t.csp_straight_through;
+            c.selector = if t.csp_selector == "l1" {
+                Selector::L1
+            } else {
+                Selector::Path
+            };
+            c.l1_max_scale = t.csp_l1_max_scale;
+            Ok(Box::new(CspPolicy::new(c, rng, device)))
+        }
+        "hyper" => Ok(Box::new(HyperPolicy::new(
+            HyperConfig {
+                obs_dim,
+                action_dim,
+                latent_dim: t.latent_dim,
+                primary_hidden: t.hyper_primary_hidden,
+                hyper_hidden: t.hyper_hidden,
+                blocks: t.hyper_blocks,
+            },
+            rng,
+            device,
+        ))),
         "lqr" if LqrOracle::supports(&cfg.env) => Ok(Box::new(LqrOracle::new())),
-        "lqr" => Err(TrainError::Unsupported { policy: cfg.policy.clone(), env: cfg.env.clone() }),
+        "lqr" => Err(TrainError::Unsupported {
+            policy: cfg.policy.clone(),
+            env: cfg.env.clone(),
+        }),
         other => Err(TrainError::UnknownPolicy(other.into())),
     }
 }
@@ -255,7 +305,11 @@ impl Trainer {
                 obs_dim: n,
                 action_dim: a,
                 latent_dim: t.latent_dim,
-                context_dim: if t.use_next_obs_in_context { 2 * n + a + 1 } else { n + a + 1 },
+                context_dim: if t.use_next_obs_in_context {
+                    2 * n + a + 1
+                } else {
+                    n + a + 1
+                },
                 q_hidden: t.q_hidden.clone(),
                 encoder_hidden: t.encoder_hidden.clone(),
             };
@@ -295,7 +349,11 @@ impl Trainer {
 
     /// Total iterations of the run (1 for untrained policies: one evaluation).
     pub fn total_iterations(&self) -> usize {
-        if self.policy.trainable() { self.cfg.train.num_iterations } else { 1 }
+        if self.policy.trainable() {
+            self.cfg.train.num_iterations
+        } else {
+            1
+        }
     }
 
     /// Names of the loss columns.
@@ -303,7 +361,10 @@ impl Trainer {
         if self.sac.is_none() {
             return Vec::new();
         }
-        let mut v: Vec<String> = ["q_loss", "kl", "policy_loss", "log_pi", "q_pi"].iter().map(|s| s.to_string()).collect();
+        let mut v: Vec<String> = ["q_loss", "kl", "policy_loss", "log_pi", "q_pi"]
+            .iter()
+            .map(|s| s.to_string())
+            .collect();
         v.extend(self.policy.extra_loss_names().iter().map(|s| s.to_string()));
         v
     }
@@ -319,7 +380,10 @@ impl Trainer {
 
     fn collect_on(&mut self, task: usize, spec: CollectSpec) -> Result<(), TrainError> {
         let sizes = self.sizes();
-        let sac = self.sac.as_ref().expect("collection only for trained policies");
+        let sac = self
+            .sac
+            .as_ref()
+            .expect("collection only for trained policies");
         self.env.set_task(task)?;
         let n = collect(
             self.env.as_mut(),
@@ -340,11 +404,19 @@ impl Trainer {
         let t = &self.cfg.train;
         let ntrain = self.env.num_train_tasks();
         let rng = &mut self.rng_train;
-        let tasks: Vec<usize> = (0..t.meta_batch).map(|_| rng.random_range(0..ntrain)).collect();
-        let mut b = StepBatch { tasks: t.meta_batch, rows: t.batch_size, context_rows: t.embedding_batch_size, ..Default::default() };
+        let tasks: Vec<usize> = (0..t.meta_batch)
+            .map(|_| rng.random_range(0..ntrain))
+            .collect();
+        let mut b = StepBatch {
+            tasks: t.meta_batch,
+            rows: t.batch_size,
+            context_rows: t.embedding_batch_size,
+            ..Default::default()
+        };
         for &k in &tasks {
             let ctx = self.enc_buffer.sample(k, t.embedding_batch_size, rng);
-            b.context.extend(ctx.context_rows(t.use_next_obs_in_context));
+            b.context
+                .extend(ctx.context_rows(t.use_next_obs_in_context));
         }
         for &k in &tasks {
             let s = self.rl_buffer.sample(k, t.batch_size, rng);
@@ -359,18 +431,41 @@ impl Trainer {
 
     /// Evaluates on the test tasks (and on `eval_train_tasks` random train tasks) with the
     /// protocol, on an RNG stream that depends only on the seed and `salt`.
-    pub fn evaluate(&mut self, salt: u64, with_train: bool) -> Result<(Vec<TaskEval>, Vec<TaskEval>), TrainError> {
+    pub fn evaluate(
+        &mut self,
+        salt: u64,
+        with_train: bool,
+    ) -> Result<(Vec<TaskEval>, Vec<TaskEval>), TrainError> {
         let ecfg = eval_config(&self.cfg.train);
-        let mut rng = seeded(self.cfg.seed ^ salt.wrapping_mul(0x9E37_79B9_7F4A_7C15), STREAM_EVAL);
+        let mut rng = seeded(
+            self.cfg.seed ^ salt.wrapping_mul(0x9E37_79B9_7F4A_7C15),
+            STREAM_EVAL,
+        );
         let ntrain = self.env.num_train_tasks();
         let test: Vec<usize> = (ntrain..self.env.tasks().len()).collect();
         let encoder = self.sac.as_ref().map(|s| &s.encoder);
         let latent = self.cfg.train.latent_dim;
-        let test_eval = evaluate_tasks(self.env.as_mut(), &test, self.policy.as_mut(), encoder, latent, &ecfg, &mut rng)?;
+        let test_eval = evaluate_tasks(
+            self.env.as_mut(),
+            &test,
+            self.policy.as_mut(),
+            encoder,
+            latent,
+            &ecfg,
+            &mut rng,
+        )?;
         let k = self.cfg.train.eval_train_tasks;
         let train_eval = if with_train && k > 0 {
             let idx: Vec<usize> = (0..k).map(|_| rng.random_range(0..ntrain)).collect();
-            evaluate_tasks(self.env.as_mut(), &idx, self.policy.as_mut(), encoder, latent, &ecfg, &mut rng)?
+            evaluate_tasks(
+                self.env.as_mut(),
+                &idx,
+                self.policy.as_mut(),
+                encoder,
+                latent,
+                &ecfg,
+                &mut rng,
+            )?
         } else {
             Vec::new()
         };
@@ -388,19 +483,37 @@ impl Trainer {
             let ntrain = self.env.num_train_tasks();
             if it == 0 && t.num_initial_steps > 0 {
                 for k in 0..ntrain {
-                    self.collect_on(k, CollectSpec { num_samples: t.num_initial_steps, update_posterior: false, add_to_enc_buffer: true })?;
+                    self.collect_on(
+                        k,
+                        CollectSpec {
+                            num_samples: t.num_initial_steps,
+                            update_posterior: false,
+                            add_to_enc_buffer: true,
+                        },
+                    )?;
                 }
             }
             for _ in 0..t.num_tasks_sample {
                 let k = self.rng_collect.random_range(0..ntrain);
                 self.enc_buffer.tasks[k].clear();
                 if t.num_steps_prior > 0 {
-                    self.collect_on(k, CollectSpec { num_samples: t.num_steps_prior, update_posterior: false, add_to_enc_buffer: true })?;
+                    self.collect_on(
+                        k,
+                        CollectSpec {
+                            num_samples: t.num_steps_prior,
+                            update_posterior: false,
+                            add_to_enc_buffer: true,
+                        },
+                    )?;
                 }
                 if t.num_extra_rl_steps_posterior > 0 {
                     self.collect_on(
                         k,
-                        CollectSpec { num_samples: t.num_extra_rl_steps_posterior, update_posterior: true, add_to_enc_buffer: false },
+                        CollectSpec {
+                            num_samples: t.num_extra_rl_steps_posterior,
+                            update_posterior: true,
+                            add_to_enc_buffer: false,
+                        },
                     )?;
                 }
             }
@@ -408,8 +521,15 @@ impl Trainer {
             for _ in 0..t.num_train_steps_per_itr {
                 let batch = self.sample_batch();
                 let sac = self.sac.as_mut().expect("checked above");
-                let s = sac.step(self.policy.as_mut(), &batch, &mut self.rng_train, &self.device);
-                let vals = [s.q_loss, s.kl, s.policy_loss, s.log_pi, s.q_pi].into_iter().chain(s.extra);
+                let s = sac.step(
+                    self.policy.as_mut(),
+                    &batch,
+                    &mut self.rng_train,
+                    &self.device,
+                );
+                let vals = [s.q_loss, s.kl, s.policy_loss, s.log_pi, s.q_pi]
+                    .into_iter()
+                    .chain(s.extra);
                 for (acc, v) in sums.iter_mut().zip(vals) {
                     *acc += f64::from(v);
                 }
@@ -417,10 +537,12 @@ impl Trainer {
             let n = t.num_train_steps_per_itr.max(1) as f64;
             losses = sums.iter().map(|s| (s / n) as f32).collect();
         }
-        let eval_now = (it + 1) % self.cfg.train.eval_every == 0 || it + 1 == total;
+        let eval_now = (it + 1).is_multiple_of(self.cfg.train.eval_every) || it + 1 == total;
         let (test_return, train_return) = if eval_now {
             let (test, train) = self.evaluate(it as u64 + 1, true)?;
-            let mean = |v: &[TaskEval]| (!v.is_empty()).then(|| v.iter().map(TaskEval::mean).sum::<f64>() / v.len() as f64);
+            let mean = |v: &[TaskEval]| {
+                (!v.is_empty()).then(|| v.iter().map(TaskEval::mean).sum::<f64>() / v.len() as f64)
+            };
             (mean(&test), mean(&train))
         } else {
             (None, None)
@@ -459,9 +581,15 @@ impl Trainer {
 
     /// Rebuilds a run from a checkpoint.
     pub fn from_checkpoint(ck: Checkpoint, path: &Path) -> Result<Self, TrainError> {
-        let bad = |why: String| TrainError::Checkpoint { path: path.to_path_buf(), why };
+        let bad = |why: String| TrainError::Checkpoint {
+            path: path.to_path_buf(),
+            why,
+        };
         if ck.format != CHECKPOINT_FORMAT {
-            return Err(bad(format!("format {} (this build reads {CHECKPOINT_FORMAT})", ck.format)));
+            return Err(bad(format!(
+                "format {} (this build reads {CHECKPOINT_FORMAT})",
+                ck.format
+            )));
         }
         let cfg = RunConfig::from_toml(&ck.config)?;
         let mut t = Self::new(cfg)?;
@@ -487,15 +615,20 @@ impl Trainer {
     pub fn load(dir: &Path) -> Result<Self, TrainError> {
         let path = dir.join(CHECKPOINT_FILE);
         let bytes = std::fs::read(&path).map_err(io_err(&path))?;
-        let ck: Checkpoint = postcard::from_bytes(&bytes)
-            .map_err(|e| TrainError::Checkpoint { path: path.clone(), why: e.to_string() })?;
+        let ck: Checkpoint = postcard::from_bytes(&bytes).map_err(|e| TrainError::Checkpoint {
+            path: path.clone(),
+            why: e.to_string(),
+        })?;
         Self::from_checkpoint(ck, &path)
     }
 
     fn save(&self, dir: &Path, wall: f64) -> Result<(), TrainError> {
         let path = dir.join(CHECKPOINT_FILE);
-        let bytes = postcard::to_allocvec(&self.checkpoint(wall))
-            .map_err(|e| TrainError::Checkpoint { path: path.clone(), why: e.to_string() })?;
+        let bytes =
+            postcard::to_allocvec(&self.checkpoint(wall)).map_err(|e| TrainError::Checkpoint {
+                path: path.clone(),
+                why: e.to_string(),
+            })?;
         crate::io::write_atomic(&path, &bytes).map_err(io_err(&path))
     }
 
@@ -509,7 +642,14 @@ impl Trainer {
         s.push('\n');
         let opt = |v: Option<f64>| v.map(|x| format!("{x}")).unwrap_or_default();
         for r in &self.metrics {
-            s.push_str(&format!("{},{},{:.3},{},{}", r.iteration, r.env_steps, r.wall_seconds, opt(r.test_return), opt(r.train_return)));
+            s.push_str(&format!(
+                "{},{},{:.3},{},{}",
+                r.iteration,
+                r.env_steps,
+                r.wall_seconds,
+                opt(r.test_return),
+                opt(r.train_return)
+            ));
             for l in &r.losses {
                 s.push_str(&format!(",{l}"));
             }
@@ -522,14 +662,26 @@ impl Trainer {
         let path = dir.join(METRICS_FILE);
         crate::io::write_atomic(&path, self.metrics_csv().as_bytes()).map_err(io_err(&path))?;
         let pts = |f: fn(&MetricsRow) -> Option<f64>| -> Vec<(f64, f64)> {
-            self.metrics.iter().filter_map(|r| f(r).map(|y| (r.env_steps as f64, y))).collect()
+            self.metrics
+                .iter()
+                .filter_map(|r| f(r).map(|y| (r.env_steps as f64, y)))
+                .collect()
         };
-        let mut series = vec![crate::plot::Series { label: "test tasks".into(), points: pts(|r| r.test_return) }];
+        let mut series = vec![crate::plot::Series {
+            label: "test tasks".into(),
+            points: pts(|r| r.test_return),
+        }];
         let train = pts(|r| r.train_return);
         if !train.is_empty() {
-            series.push(crate::plot::Series { label: "train tasks".into(), points: train });
+            series.push(crate::plot::Series {
+                label: "train tasks".into(),
+                points: train,
+            });
         }
-        let title = format!("{} / {} (seed {})", self.cfg.env, self.cfg.policy, self.cfg.seed);
+        let title = format!(
+            "{} / {} (seed {})",
+            self.cfg.env, self.cfg.policy, self.cfg.seed
+        );
         crate::plot::write_curve(dir, CURVE_STEM, &title, &series)?;
         Ok(())
     }
@@ -537,7 +689,12 @@ impl Trainer {
     /// Runs the remaining iterations, writing metrics every iteration and a checkpoint every
     /// `checkpoint_every` iterations and at the end. `stop_after` ends early after that many
     /// iterations of this call (tests of resuming).
-    pub fn run(&mut self, dir: &Path, stop_after: Option<usize>, progress: &mut dyn FnMut(&Progress)) -> Result<(), TrainError> {
+    pub fn run(
+        &mut self,
+        dir: &Path,
+        stop_after: Option<usize>,
+        progress: &mut dyn FnMut(&Progress),
+    ) -> Result<(), TrainError> {
         let started = Instant::now();
         let total = self.total_iterations();
         let mut done_here = 0;
@@ -547,12 +704,21 @@ impl Trainer {
             let last = self.iteration == total || stop_after == Some(done_here);
             let path = dir.join(METRICS_FILE);
             crate::io::write_atomic(&path, self.metrics_csv().as_bytes()).map_err(io_err(&path))?;
-            if self.iteration % self.cfg.train.checkpoint_every == 0 || last {
+            if self
+                .iteration
+                .is_multiple_of(self.cfg.train.checkpoint_every)
+                || last
+            {
                 self.save(dir, row.wall_seconds)?;
                 self.write_outputs(dir)?;
             }
             let last_test = self.metrics.iter().rev().find_map(|r| r.test_return);
-            progress(&Progress { done: self.iteration, total, env_steps: self.env_steps, last_test_return: last_test });
+            progress(&Progress {
+                done: self.iteration,
+                total,
+                env_steps: self.env_steps,
+                last_test_return: last_test,
+            });
             if last {
                 break;
             }
@@ -576,11 +742,20 @@ pub fn start(opts: &TrainOptions) -> Result<Trainer, TrainError> {
     let trainer = Trainer::new(cfg)?;
     let dir = &opts.out;
     if dir.exists() {
-        let non_empty = std::fs::read_dir(dir).map_err(io_err(dir))?.next().is_some();
+        let non_empty = std::fs::read_dir(dir)
+            .map_err(io_err(dir))?
+            .next()
+            .is_some();
         if non_empty && !opts.force {
             return Err(TrainError::Exists(dir.clone()));
         }
-        for f in [CONFIG_FILE, METRICS_FILE, CHECKPOINT_FILE, "curve.png", "curve.svg"] {
+        for f in [
+            CONFIG_FILE,
+            METRICS_FILE,
+            CHECKPOINT_FILE,
+            "curve.png",
+            "curve.svg",
+        ] {
             let p = dir.join(f);
             if p.exists() {
                 std::fs::remove_file(&p).map_err(io_err(&p))?;

@@ -39,7 +39,15 @@ int main(void) {
         std::fs::write(&c, src).unwrap();
         let exe = dir.join("bank");
         let status = Command::new("cc")
-            .args(["-std=c99", "-O2", "-ffp-contract=off", "-Wall", "-Wextra", "-Werror", "-o"])
+            .args([
+                "-std=c99",
+                "-O2",
+                "-ffp-contract=off",
+                "-Wall",
+                "-Wextra",
+                "-Werror",
+                "-o",
+            ])
             .arg(&exe)
             .arg(&c)
             .arg("-lm")
@@ -64,7 +72,12 @@ int main(void) {
             .stdout(Stdio::piped())
             .spawn()
             .unwrap();
-        child.stdin.take().unwrap().write_all(input.as_bytes()).unwrap();
+        child
+            .stdin
+            .take()
+            .unwrap()
+            .write_all(input.as_bytes())
+            .unwrap();
         let out = child.wait_with_output().unwrap();
         let text = String::from_utf8(out.stdout).unwrap();
         let mut worst = 0.0f32;
@@ -90,7 +103,10 @@ int main(void) {
         // glibc's float functions and the libm crate differ by an ulp now and then; deep
         // products amplify that a little. Measured worst case here: see the assertion message.
         assert!(worst <= 1e-5, "{kind:?}: worst |C - csp-core| = {worst}");
-        eprintln!("{kind:?}: {exact} of {} C outputs bit-identical, worst diff {worst:e}", 2 * 1600);
+        eprintln!(
+            "{kind:?}: {exact} of {} C outputs bit-identical, worst diff {worst:e}",
+            2 * 1600
+        );
     }
     std::fs::remove_dir_all(&dir).unwrap();
 }

@@ -74,7 +74,10 @@ fn bank_round_trips_through_a_file_and_balances_cartpole() {
             let dense = evaluate(&arch, &params, &obs).unwrap();
             assert_eq!(action[0].to_bits(), libm::tanhf(dense).to_bits());
             state = cartpole::step(&plant, &state, action[0] as f64);
-            assert!(!cartpole::is_terminal(&state), "context {id} fell at step {step}");
+            assert!(
+                !cartpole::is_terminal(&state),
+                "context {id} fell at step {step}"
+            );
         }
     }
 }

@@ -8,8 +8,10 @@
 use csp_core::arch::ArchKind;
 use csp_host::bank::{Lang, codegen, random_bank, splitmix_unit};
 
-#[path = "../fixtures/generated_bank.rs"]
-mod generated;
+#[allow(clippy::all, unused_parens, unused_mut, unused_variables, dead_code)]
+mod generated {
+    include!("../fixtures/generated_bank.rs");
+}
 
 const FIXTURE: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/fixtures/generated_bank.rs");
 
@@ -43,7 +45,11 @@ fn generated_rust_is_bit_identical_to_csp_core() {
                 assert!(known);
                 let mut want = [0.0f32; 2];
                 p.act(&obs, &mut want).unwrap();
-                assert_eq!(got.map(f32::to_bits), want.map(f32::to_bits), "context {id} obs {obs:?}");
+                assert_eq!(
+                    got.map(f32::to_bits),
+                    want.map(f32::to_bits),
+                    "context {id} obs {obs:?}"
+                );
                 checked += 1;
             }
         }

@@ -248,6 +248,13 @@ fn main() -> ! {
         black_box(out[0]);
     });
 
+    // (a2) The same policy as generated code (csp-core's codegen, run by the build script).
+    let ctx = pg.context_id;
+    let a_gen = clock.per_call(4096, &obs, |i| {
+        let _ = csp_embedded::generated::csp_act(black_box(ctx), black_box(&obs[i & 15]), &mut out);
+        black_box(out[0]);
+    });
+
     // (b) The masked dense network the policy was compiled from, and a fully-on mask.
     let arch = bank.header().arch;
     let (mut w, mut m, mut b) = ([0.0f32; 535], [false; 535], [0.0f32; 39]);
@@ -357,6 +364,10 @@ fn main() -> ! {
         "(a') select(context id) + act, switching every action",
         a_switch,
     );
+    row(
+        "(a2) the same policy as generated code (csp codegen, dispatch by id)",
+        a_gen,
+    );
     hprintln!(
         "| (b) masked dense arch-0, n=4 (535 W, 39 B), policy's mask ({} active) | {} | {}.{:03}x |",
         active,
@@ -389,6 +400,14 @@ fn main() -> ! {
     let ad = ratio_milli(a, d);
     let ca_ok = c >= 1000 * a;
     let ad_ok = 2 * a <= 3 * d;
+    let gd = ratio_milli(a_gen, d);
+    hprintln!(
+        "(a2)/(d) = {}.{:03}x (target <= 1.5x: {}); (c)/(a2) = {}x",
+        gd.0,
+        gd.1,
+        if 2 * a_gen <= 3 * d { "met" } else { "NOT met" },
+        c / a_gen.max(1)
+    );
     hprintln!(
         "(c)/(a) = {}.{:03}x (target >= 1000x: {}); (a)/(d) = {}.{:03}x (target <= 1.5x: {})",
         ca.0,

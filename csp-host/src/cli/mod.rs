@@ -3,6 +3,7 @@
 use clap::{Parser, Subcommand};
 use std::process::ExitCode;
 
+mod bank;
 mod env;
 mod train;
 
@@ -27,6 +28,12 @@ enum Command {
     Train(train::TrainArgs),
     /// Evaluate a run's checkpoint on its test tasks with the authors' protocol.
     Eval(train::EvalArgs),
+    /// Export a trained CSP run as a policy bank: one compiled symbolic policy per task.
+    Export(bank::ExportArgs),
+    /// Print a policy bank: per context, the formulas, selected paths and operation counts.
+    Show(bank::ShowArgs),
+    /// Generate no_std Rust or C99 functions that compute a bank's actions.
+    Codegen(bank::CodegenArgs),
 }
 
 /// Parses the command line, runs the subcommand and turns an error into a readable message and a
@@ -38,6 +45,9 @@ pub fn run() -> ExitCode {
         Command::Env(cmd) => env::run(cmd),
         Command::Train(args) => train::train(args),
         Command::Eval(args) => train::eval(args),
+        Command::Export(args) => bank::export(args),
+        Command::Show(args) => bank::show(args),
+        Command::Codegen(args) => bank::codegen_cmd(args),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

@@ -61,7 +61,9 @@ pub struct TrainArgs {
 
 /// Arguments of `csp eval`.
 #[derive(Args)]
-#[command(after_help = "Examples:\n  csp eval runs/pearl-s0\n  csp eval runs/pearl-s0 --num-evals 5")]
+#[command(
+    after_help = "Examples:\n  csp eval runs/pearl-s0\n  csp eval runs/pearl-s0 --num-evals 5"
+)]
 pub struct EvalArgs {
     /// A run folder written by `csp train`.
     dir: PathBuf,
@@ -88,15 +90,24 @@ pub fn train(args: TrainArgs) -> CliResult {
         }
     };
     let total = trainer.total_iterations() as u64;
-    let bar = if args.quiet { ProgressBar::hidden() } else { ProgressBar::new(total) };
+    let bar = if args.quiet {
+        ProgressBar::hidden()
+    } else {
+        ProgressBar::new(total)
+    };
     bar.set_style(
-        ProgressStyle::with_template("{bar:30} it {pos}/{len} | {msg} | {elapsed_precise} ETA {eta_precise}")
-            .expect("valid template"),
+        ProgressStyle::with_template(
+            "{bar:30} it {pos}/{len} | {msg} | {elapsed_precise} ETA {eta_precise}",
+        )
+        .expect("valid template"),
     );
     bar.set_position(trainer.iteration as u64);
     let mut report = |p: &Progress| {
         bar.set_position(p.done as u64);
-        let ret = p.last_test_return.map(|r| format!("{r:.1}")).unwrap_or_else(|| "-".into());
+        let ret = p
+            .last_test_return
+            .map(|r| format!("{r:.1}"))
+            .unwrap_or_else(|| "-".into());
         bar.set_message(format!("env steps {} | test return {ret}", p.env_steps));
     };
     trainer.run(&dir, args.stop_after, &mut report)?;
@@ -107,7 +118,8 @@ pub fn train(args: TrainArgs) -> CliResult {
         dir.display(),
         trainer.iteration,
         trainer.env_steps,
-        last.map(|r| format!("{r:.2}")).unwrap_or_else(|| "-".into())
+        last.map(|r| format!("{r:.2}"))
+            .unwrap_or_else(|| "-".into())
     );
     Ok(())
 }
@@ -117,22 +129,45 @@ pub fn eval(args: EvalArgs) -> CliResult {
     let r = evaluate_run(&args.dir, args.num_evals)?;
     println!(
         "{} / {} (seed {}), checkpoint after {} iterations; protocol: {} runs per task, score = return of the last trajectory",
-        r.config.env, r.config.policy, r.config.seed, r.iteration, r.config.train.num_evals.max(args.num_evals.unwrap_or(0))
+        r.config.env,
+        r.config.policy,
+        r.config.seed,
+        r.iteration,
+        r.config.train.num_evals.max(args.num_evals.unwrap_or(0))
     );
     let has_lqr = r.lqr.is_some();
-    println!("{:>5}  {:>10}{}  task", "task", "return", if has_lqr { "         lqr   ratio" } else { "" });
+    println!(
+        "{:>5}  {:>10}{}  task",
+        "task",
+        "return",
+        if has_lqr { "         lqr   ratio" } else { "" }
+    );
     for (i, (e, name)) in r.tasks.iter().zip(&r.task_names).enumerate() {
         match &r.lqr {
             Some(l) => {
                 let lm = l[i].mean();
-                let ratio = if lm != 0.0 { format!("{:6.1}%", 100.0 * e.mean() / lm) } else { "     -".into() };
-                println!("{:>5}  {:>10.2}  {:>10.2}  {ratio}  {name}", e.task, e.mean(), lm);
+                let ratio = if lm != 0.0 {
+                    format!("{:6.1}%", 100.0 * e.mean() / lm)
+                } else {
+                    "     -".into()
+                };
+                println!(
+                    "{:>5}  {:>10.2}  {:>10.2}  {ratio}  {name}",
+                    e.task,
+                    e.mean(),
+                    lm
+                );
             }
             None => println!("{:>5}  {:>10.2}  {name}", e.task, e.mean()),
         }
     }
     match r.lqr_mean() {
-        Some(l) => println!("mean   {:>10.2}  {:>10.2}  {:6.1}%", r.mean(), l, 100.0 * r.mean() / l),
+        Some(l) => println!(
+            "mean   {:>10.2}  {:>10.2}  {:6.1}%",
+            r.mean(),
+            l,
+            100.0 * r.mean() / l
+        ),
         None => println!("mean   {:>10.2}", r.mean()),
     }
     Ok(())

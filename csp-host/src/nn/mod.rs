@@ -313,76 +313,6 @@ pub fn cat_features(parts: Vec<Tensor<2>>) -> Tensor<2> {
 }
 
 #[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    #[ignore = "timing probe"]
-    fn perf_probe() {
-        let dev = train_device();
-        let mut rng = rng::seeded(0, 0);
-        let q = TwinMlp::new("q", &[10, 300, 300, 300, 1], MlpInit::RLKIT, &mut rng, &dev);
-        let n = 2560;
-        let x = tensor2(rng::normals(&mut rng, n * 10), n, 10, &dev);
-        let y = tensor3(rng::normals(&mut rng, 2 * n), [2, n, 1], &dev);
-        let mut adam = Adam::for_params(AdamConfig::new(3e-4), &q.params());
-        let mut q = q;
-        for it in 0..6 {
-            let t0 = std::time::Instant::now();
-            let out = q.forward(x.clone());
-            let loss = (out - y.clone()).powf_scalar(2.0).mean();
-            let grads = loss.backward();
-            let t1 = t0.elapsed();
-            adam.step(q.params_mut(), &grads, None);
-            eprintln!("it {it}: fwd+bwd {:?} total {:?}", t1, t0.elapsed());
-        }
-        let m = Mlp::new(
-            "m",
-            &[10, 300, 300, 300, 1],
-            false,
-            MlpInit::RLKIT,
-            &mut rng,
-            &dev,
-        );
-        for it in 0..4 {
-            let t0 = std::time::Instant::now();
-            let out = m.forward_const(x.clone().inner());
-            let _ = to_vec(out);
-            eprintln!("inner fwd {it}: {:?}", t0.elapsed());
-        }
-    }
-}
-
-#[cfg(test)]
-mod probe2 {
-    use super::*;
-    #[test]
-    #[ignore = "timing probe"]
-    fn op_probe() {
-        let dev = infer_device();
-        let mut r = rng::seeded(0, 0);
-        let n = 2560;
-        let x = tensor2(rng::normals(&mut r, n * 300), n, 300, &dev);
-        let w = tensor2(rng::normals(&mut r, 300 * 300), 300, 300, &dev);
-        let b = tensor2(rng::normals(&mut r, 300), 1, 300, &dev);
-        let time = |name: &str, f: &dyn Fn() -> Tensor<2>| {
-            let _ = to_vec(f());
-            let t0 = std::time::Instant::now();
-            for _ in 0..10 {
-                let _ = to_vec(f());
-            }
-            eprintln!("{name}: {:?}", t0.elapsed() / 10);
-        };
-        time("matmul", &|| x.clone().matmul(w.clone()));
-        time("matmul_tn", &|| x.clone().transpose().matmul(x.clone()));
-        time("add_bias", &|| x.clone() + b.clone());
-        time("relu", &|| activation::relu(x.clone()));
-        time("mul", &|| x.clone() * x.clone());
-        time("to_vec only", &|| x.clone());
-    }
-}
-
-#[cfg(test)]
 mod grad_tests {
     use super::*;
 
@@ -391,7 +321,16 @@ mod grad_tests {
     fn input_gradient_through_constant_weights() {
         let dev = train_device();
         let mut r = rng::seeded(0, 0);
-        let m = TwinMlp::new("q", &[3, 8, 1], MlpInit { last_w: 0.5, last_b: 0.0 }, &mut r, &dev);
+        let m = TwinMlp::new(
+            "q",
+            &[3, 8, 1],
+            MlpInit {
+                last_w: 0.5,
+                last_b: 0.0,
+            },
+            &mut r,
+            &dev,
+        );
         let xv = vec![0.3f32, -0.2, 0.5];
         let x = tensor2(xv.clone(), 1, 3, &dev).require_grad();
         let out = m.forward_const(x.clone()).sum();

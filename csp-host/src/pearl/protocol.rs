@@ -100,12 +100,10 @@ pub fn evaluate_task(
             }
             let z = belief.sample(rng);
             policy.set_rollout_z(&z, rng);
-            if trajs >= cfg.num_exp_traj_eval {
-                if let Some(enc) = encoder {
-                    belief = enc.belief(&context.context_rows(cfg.use_next_obs_in_context));
-                    let z = belief.sample(rng);
-                    policy.set_rollout_z(&z, rng);
-                }
+            if let Some(enc) = encoder.filter(|_| trajs >= cfg.num_exp_traj_eval) {
+                belief = enc.belief(&context.context_rows(cfg.use_next_obs_in_context));
+                let z = belief.sample(rng);
+                policy.set_rollout_z(&z, rng);
             }
         }
         scores.push(*returns.last().expect("at least one trajectory"));

@@ -14,6 +14,7 @@
 //! only implement the rollout path; evaluation runs them with the same protocol.
 
 pub mod csp;
+pub mod hyper;
 pub mod lqr;
 pub mod pearl_mlp;
 
@@ -123,6 +124,23 @@ pub trait Policy: Parameters + Send {
         let _ = bytes;
         Ok(())
     }
+
+    /// The policy as CSP, for exporting symbolic policies (`None` for other kinds).
+    fn as_csp(&self) -> Option<&csp::CspPolicy> {
+        None
+    }
+
+    /// Extra per-iteration metrics of the current rollout state, as (column name, value); the
+    /// names must not change during a run. CSP reports its mean selected paths per action dim.
+    fn rollout_metrics(&self) -> Vec<(&'static str, f64)> {
+        Vec::new()
+    }
+
+    /// The current rollout policy as a readable formula, where the policy has one (CSP).
+    fn rollout_formula(&self, input_names: &[&str]) -> Option<String> {
+        let _ = input_names;
+        None
+    }
 }
 
 /// The log-density of a tanh-squashed diagonal Gaussian at pre-tanh `u`, summed over the last
@@ -155,4 +173,4 @@ pub fn tanh_gaussian_log_prob_row(u: &[f32], mean: &[f32], log_std: &[f32]) -> f
 }
 
 /// The policy kinds the CLI knows.
-pub const KINDS: &[&str] = &["pearl", "lqr"];
+pub const KINDS: &[&str] = &["pearl", "csp", "hyper", "lqr"];

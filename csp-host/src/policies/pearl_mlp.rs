@@ -128,9 +128,10 @@ impl Policy for PearlMlpPolicy {
 
     fn forward_train(&mut self, obs: Tensor<3>, z: Tensor<2>, rng: &mut Rng) -> PolicyOutput {
         let (action, pre_tanh, log_prob, mean, log_std) = self.sample(obs, z, false, rng);
-        let mut extra_losses = Vec::new();
-        extra_losses.push(mean.powi_scalar(2).mean().mul_scalar(self.cfg.mean_reg));
-        extra_losses.push(log_std.powi_scalar(2).mean().mul_scalar(self.cfg.std_reg));
+        let extra_losses = vec![
+            mean.powi_scalar(2).mean().mul_scalar(self.cfg.mean_reg),
+            log_std.powi_scalar(2).mean().mul_scalar(self.cfg.std_reg),
+        ];
         PolicyOutput {
             action,
             pre_tanh,

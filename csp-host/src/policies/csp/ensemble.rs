@@ -74,7 +74,10 @@ impl Ensemble {
         let n = self.weights.len();
         for l in 0..n {
             let (w, b) = if constant {
-                (self.weights[l].val_const::<3>(), self.biases[l].val_const::<3>())
+                (
+                    self.weights[l].val_const::<3>(),
+                    self.biases[l].val_const::<3>(),
+                )
             } else {
                 (self.weights[l].val::<3>(), self.biases[l].val::<3>())
             };
@@ -118,6 +121,9 @@ impl Parameters for Ensemble {
         self.weights.iter().chain(&self.biases).collect()
     }
     fn params_mut(&mut self) -> Vec<&mut Param> {
-        self.weights.iter_mut().chain(self.biases.iter_mut()).collect()
+        self.weights
+            .iter_mut()
+            .chain(self.biases.iter_mut())
+            .collect()
     }
 }

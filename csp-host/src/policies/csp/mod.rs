@@ -241,7 +241,9 @@ impl CspPolicy {
                         .into_iter()
                         .map(|l| 1.0 / (1.0 + (-l).exp())),
                 ),
-                Selector::L1 => g.probs.extend(std::iter::repeat_n(1.0, self.arch.num_weights())),
+                Selector::L1 => g
+                    .probs
+                    .extend(std::iter::repeat_n(1.0, self.arch.num_weights())),
             }
         }
         g
@@ -273,11 +275,36 @@ impl CspPolicy {
         let w = self.arch.num_weights();
         let total: usize = (0..self.cfg.action_dim)
             .map(|a| {
-                csp_core::compile::selected_paths(&self.arch, &self.rollout_mask[a * w..(a + 1) * w])
-                    .unwrap_or(0)
+                csp_core::compile::selected_paths(
+                    &self.arch,
+                    &self.rollout_mask[a * w..(a + 1) * w],
+                )
+                .unwrap_or(0)
             })
             .sum();
         total as f64 / self.cfg.action_dim as f64
+    }
+
+    /// The compiled formula of generated coefficients under a mask, one line per action dim.
+    pub fn formula(&self, g: &Generated, mask: &[bool], input_names: &[&str]) -> String {
+        let maps = vec![csp_core::bank::ActionMap::UNIT; self.cfg.action_dim];
+        let entry = crate::bank::BankEntry {
+            id: 0,
+            values: &[],
+            weights: &g.weights,
+            mask,
+            biases: &g.biases,
+        };
+        match crate::bank::build_bank(&self.arch, &maps, &[entry]) {
+            Ok(bank) => {
+                let p = bank.policy(0).expect("one policy");
+                (0..self.cfg.action_dim)
+                    .filter_map(|d| p.expression(d, input_names).map(|e| format!("a{d} = {e}")))
+                    .collect::<Vec<_>>()
+                    .join("; ")
+            }
+            Err(e) => format!("(not compilable: {e})"),
+        }
     }
 
     /// Pre-squash means of `obs` under generated coefficients and a mask, via csp-core.
@@ -390,7 +417,8 @@ impl Policy for CspPolicy {
         let (w_g, b_g, logits) = self.generator_outputs(z.clone(), false);
         let mask: Tensor<4> = match self.cfg.selector {
             Selector::Path => {
-                let kappa = 1.0 / temperature(self.iteration, self.cfg.hard_epoch, self.cfg.final_temp);
+                let kappa =
+                    1.0 / temperature(self.iteration, self.cfg.hard_epoch, self.cfg.final_temp);
                 let p = activation::sigmoid(logits.clone());
                 let logit_p = p.clone().add_scalar(GUMBEL_EPS).log()
                     - p.neg().add_scalar(1.0 + GUMBEL_EPS).log();
@@ -437,7 +465,8 @@ impl Policy for CspPolicy {
         let l1 = w_g.abs().mean();
         let (select, constrain) = match self.cfg.selector {
             Selector::Path => {
-                let ratio = target_ratio(self.iteration, self.cfg.hard_epoch, self.cfg.target_ratio);
+                let ratio =
+                    target_ratio(self.iteration, self.cfg.hard_epoch, self.cfg.target_ratio);
                 let expected: Tensor<1> = activation::sigmoid(logits.clone())
                     .swap_dims(0, 1)
                     .reshape([t, a * w])
@@ -540,6 +569,18 @@ impl Policy for CspPolicy {
             .zip(&eps)
             .map(|((m, ls), e)| (m + ls.clamp(LOG_STD_MIN, LOG_STD_MAX).exp() * e).tanh())
             .collect()
+    }
+
+    fn as_csp(&self) -> Option<&CspPolicy> {
+        Some(self)
+    }
+
+    fn rollout_metrics(&self) -> Vec<(&'static str, f64)> {
+        vec![("csp_selected_paths", self.rollout_selected_paths())]
+    }
+
+    fn rollout_formula(&self, input_names: &[&str]) -> Option<String> {
+        Some(self.formula(&self.rollout, &self.rollout_mask, input_names))
     }
 
     fn extra_state(&self) -> Vec<u8> {

@@ -118,7 +118,9 @@ pub fn forward(
         let mut outs = Vec::new();
         let mut k = 0;
         for &op in arch.layer_ops(l) {
-            let args: Vec<Tensor<3>> = (0..op.arity()).map(|i| h.clone().narrow(2, k + i, 1)).collect();
+            let args: Vec<Tensor<3>> = (0..op.arity())
+                .map(|i| h.clone().narrow(2, k + i, 1))
+                .collect();
             let (o, pen) = apply(op, &args, with_penalty);
             if let Some(p) = pen {
                 let p = p.mean();

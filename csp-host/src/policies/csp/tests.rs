@@ -39,7 +39,9 @@ fn autograd_forward_equals_csp_core() {
             let weights: Vec<f32> = (0..nets * w).map(|_| rng.random_range(-1.5..1.5)).collect();
             let mask: Vec<bool> = (0..nets * w).map(|_| rng.random::<f32>() < 0.05).collect();
             let biases: Vec<f32> = (0..nets * b).map(|_| rng.random_range(-1.0..1.0)).collect();
-            let obs: Vec<f32> = (0..nets * rows * n).map(|_| rng.random_range(-2.0..2.0)).collect();
+            let obs: Vec<f32> = (0..nets * rows * n)
+                .map(|_| rng.random_range(-2.0..2.0))
+                .collect();
             let w_eff: Vec<f32> = weights
                 .iter()
                 .zip(&mask)
@@ -106,7 +108,11 @@ fn training_forward_has_the_right_shapes_and_gradients() {
     for param in p.params() {
         let g = param.grad(&grads).expect("every parameter gets a gradient");
         assert!(g.iter().all(|v| v.is_finite()), "{}", param.name());
-        assert!(g.iter().any(|v| *v != 0.0), "{} has a zero gradient", param.name());
+        assert!(
+            g.iter().any(|v| *v != 0.0),
+            "{} has a zero gradient",
+            param.name()
+        );
     }
     let (a, lp) = p.forward_target(obs, z, &mut rng);
     assert_eq!(a.dims(), [t, b, 2]);

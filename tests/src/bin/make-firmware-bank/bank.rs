@@ -178,7 +178,8 @@ pub struct Episode {
     pub balanced: usize,
 }
 
-/// Runs `act` in the plant `params` from `s0` for up to [`STEPS`] steps (stops at a terminal state).
+/// Runs `act` in the plant `params` from `s0` for up to [`STEPS`] steps, stopping at a terminal
+/// state.
 pub fn rollout(
     params: &CartPoleParams,
     s0: CartPoleState,

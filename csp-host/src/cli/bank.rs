@@ -1,0 +1,242 @@
+//! `csp export`, `csp show` and `csp codegen`: from a trained CSP run to a policy bank, and from
+//! a bank to what a person reads or a toolchain compiles.
+
+use super::CliResult;
+use clap::{Args, ValueEnum};
+use csp_host::bank::{Lang, codegen, describe, read_bank, selected_path_table, write_bank};
+use csp_host::envs::env_spec;
+use csp_host::export::{MaskChoice, TaskSet, export_run};
+use csp_host::io::write_atomic;
+use std::path::PathBuf;
+
+const EXPORT_EXAMPLES: &str = "\
+Examples:
+  csp export runs/csp-s0 --tasks test --out bank.bin
+  csp export runs/csp-s0 --mask best-of-8 --compare bernoulli,threshold --out bank.bin
+
+For each task the agent collects context as the evaluation protocol does, infers z, and the
+generator and selector give the coefficients and the mask; csp-core compiles them to the live
+paths. Each compiled policy then runs on its own task beside the full agent, and the table shows
+both returns. The bank file is written atomically; an existing file is only replaced on success.";
+
+/// Which tasks `csp export` takes.
+#[derive(Clone, Copy, Debug, ValueEnum)]
+pub enum TasksArg {
+    /// The test tasks.
+    Test,
+    /// The train tasks.
+    Train,
+    /// All tasks.
+    All,
+}
+
+/// Arguments of `csp export`.
+#[derive(Args)]
+#[command(after_help = EXPORT_EXAMPLES)]
+pub struct ExportArgs {
+    /// A CSP run folder (made by `csp train --policy csp`).
+    run: PathBuf,
+    /// Which tasks to export.
+    #[arg(long, value_enum, default_value = "test")]
+    tasks: TasksArg,
+    /// How the exported mask is chosen: `bernoulli` (one sample, as the authors' rollouts),
+    /// `threshold` (probability > 0.5) or `best-of-K` (K samples judged by the critics on the
+    /// collected context).
+    #[arg(long, default_value = "best-of-8")]
+    mask: String,
+    /// Other mask choices to measure beside it (comma separated), for the report only.
+    #[arg(long, value_delimiter = ',', default_value = "bernoulli,threshold")]
+    compare: Vec<String>,
+    /// Episodes per return (agent and each compiled policy).
+    #[arg(long, default_value_t = 3)]
+    episodes: usize,
+    /// Seed of the export's context collection, mask samples and episodes.
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// Output bank file.
+    #[arg(long, value_name = "FILE")]
+    out: PathBuf,
+    /// Also write the per-task returns as CSV.
+    #[arg(long, value_name = "FILE")]
+    csv: Option<PathBuf>,
+}
+
+fn parse_choice(s: &str) -> Result<MaskChoice, String> {
+    MaskChoice::parse(s).ok_or_else(|| {
+        format!("unknown mask choice `{s}`; valid: bernoulli, threshold, best-of-K (K >= 1)")
+    })
+}
+
+/// Runs `csp export`.
+pub fn export(args: ExportArgs) -> CliResult {
+    let mut choices = vec![parse_choice(&args.mask)?];
+    for c in &args.compare {
+        let c = parse_choice(c)?;
+        if !choices.contains(&c) {
+            choices.push(c);
+        }
+    }
+    let tasks = match args.tasks {
+        TasksArg::Test => TaskSet::Test,
+        TasksArg::Train => TaskSet::Train,
+        TasksArg::All => TaskSet::All,
+    };
+    let (bank, report) = export_run(&args.run, tasks, &choices, args.episodes, args.seed)?;
+    write_bank(&args.out, &bank)?;
+    let names: Vec<String> = choices.iter().map(MaskChoice::name).collect();
+    println!(
+        "{:<6} {:<36} {:>8} {}",
+        "task",
+        "parameters",
+        "agent",
+        names.iter().map(|n| format!("{n:>12}")).collect::<String>()
+    );
+    let mut csv = format!("task,parameters,agent_return,{}\n", names.join(","));
+    for r in &report.rows {
+        println!(
+            "{:<6} {:<36} {:>8.1} {}   paths {:?}",
+            r.task,
+            r.task_name,
+            r.agent_return,
+            r.exported_returns
+                .iter()
+                .map(|v| format!("{v:>12.1}"))
+                .collect::<String>(),
+            r.selected_paths
+        );
+        csv.push_str(&format!(
+            "{},\"{}\",{},{}\n",
+            r.task,
+            r.task_name,
+            r.agent_return,
+            r.exported_returns
+                .iter()
+                .map(|v| v.to_string())
+                .collect::<Vec<_>>()
+                .join(",")
+        ));
+    }
+    let agent = report.agent_mean();
+    print!("{:<6} {:<36} {:>8.1} ", "mean", "", agent);
+    for i in 0..choices.len() {
+        print!("{:>12.1}", report.exported_mean(i));
+    }
+    println!();
+    for (i, n) in names.iter().enumerate() {
+        let frac = if agent != 0.0 {
+            100.0 * report.exported_mean(i) / agent
+        } else {
+            f64::NAN
+        };
+        println!("{n}: {frac:.1}% of the full agent's return");
+    }
+    println!(
+        "wrote {} ({} policies, mask {}, {} episodes per return)",
+        args.out.display(),
+        bank.len(),
+        names[0],
+        report.episodes
+    );
+    if let Some(path) = args.csv {
+        write_atomic(&path, csv.as_bytes())?;
+    }
+    Ok(())
+}
+
+/// Arguments of `csp show`.
+#[derive(Args)]
+#[command(after_help = "Example:\n  csp show bank.bin --env cartpole-fl-ood")]
+pub struct ShowArgs {
+    /// A policy bank file.
+    bank: PathBuf,
+    /// The env the bank was made for, to name the inputs (x, x_dot, theta, theta_dot for
+    /// CartPole) and the context values; without it inputs print as s0, s1, ...
+    #[arg(long, value_name = "ID")]
+    env: Option<String>,
+}
+
+/// Input and task-parameter names of an env, if known.
+fn names_of(
+    env: Option<&str>,
+) -> Result<(Vec<&'static str>, Vec<String>), Box<dyn std::error::Error>> {
+    let Some(id) = env else {
+        return Ok((Vec::new(), Vec::new()));
+    };
+    let spec = env_spec(id)?;
+    let inputs = match id {
+        "cartpole-fl-ood" => vec!["x", "x_dot", "theta", "theta_dot"],
+        "pendulum-params" => vec!["cos_th", "sin_th", "th_dot"],
+        _ => Vec::new(),
+    };
+    Ok((
+        inputs,
+        spec.params.iter().map(|p| p.name.to_string()).collect(),
+    ))
+}
+
+/// Runs `csp show`.
+pub fn show(args: ShowArgs) -> CliResult {
+    let bank = read_bank(&args.bank)?;
+    let (inputs, params) = names_of(args.env.as_deref())?;
+    print!("{}", describe(&bank, &inputs, &params));
+    let table = selected_path_table(&bank);
+    let a = bank.n_actions();
+    if !table.is_empty() {
+        println!();
+        for d in 0..a {
+            let counts: Vec<usize> = table.iter().map(|r| r[d]).collect();
+            let mean = counts.iter().sum::<usize>() as f64 / counts.len() as f64;
+            println!("action dim {d}: selected paths per context {counts:?}, mean {mean:.2}");
+        }
+        println!(
+            "(\"mostly selected\" needs the paths themselves: csp show prints per-context formulas; \
+             the export report lists the counts per task)"
+        );
+    }
+    Ok(())
+}
+
+/// Target language of `csp codegen`.
+#[derive(Clone, Copy, Debug, ValueEnum)]
+pub enum LangArg {
+    /// `no_std` Rust with the `libm` crate: bit-identical to csp-core.
+    Rust,
+    /// C99 with `<math.h>`.
+    C,
+}
+
+/// Arguments of `csp codegen`.
+#[derive(Args)]
+#[command(
+    after_help = "Examples:\n  csp codegen bank.bin --lang rust --out policy.rs\n  csp codegen bank.bin --lang c --out policy.c\n\n\
+The output has one function per context and action dimension, an act function per context, and a \
+dispatcher csp_act(context_id, obs, out) that reports an unknown context. No interpreter, no \
+allocation. Compile the C with -ffp-contract=off."
+)]
+pub struct CodegenArgs {
+    /// A policy bank file.
+    bank: PathBuf,
+    /// Target language.
+    #[arg(long, value_enum)]
+    lang: LangArg,
+    /// Output source file.
+    #[arg(long, value_name = "FILE")]
+    out: PathBuf,
+}
+
+/// Runs `csp codegen`.
+pub fn codegen_cmd(args: CodegenArgs) -> CliResult {
+    let bank = read_bank(&args.bank)?;
+    let lang = match args.lang {
+        LangArg::Rust => Lang::Rust,
+        LangArg::C => Lang::C,
+    };
+    write_atomic(&args.out, codegen(&bank, lang).as_bytes())?;
+    println!(
+        "wrote {} ({} contexts, {} action dims)",
+        args.out.display(),
+        bank.len(),
+        bank.n_actions()
+    );
+    Ok(())
+}

@@ -1,0 +1,373 @@
+//! `csp export`: from a trained CSP agent to a policy bank, one compiled policy per task.
+//!
+//! For each chosen task the agent collects context exactly as the evaluation protocol does
+//! (csp-reference.md 7): trajectories with deterministic actions, z resampled from the current
+//! belief after each, until `num_exp_traj_eval` trajectories are done; then the posterior is
+//! inferred from the whole online context and z is sampled from it. The generator and selector
+//! give the coefficients and selection probabilities for that z, and a mask is chosen:
+//! - `bernoulli`: one Bernoulli sample, as the authors' rollouts do;
+//! - `threshold`: the weights whose probability exceeds 0.5;
+//! - `best-of-K`: K Bernoulli samples, the one with the highest mean `min(Q1, Q2)(s, a(s), z)` over
+//!   the collected context's states (judged without new interaction).
+//!
+//! Every choice is compiled with csp-core and run on its own task (deterministic, from fresh
+//! resets), beside the full agent (the same posterior z, its own Bernoulli mask per episode).
+
+use crate::bank::{BankEntry, BankError, HostBank, build_bank};
+use crate::envs::MetaEnv;
+use crate::nn::rng::{Rng, seeded};
+use crate::nn::{infer_device, tensor2, to_vec};
+use crate::pearl::buffer::Batch;
+use crate::pearl::encoder::Belief;
+use crate::pearl::sampler::rollout;
+use crate::policies::csp::{CspPolicy, Generated, MaskMode};
+use crate::train::{TrainError, Trainer};
+use csp_core::bank::{ActionMap, PolicyRef};
+use rand::RngCore;
+use std::path::Path;
+
+/// Which tasks to export.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum TaskSet {
+    /// The test tasks (the last ones of the env's list).
+    Test,
+    /// The train tasks.
+    Train,
+    /// Every task.
+    All,
+}
+
+/// How the exported mask is chosen (see the module docs).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum MaskChoice {
+    /// One Bernoulli sample.
+    Bernoulli,
+    /// Probability above 0.5.
+    Threshold,
+    /// Best of K Bernoulli samples by the critics on the collected context.
+    BestOf(usize),
+}
+
+impl MaskChoice {
+    /// Parses `bernoulli`, `threshold` or `best-of-K`.
+    pub fn parse(s: &str) -> Option<Self> {
+        match s {
+            "bernoulli" => Some(Self::Bernoulli),
+            "threshold" => Some(Self::Threshold),
+            _ => s
+                .strip_prefix("best-of-")
+                .and_then(|k| k.parse().ok())
+                .filter(|k| *k > 0)
+                .map(Self::BestOf),
+        }
+    }
+
+    /// The name [`MaskChoice::parse`] reads.
+    pub fn name(&self) -> String {
+        match self {
+            Self::Bernoulli => "bernoulli".into(),
+            Self::Threshold => "threshold".into(),
+            Self::BestOf(k) => format!("best-of-{k}"),
+        }
+    }
+}
+
+/// Errors of an export.
+#[derive(Debug, thiserror::Error)]
+#[non_exhaustive]
+pub enum ExportError {
+    /// Loading or running the agent failed.
+    #[error(transparent)]
+    Train(#[from] TrainError),
+    /// Building the bank failed.
+    #[error(transparent)]
+    Bank(#[from] BankError),
+    /// The run's policy is not CSP.
+    #[error("run uses policy `{0}`; only `csp` runs export to a symbolic policy bank")]
+    NotCsp(String),
+    /// An env failure.
+    #[error(transparent)]
+    Env(#[from] crate::envs::EnvError),
+}
+
+/// The outcome on one task.
+#[derive(Clone, Debug)]
+pub struct ExportRow {
+    /// Task index (the context id in the bank).
+    pub task: usize,
+    /// Task parameters, for display.
+    pub task_name: String,
+    /// Mean return of the full agent (posterior z, Bernoulli masks).
+    pub agent_return: f64,
+    /// Mean return of each compiled choice, in the order of [`ExportReport::choices`].
+    pub exported_returns: Vec<f64>,
+    /// Selected paths per action dimension of the chosen policy.
+    pub selected_paths: Vec<usize>,
+}
+
+/// What an export measured.
+#[derive(Clone, Debug)]
+pub struct ExportReport {
+    /// The mask choices that were compiled and run; the first is the one written to the bank.
+    pub choices: Vec<MaskChoice>,
+    /// One row per task.
+    pub rows: Vec<ExportRow>,
+    /// Episodes per return.
+    pub episodes: usize,
+}
+
+impl ExportReport {
+    /// Mean agent return over tasks.
+    pub fn agent_mean(&self) -> f64 {
+        mean(self.rows.iter().map(|r| r.agent_return))
+    }
+
+    /// Mean return of choice `i` over tasks.
+    pub fn exported_mean(&self, i: usize) -> f64 {
+        mean(self.rows.iter().map(|r| r.exported_returns[i]))
+    }
+}
+
+fn mean(v: impl Iterator<Item = f64>) -> f64 {
+    let (s, n) = v.fold((0.0, 0usize), |(s, n), x| (s + x, n + 1));
+    s / n.max(1) as f64
+}
+
+/// The action boxes of the env's action dimensions. Every env takes `[-1, 1]^A` and maps it onto
+/// its own box itself, so the exported policy emits `[-1, 1]`.
+fn action_maps(env: &dyn MetaEnv) -> Vec<ActionMap> {
+    vec![ActionMap::UNIT; env.action_dim()]
+}
+
+/// Runs a compiled policy on the env's current task for one episode from a reset seeded by `seed`.
+pub fn run_compiled<const P: usize, const N: usize>(
+    env: &mut dyn MetaEnv,
+    policy: &PolicyRef<'_, P, N>,
+    max_path_length: usize,
+    seed: u64,
+) -> Result<f64, crate::envs::EnvError> {
+    let mut obs = env.reset(seed);
+    let mut action = vec![0.0f32; env.action_dim()];
+    let mut ret = 0.0;
+    for _ in 0..max_path_length {
+        if policy.act(&obs, &mut action).is_err() {
+            // A non-finite observation ends the episode: the compiled policy has no action for it.
+            break;
+        }
+        let step = env.step(&action)?;
+        ret += step.reward;
+        obs = step.obs;
+        if step.terminated || step.truncated {
+            break;
+        }
+    }
+    Ok(ret)
+}
+
+/// Exports the CSP agent in `dir` for `tasks`. `choices[0]` goes into the bank; every choice is
+/// measured. Returns the bank and the report.
+pub fn export_run(
+    dir: &Path,
+    tasks: TaskSet,
+    choices: &[MaskChoice],
+    episodes: usize,
+    seed: u64,
+) -> Result<(Box<HostBank>, ExportReport), ExportError> {
+    let mut trainer = Trainer::load(dir)?;
+    if trainer.cfg.policy != "csp" {
+        return Err(ExportError::NotCsp(trainer.cfg.policy.clone()));
+    }
+    let t = trainer.cfg.train.clone();
+    let ntrain = trainer.env.num_train_tasks();
+    let ntasks = trainer.env.tasks().len();
+    let indices: Vec<usize> = match tasks {
+        TaskSet::Test => (ntrain..ntasks).collect(),
+        TaskSet::Train => (0..ntrain).collect(),
+        TaskSet::All => (0..ntasks).collect(),
+    };
+    let mut rng = seeded(seed, 0xE9_0127);
+    let maps = action_maps(trainer.env.as_ref());
+    let mut entries_data: Vec<(usize, Vec<f32>, Generated, Vec<bool>)> = Vec::new();
+    let mut rows = Vec::new();
+    let sac = trainer
+        .sac
+        .as_ref()
+        .ok_or_else(|| ExportError::NotCsp("untrained".into()))?;
+    let encoder = sac.encoder.clone();
+    let qf = sac.qf.clone();
+    let episodes = episodes.max(1);
+    for &task in &indices {
+        trainer.env.set_task(task)?;
+        let task_def = trainer.env.tasks()[task].clone();
+        let policy = trainer.policy.as_mut();
+        // Collect context as the protocol does, with the agent itself.
+        let mut belief = Belief::prior(t.latent_dim);
+        let z = belief.sample(&mut rng);
+        policy.set_rollout_z(&z, &mut rng);
+        let mut context = Batch::default();
+        for _ in 0..t.num_exp_traj_eval {
+            let path = rollout(
+                trainer.env.as_mut(),
+                policy,
+                t.max_path_length,
+                true,
+                &mut rng,
+            )
+            .map_err(TrainError::from)?;
+            for tr in &path.transitions {
+                context.rows += 1;
+                context.obs.extend_from_slice(&tr.obs);
+                context.actions.extend_from_slice(&tr.action);
+                context.rewards.push(tr.reward);
+                context.next_obs.extend_from_slice(&tr.next_obs);
+                context.terminals.push(if tr.terminal { 1.0 } else { 0.0 });
+            }
+            let z = belief.sample(&mut rng);
+            policy.set_rollout_z(&z, &mut rng);
+        }
+        belief = encoder.belief(&context.context_rows(t.use_next_obs_in_context));
+        let z = belief.sample(&mut rng);
+        // The full agent on the posterior z.
+        let mut agent = 0.0;
+        for _ in 0..episodes {
+            policy.set_rollout_z(&z, &mut rng);
+            agent += rollout(
+                trainer.env.as_mut(),
+                policy,
+                t.max_path_length,
+                true,
+                &mut rng,
+            )
+            .map_err(TrainError::from)?
+            .ret;
+        }
+        let csp = policy
+            .as_csp()
+            .ok_or_else(|| ExportError::NotCsp(trainer.cfg.policy.clone()))?;
+        let g = csp.generate(&z);
+        let masks: Vec<Vec<bool>> = choices
+            .iter()
+            .map(|c| choose_mask(csp, &g, *c, &context.obs, &z, &qf, &mut rng))
+            .collect();
+        let values: Vec<f32> = task_def.params.iter().map(|(_, v)| *v as f32).collect();
+        let mut exported = Vec::new();
+        for mask in &masks {
+            let bank = build_bank(
+                csp.arch(),
+                &maps,
+                &[BankEntry {
+                    id: task as u32,
+                    values: &values,
+                    weights: &g.weights,
+                    mask,
+                    biases: &g.biases,
+                }],
+            )?;
+            let p = bank.policy(0).expect("one policy");
+            let mut r = 0.0;
+            for _ in 0..episodes {
+                r += run_compiled(trainer.env.as_mut(), &p, t.max_path_length, rng.next_u64())?;
+            }
+            exported.push(r / episodes as f64);
+        }
+        let w = csp.arch().num_weights();
+        let selected_paths = (0..maps.len())
+            .map(|d| {
+                csp_core::compile::selected_paths(csp.arch(), &masks[0][d * w..(d + 1) * w])
+                    .unwrap_or(0)
+            })
+            .collect();
+        rows.push(ExportRow {
+            task,
+            task_name: task_def.to_string(),
+            agent_return: agent / episodes as f64,
+            exported_returns: exported,
+            selected_paths,
+        });
+        entries_data.push((
+            task,
+            values,
+            g,
+            masks.into_iter().next().unwrap_or_default(),
+        ));
+    }
+    let csp = trainer
+        .policy
+        .as_csp()
+        .ok_or_else(|| ExportError::NotCsp(trainer.cfg.policy.clone()))?;
+    let entries: Vec<BankEntry<'_>> = entries_data
+        .iter()
+        .map(|(task, values, g, mask)| BankEntry {
+            id: *task as u32,
+            values,
+            weights: &g.weights,
+            mask,
+            biases: &g.biases,
+        })
+        .collect();
+    let bank = build_bank(csp.arch(), &maps, &entries)?;
+    Ok((
+        bank,
+        ExportReport {
+            choices: choices.to_vec(),
+            rows,
+            episodes,
+        },
+    ))
+}
+
+/// Mean over `states` of `min(Q1, Q2)(s, tanh(mean(s)), z)` for a mask.
+fn critic_score(
+    csp: &CspPolicy,
+    g: &Generated,
+    mask: &[bool],
+    states: &[f32],
+    z: &[f32],
+    qf: &crate::nn::TwinMlp,
+) -> f64 {
+    let n = csp.config().obs_dim;
+    let rows = states.len() / n;
+    if rows == 0 {
+        return 0.0;
+    }
+    let mut x = Vec::with_capacity(rows * (n + csp.config().action_dim + z.len()));
+    for s in states.chunks(n) {
+        x.extend_from_slice(s);
+        x.extend(csp.symbolic_means(g, mask, s).iter().map(|m| m.tanh()));
+        x.extend_from_slice(z);
+    }
+    let cols = x.len() / rows;
+    let q = to_vec(qf.forward_const(tensor2(x, rows, cols, &infer_device())));
+    let (q1, q2) = q.split_at(rows);
+    q1.iter()
+        .zip(q2)
+        .map(|(a, b)| a.min(*b) as f64)
+        .sum::<f64>()
+        / rows as f64
+}
+
+fn choose_mask(
+    csp: &CspPolicy,
+    g: &Generated,
+    choice: MaskChoice,
+    states: &[f32],
+    z: &[f32],
+    qf: &crate::nn::TwinMlp,
+    rng: &mut Rng,
+) -> Vec<bool> {
+    match choice {
+        MaskChoice::Bernoulli => csp.make_mask(g, MaskMode::Bernoulli, rng),
+        MaskChoice::Threshold => csp.make_mask(g, MaskMode::Threshold, rng),
+        MaskChoice::BestOf(k) => {
+            let mut best: Option<(f64, Vec<bool>)> = None;
+            for _ in 0..k {
+                let m = csp.make_mask(g, MaskMode::Bernoulli, rng);
+                let score = critic_score(csp, g, &m, states, z, qf);
+                if best.as_ref().is_none_or(|(b, _)| score > *b) {
+                    best = Some((score, m));
+                }
+            }
+            best.map(|(_, m)| m).unwrap_or_default()
+        }
+    }
+}
