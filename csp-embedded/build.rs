@@ -8,6 +8,12 @@
 //!
 //! The blob is embedded as it is: the firmware decodes and validates it at run time, so a corrupt
 //! or incompatible file gives a reported error and a non-zero exit, not a failed build.
+//!
+//! The firmware's bank capacity (`csp_embedded::Bank`) is sized here for the embedded bank: at
+//! least `PolicyBank<8, 64>` (the default bank's), more when a bank that decodes needs more (a
+//! trained, barely pruned bank needs thousands of pool entries). Whether that fits the chosen
+//! layout's RAM is checked when the crate compiles (`csp_embedded::Bank`'s docs); a bank that does
+//! not fit the capped part needs `--features mps2-full`.
 
 use std::env;
 use std::fs;
@@ -23,12 +29,13 @@ fn main() {
     if stm32 && full {
         panic!("features `stm32f405` and `mps2-full` pick different memory layouts: enable one");
     }
-    let layout = if stm32 {
-        "stm32f405.x"
+    // (file, name, RAM bytes): the RAM lengths of the files' MEMORY blocks.
+    let (layout, layout_name, ram_bytes) = if stm32 {
+        ("stm32f405.x", "stm32f405", 128 * 1024)
     } else if full {
-        "mps2-an386-full.x"
+        ("mps2-an386-full.x", "mps2-full", 4 * 1024 * 1024)
     } else {
-        "mps2-an386.x"
+        ("mps2-an386.x", "mps2-an386", 64 * 1024)
     };
     let layout_path = root.join("memory").join(layout);
     fs::copy(&layout_path, out.join("memory.x")).expect("copy the memory layout");
@@ -54,14 +61,7 @@ fn main() {
     // The same bank as generated code (csp-core's codegen): plain functions, no interpreter.
     // A bank that does not decode gets a generated module without policies; the firmware
     // reports the decode error at run time.
-    let mut generated = String::new();
-    match csp_core::PolicyBank::<64, 2048>::decode(&blob) {
-        Ok(decoded) => csp_core::codegen::write(&decoded, csp_core::codegen::Lang::Rust, &mut generated)
-            .expect("writing to a String cannot fail"),
-        Err(_) => generated.push_str(
-            "/// The bank did not decode: no generated policies.\npub fn csp_act(_: u32, _: &[f32; 4], _: &mut [f32; 1]) -> bool { false }\n",
-        ),
-    }
+    let (generated, needs) = decode_and_generate(blob.clone());
     fs::write(out.join("generated_bank.rs"), generated).expect("write generated_bank.rs");
     println!("cargo:rustc-env=CSP_BANK_FILE={}", bank.display());
 
@@ -76,9 +76,68 @@ fn main() {
             "cargo:warning=no golden vectors at {}: the on-target golden tests are skipped",
             golden.display()
         );
-        "Golden { bank_crc: 0, steps: 0, policies: &[] }\n".to_string()
+        "Golden { bank_crc: 0, steps: 0, must_balance: false, policies: &[] }\n".to_string()
     };
+    let must_balance = text.contains("must_balance: true,");
     fs::write(out.join("golden.rs"), text).expect("write golden.rs");
+
+    // The firmware's configuration for this bank and layout.
+    let (policies, pool) = needs.unwrap_or((0, 0));
+    let config = format!(
+        "/// Policies the firmware's bank holds at most: 8, or what the embedded bank needs.\n\
+         pub const MAX_POLICIES: usize = {};\n\
+         /// Entries of each of the bank's pools: 64, or what the embedded bank needs.\n\
+         pub const POOL: usize = {};\n\
+         /// Bytes of the embedded blob.\n\
+         pub const BANK_LEN: usize = {};\n\
+         /// The memory layout the firmware links with.\n\
+         pub const LAYOUT: &str = {:?};\n\
+         /// RAM of that layout, in bytes.\n\
+         pub const RAM_BYTES: usize = {};\n\
+         /// Whether the golden vectors require every policy to keep the pole up for the whole\n\
+         /// episode (`must_balance: true`: the hand-made default bank).\n\
+         pub const MUST_BALANCE: bool = {};\n",
+        policies.max(8),
+        pool.max(64),
+        blob.len(),
+        layout_name,
+        ram_bytes,
+        must_balance
+    );
+    fs::write(out.join("config.rs"), config).expect("write config.rs");
+}
+
+/// A host-side capacity for any bank the host exports (csp-host's `HostBank`).
+type AnyBank = csp_core::PolicyBank<128, 8192>;
+
+/// Decodes the blob on the host; returns csp-core's generated Rust for it and, when it decodes,
+/// the capacity it needs (policies, largest pool).
+fn decode_and_generate(blob: Vec<u8>) -> (String, Option<(usize, usize)>) {
+    // The bank (about 430 KB) is built on the stack before it is boxed: give it room.
+    std::thread::Builder::new()
+        .stack_size(64 << 20)
+        .spawn(move || {
+            let mut bank = Box::new(AnyBank::empty());
+            let mut generated = String::new();
+            match bank.decode_into(&blob) {
+                Ok(()) => {
+                    csp_core::codegen::write(&*bank, csp_core::codegen::Lang::Rust, &mut generated)
+                        .expect("writing to a String cannot fail");
+                    let (a, b, c, d) = bank.pool_usage();
+                    (generated, Some((bank.len(), a.max(b).max(c).max(d))))
+                }
+                Err(_) => {
+                    generated.push_str(
+                        "/// The bank did not decode: no generated policies.\n\
+                         pub fn csp_act(_: u32, _: &[f32; 4], _: &mut [f32; 1]) -> bool { false }\n",
+                    );
+                    (generated, None)
+                }
+            }
+        })
+        .expect("spawn the decoder thread")
+        .join()
+        .expect("the decoder thread panicked")
 }
 
 /// An environment path made absolute against the crate directory.

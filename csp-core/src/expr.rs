@@ -28,7 +28,14 @@ pub struct Expression<'a, 'n, const P: usize, const N: usize> {
     program: &'a Program,
     names: &'n [&'n str],
     squashed: bool,
+    /// Print nodes as `n{i}` references (after their definitions) instead of inline.
+    by_reference: bool,
 }
+
+/// Inline size (in printed terms) above which a formula prints as a list of definitions
+/// `n0 = ...; n1 = ...;` followed by the output: a dense network inlined would repeat shared
+/// subexpressions exponentially often.
+pub const INLINE_LIMIT: u64 = 400;
 
 impl<'a, const P: usize, const N: usize> PolicyRef<'a, P, N> {
     /// The deployed action of dimension `dim` as a formula: `tanh(...)`, with the box map when it
@@ -43,6 +50,7 @@ impl<'a, const P: usize, const N: usize> PolicyRef<'a, P, N> {
             program: self.program(dim)?,
             names,
             squashed: true,
+            by_reference: false,
         })
     }
 
@@ -121,6 +129,16 @@ impl<const P: usize, const N: usize> Expression<'_, '_, P, N> {
                 None => write!(f, "s{slot}"),
             };
         }
+        if self.by_reference {
+            return write!(f, "n{}", slot - n);
+        }
+        self.write_node(f, slot)
+    }
+
+    /// Writes node `slot` as `op(unit, ...)`, its units inline.
+    fn write_node(&self, f: &mut fmt::Formatter<'_>, slot: usize) -> fmt::Result {
+        let bank = self.policy.bank();
+        let n = bank.n_obs();
         let node = match bank.nodes.get(self.program.first_node as usize + slot - n) {
             Some(node) => node,
             None => return f.write_str("?"),
@@ -147,8 +165,66 @@ impl<const P: usize, const N: usize> Expression<'_, '_, P, N> {
     }
 }
 
+impl<const P: usize, const N: usize> Expression<'_, '_, P, N> {
+    /// Printed terms of the formula with every node inlined (saturating).
+    fn inline_size(&self) -> u64 {
+        let bank = self.policy.bank();
+        let n = bank.n_obs();
+        let mut sizes = [0u64; crate::arch::MAX_OPS];
+        let unit_size = |u: &crate::bank::Unit, sizes: &[u64]| -> u64 {
+            let s = u.first_term as usize;
+            let terms = bank.terms.get(s..s + u.n_terms as usize).unwrap_or(&[]);
+            terms.iter().fold(1u64, |acc, t| {
+                let k = t.src as usize;
+                let add = if t.src == CONST_SRC || k < n {
+                    1
+                } else {
+                    sizes.get(k - n).copied().unwrap_or(1)
+                };
+                acc.saturating_add(add)
+            })
+        };
+        let first = self.program.first_node as usize;
+        let nodes = bank
+            .nodes
+            .get(first..first + self.program.n_nodes as usize)
+            .unwrap_or(&[]);
+        for (i, node) in nodes.iter().enumerate() {
+            let mut total = 1u64;
+            for a in 0..node.op.arity() {
+                if let Some(u) = bank.units.get(node.first_unit as usize + a) {
+                    total = total.saturating_add(unit_size(u, &sizes[..i]));
+                }
+            }
+            if let Some(s) = sizes.get_mut(i) {
+                *s = total;
+            }
+        }
+        match bank.units.get(self.program.output_unit as usize) {
+            Some(u) => unit_size(u, &sizes[..nodes.len()]),
+            None => 1,
+        }
+    }
+}
+
 impl<const P: usize, const N: usize> fmt::Display for Expression<'_, '_, P, N> {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        if !self.by_reference && self.inline_size() > INLINE_LIMIT {
+            let by_ref = Expression {
+                policy: self.policy,
+                program: self.program,
+                names: self.names,
+                squashed: self.squashed,
+                by_reference: true,
+            };
+            let n = self.policy.bank().n_obs();
+            for i in 0..self.program.n_nodes as usize {
+                write!(f, "n{i} = ")?;
+                by_ref.write_node(f, n + i)?;
+                f.write_str("; ")?;
+            }
+            return by_ref.fmt(f);
+        }
         let out = match self
             .policy
             .bank()

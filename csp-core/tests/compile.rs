@@ -233,3 +233,38 @@ fn context_switching_selects_by_id() {
         Err(csp_core::EvalError::ObservationLength)
     );
 }
+
+#[test]
+fn dense_formulas_print_as_definitions_not_exponential_inlines() {
+    let arch = Arch::new(ArchKind::Arranged0, 4).unwrap();
+    let net = random_net(&arch, &mut Rng(11), 0.9, 1.0);
+    let mut bank = PolicyBank::<1, 2048>::new(arch, 1).unwrap();
+    bank.push_compiled(&arch, ctx(0), &[net.params()], &[ActionMap::UNIT])
+        .unwrap();
+    let text = bank
+        .policy(0)
+        .unwrap()
+        .expression(0, &NAMES)
+        .unwrap()
+        .to_string();
+    assert!(text.starts_with("n0 = "), "{}", &text[..80]);
+    assert!(text.contains("; tanh("));
+    // Linear in the program size: every term printed once.
+    assert!(
+        text.len() < 40 * bank.pool_usage().3 + 2000,
+        "{} bytes",
+        text.len()
+    );
+    // A small formula stays inline.
+    let small = cartpole_net(&arch, 1.0, 2.0, 0.0);
+    let mut bank = PolicyBank::<1, 64>::new(arch, 1).unwrap();
+    bank.push_compiled(&arch, ctx(0), &[small.params()], &[ActionMap::UNIT])
+        .unwrap();
+    let text = bank
+        .policy(0)
+        .unwrap()
+        .expression(0, &NAMES)
+        .unwrap()
+        .to_string();
+    assert!(!text.contains("n0"), "{text}");
+}

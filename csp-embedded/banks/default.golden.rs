@@ -4,18 +4,21 @@
 Golden {
     bank_crc: 0xc39e9aa3,
     steps: 200,
+    must_balance: true,
     policies: &[
         // context 1: force_mag 10 N, length 0.5 m: tanh(4.000*theta + 0.1000*theta_dot + 0.005000)
         PolicyGolden {
             context_id: 1,
             context_values: &[0x41200000, 0x3f000000],
-            coefs: [0x40800000, 0x3dcccccd, 0x3ba3d70a],
-            weights: &[
-                (0, 0x3f400000), (5, 0xbfa00000), (508, 0x40800000), (509, 0x3dcccccd),
-            ],
-            biases: &[
-                (38, 0x3ba3d70a),
-            ],
+            coefs: Some([0x40800000, 0x3dcccccd, 0x3ba3d70a]),
+            dense: Some(DenseGolden {
+                weights: &[
+                    (0, 0x3f400000), (5, 0xbfa00000), (508, 0x40800000), (509, 0x3dcccccd),
+                ],
+                biases: &[
+                    (38, 0x3ba3d70a),
+                ],
+            }),
             observations: &[
                 [0x00000000, 0x00000000, 0x00000000, 0x00000000],
                 [0x80000000, 0x80000000, 0x80000000, 0x80000000],
@@ -70,6 +73,7 @@ Golden {
                 0x3efe573d, 0xbda84ede, 0x3e8649fe, 0x3ed81f37,
                 0xbeeedaca, 0xbf2c44b0, 0x3f140d54, 0x3f4c02dc,
             ],
+            balanced: 200,
             trajectory_actions: &[
                 0xbd99f9bc, 0xbd95f0a8, 0xbd8f779e, 0xbd86b188,
                 0xbd779599, 0xbd5df12a, 0xbd40eff5, 0xbd2119f4,
@@ -330,13 +334,15 @@ Golden {
         PolicyGolden {
             context_id: 2,
             context_values: &[0x40a00000, 0x3e800000],
-            coefs: [0x40b00000, 0x3e99999a, 0xbba3d70a],
-            weights: &[
-                (0, 0x3f400000), (5, 0xbfa00000), (508, 0x40b00000), (509, 0x3e99999a),
-            ],
-            biases: &[
-                (38, 0xbba3d70a),
-            ],
+            coefs: Some([0x40b00000, 0x3e99999a, 0xbba3d70a]),
+            dense: Some(DenseGolden {
+                weights: &[
+                    (0, 0x3f400000), (5, 0xbfa00000), (508, 0x40b00000), (509, 0x3e99999a),
+                ],
+                biases: &[
+                    (38, 0xbba3d70a),
+                ],
+            }),
             observations: &[
                 [0x00000000, 0x00000000, 0x00000000, 0x00000000],
                 [0x80000000, 0x80000000, 0x80000000, 0x80000000],
@@ -391,6 +397,7 @@ Golden {
                 0x3f56e0a5, 0xbe8ee864, 0x3de5e324, 0x3f250414,
                 0xbea10a6a, 0xbf60a42a, 0x3f13938b, 0x3f763b81,
             ],
+            balanced: 200,
             trajectory_actions: &[
                 0xbdf551bd, 0xbde964f8, 0xbdd9a14b, 0xbdc69247,
                 0xbdb0cb32, 0xbd98e451, 0xbd7eefd3, 0xbd4a3e36,
@@ -651,13 +658,15 @@ Golden {
         PolicyGolden {
             context_id: 3,
             context_values: &[0x41700000, 0x3f400000],
-            coefs: [0x40600000, 0x3dcccccd, 0x3ba3d70a],
-            weights: &[
-                (0, 0x3f400000), (5, 0xbfa00000), (508, 0x40600000), (509, 0x3dcccccd),
-            ],
-            biases: &[
-                (38, 0x3ba3d70a),
-            ],
+            coefs: Some([0x40600000, 0x3dcccccd, 0x3ba3d70a]),
+            dense: Some(DenseGolden {
+                weights: &[
+                    (0, 0x3f400000), (5, 0xbfa00000), (508, 0x40600000), (509, 0x3dcccccd),
+                ],
+                biases: &[
+                    (38, 0x3ba3d70a),
+                ],
+            }),
             observations: &[
                 [0x00000000, 0x00000000, 0x00000000, 0x00000000],
                 [0x80000000, 0x80000000, 0x80000000, 0x80000000],
@@ -712,6 +721,7 @@ Golden {
                 0x3ef26ae6, 0xbdab60c4, 0x3e5a9524, 0x3ec58305,
                 0xbec7f43a, 0xbf1fb0e8, 0x3f01fe37, 0x3f420fd0,
             ],
+            balanced: 200,
             trajectory_actions: &[
                 0x3e338c90, 0x3e2e7659, 0x3e26a871, 0x3e1c4600,
                 0x3e0f7b96, 0x3e007f55, 0x3ddf21af, 0x3db9f177,
@@ -972,13 +982,15 @@ Golden {
         PolicyGolden {
             context_id: 4,
             context_values: &[0x40400000, 0x3f600000],
-            coefs: [0x40e00000, 0x3e99999a, 0xbba3d70a],
-            weights: &[
-                (0, 0x3f400000), (5, 0xbfa00000), (508, 0x40e00000), (509, 0x3e99999a),
-            ],
-            biases: &[
-                (38, 0xbba3d70a),
-            ],
+            coefs: Some([0x40e00000, 0x3e99999a, 0xbba3d70a]),
+            dense: Some(DenseGolden {
+                weights: &[
+                    (0, 0x3f400000), (5, 0xbfa00000), (508, 0x40e00000), (509, 0x3e99999a),
+                ],
+                biases: &[
+                    (38, 0xbba3d70a),
+                ],
+            }),
             observations: &[
                 [0x00000000, 0x00000000, 0x00000000, 0x00000000],
                 [0x80000000, 0x80000000, 0x80000000, 0x80000000],
@@ -1033,6 +1045,7 @@ Golden {
                 0x3f5d47be, 0xbe8cc471, 0x3e860860, 0x3f36e9d8,
                 0xbf0a6899, 0xbf6caedc, 0x3f3e47e3, 0x3f7a8b4c,
             ],
+            balanced: 200,
             trajectory_actions: &[
                 0xbe24d4f5, 0xbe2566ae, 0xbe256687, 0xbe24d62b,
                 0xbe23b7a3, 0xbe220d56, 0xbe1fda08, 0xbe1d20d3,
@@ -1293,13 +1306,15 @@ Golden {
         PolicyGolden {
             context_id: 7,
             context_values: &[0x41900000, 0x3e000000],
-            coefs: [0x40000000, 0x3dcccccd, 0x3ba3d70a],
-            weights: &[
-                (0, 0x3f400000), (5, 0xbfa00000), (508, 0x40000000), (509, 0x3dcccccd),
-            ],
-            biases: &[
-                (38, 0x3ba3d70a),
-            ],
+            coefs: Some([0x40000000, 0x3dcccccd, 0x3ba3d70a]),
+            dense: Some(DenseGolden {
+                weights: &[
+                    (0, 0x3f400000), (5, 0xbfa00000), (508, 0x40000000), (509, 0x3dcccccd),
+                ],
+                biases: &[
+                    (38, 0x3ba3d70a),
+                ],
+            }),
             observations: &[
                 [0x00000000, 0x00000000, 0x00000000, 0x00000000],
                 [0x80000000, 0x80000000, 0x80000000, 0x80000000],
@@ -1354,6 +1369,7 @@ Golden {
                 0x3ecc96f7, 0xbdb4953c, 0x3d7b92d6, 0x3e8a0ebb,
                 0xbe074ebc, 0xbee310bd, 0x3e81c75c, 0x3f1a17d0,
             ],
+            balanced: 200,
             trajectory_actions: &[
                 0xbd86d6da, 0xbd6753fa, 0xbd39a4e0, 0xbd0868f5,
                 0xbcae22c5, 0xbc223c0a, 0x39495c40, 0x3c0d31ec,

@@ -3,19 +3,28 @@
 //! compile-time constants. It computes exactly what the compiled policy computes (the same
 //! additions in the same order, the same `libm::tanhf`; the unit box map is the identity), so its
 //! action is bit-identical; the on-target tests check that.
+//!
+//! Only the hand-made policies of the default bank have such coefficients ([`HAS_COEFS`]); for
+//! another bank the constants are 0 and the floor test skips.
 
 use crate::golden::GOLDEN;
 
-const COEFS: [u32; 3] = match GOLDEN.policies.first() {
+const COEFS: Option<[u32; 3]> = match GOLDEN.policies.first() {
     Some(p) => p.coefs,
+    None => None,
+};
+/// Whether the first golden policy has coefficients (the floor means something).
+pub const HAS_COEFS: bool = COEFS.is_some();
+const BITS: [u32; 3] = match COEFS {
+    Some(c) => c,
     None => [0; 3],
 };
 /// Coefficient of theta.
-pub const C1: f32 = f32::from_bits(COEFS[0]);
+pub const C1: f32 = f32::from_bits(BITS[0]);
 /// Coefficient of theta_dot.
-pub const C2: f32 = f32::from_bits(COEFS[1]);
+pub const C2: f32 = f32::from_bits(BITS[1]);
 /// Bias.
-pub const B: f32 = f32::from_bits(COEFS[2]);
+pub const B: f32 = f32::from_bits(BITS[2]);
 
 /// The first policy's pre-squash sum `c1*theta + c2*theta_dot + b`, written by hand.
 #[inline(never)]

@@ -37,14 +37,28 @@ pub use csp_core;
 
 use csp_core::bank::PolicyBank;
 
-/// Policies the firmware's bank holds at most.
-pub const MAX_POLICIES: usize = 8;
-/// Entries of each of the bank's pools (programs, nodes, units, terms).
-pub const POOL: usize = 64;
+/// The build's configuration, written by the build script for the embedded bank and the chosen
+/// memory layout: [`MAX_POLICIES`], [`POOL`], [`BANK_LEN`], [`LAYOUT`], [`RAM_BYTES`] and
+/// [`MUST_BALANCE`].
+mod config {
+    include!(concat!(env!("OUT_DIR"), "/config.rs"));
+}
+pub use config::{BANK_LEN, LAYOUT, MAX_POLICIES, MUST_BALANCE, POOL, RAM_BYTES};
 
-/// The firmware's policy bank: [`MAX_POLICIES`] policies sharing pools of [`POOL`] entries
-/// (about 3.7 KB of RAM). A blob that needs more is rejected with `BlobError::Capacity`.
+/// The firmware's policy bank: [`MAX_POLICIES`] policies sharing pools of [`POOL`] entries. For
+/// the default bank that is `PolicyBank<8, 64>` (about 3.7 KB of RAM); the build script raises
+/// both for an embedded bank that needs more. A blob that needs more than this is rejected with
+/// `BlobError::Capacity`.
+///
+/// The bank lives on the stack (decoded in place with `decode_into`). The crate does not compile
+/// when twice the bank, plus the blob, plus 8 KiB for everything else, exceeds the layout's RAM:
+/// a bank that large needs a larger part, or `--features mps2-full` under QEMU.
 pub type Bank = PolicyBank<MAX_POLICIES, POOL>;
+
+const _: () = assert!(
+    2 * core::mem::size_of::<Bank>() + BANK_LEN + 8 * 1024 <= RAM_BYTES,
+    "the embedded bank does not fit this memory layout's RAM when decoded: build with `--features mps2-full` (QEMU mps2-an386, whole memory) or embed a smaller bank"
+);
 
 /// The policy-bank blob embedded at build time (`CSP_BANK`, default `banks/default.bin`).
 pub static BANK_BLOB: &[u8] = include_bytes!(concat!(env!("OUT_DIR"), "/bank.bin"));

@@ -3,8 +3,15 @@
 //!
 //! For each context id (in bank order, as a supervisor would announce task changes) it selects
 //! that context's policy and balances csp-core's CartPole plant with the context's force and pole
-//! length for [`app::STEPS`] steps. It prints one summary line (integers only) with the peak
-//! stack measured by stack painting, and exits with 0 when every policy kept the pole up.
+//! length for up to [`app::STEPS`] steps from [`app::START`]. It prints one line per context with
+//! the steps the pole stayed up, then one summary line (integers only) with the peak stack
+//! measured by stack painting.
+//!
+//! Exit status: 0 when the bank decoded and every context ran to its end (the full episode or
+//! the step the pole fell). A trained policy letting the pole fall early is a result, not an
+//! error, so it still exits 0 -- except for a bank whose golden vectors say `must_balance: true`
+//! (the hand-made default bank, [`csp_embedded::MUST_BALANCE`]), where a fall exits with
+//! [`host::EXIT_FAILED`].
 //!
 //! A corrupt or incompatible bank is reported (`bank rejected: <reason>`) and ends the program
 //! with exit code [`host::EXIT_BAD_BANK`]; nothing panics on bad input.
@@ -61,12 +68,10 @@ fn main() -> ! {
                 steps += n as u64;
                 if n == app::STEPS {
                     balanced += 1;
-                } else {
-                    out.str("csp-embedded: context ")
-                        .u32(id)
-                        .str(" fell after ");
-                    out.u64(n as u64).str(" steps").nl();
                 }
+                out.str("csp-embedded: context ").u32(id).str(" balanced ");
+                out.u64(n as u64).str(" of ");
+                out.u64(app::STEPS as u64).str(" steps").nl();
             }
             Err(_) => {
                 out.str("csp-embedded: evaluation error in context ")
@@ -85,9 +90,11 @@ fn main() -> ! {
     out.str(" stack_region=")
         .u64(stack::region_bytes() as u64)
         .nl();
-    host::exit(if balanced as usize == bank.len() {
-        host::EXIT_OK
-    } else {
-        host::EXIT_FAILED
-    })
+    host::exit(
+        if balanced as usize == bank.len() || !csp_embedded::MUST_BALANCE {
+            host::EXIT_OK
+        } else {
+            host::EXIT_FAILED
+        },
+    )
 }

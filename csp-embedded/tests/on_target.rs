@@ -3,7 +3,11 @@
 //! and the exit status is non-zero when any test failed.
 //!
 //! The golden vectors were computed by csp-core on the host (x86); here the device recomputes
-//! them and compares bit for bit (`f32::to_bits`, `f64::to_bits`).
+//! them and compares bit for bit (`f32::to_bits`, `f64::to_bits`). They come with any bank: the
+//! hand-made default bank (with its dense networks and coefficients, and `must_balance: true`) or
+//! an exported one (`make-firmware-bank --golden-for`: no dense networks, so the dense and floor
+//! tests skip; `must_balance: false`, so the closed-loop tests check the trajectory up to the step
+//! the pole fell and report how long it stayed up).
 #![no_std]
 #![no_main]
 
@@ -14,8 +18,8 @@ use csp_core::blob::{FRAME_LEN, crc32};
 use csp_core::dense::{NetworkParams, evaluate};
 use csp_core::plants::cartpole::CartPoleState;
 use csp_core::{BlobError, CapacityError, EvalError, PolicyBank};
-use csp_embedded::golden::{GOLDEN, PolicyGolden};
-use csp_embedded::{BANK_BLOB, Bank, app, empty_bank, floor, host};
+use csp_embedded::golden::{DenseGolden, GOLDEN, PolicyGolden};
+use csp_embedded::{BANK_BLOB, BANK_LEN, Bank, MAX_POLICIES, app, empty_bank, floor, host};
 use panic_semihosting as _;
 
 csp_embedded::fault_handler!();
@@ -173,17 +177,17 @@ struct Net {
     b: [f32; 39],
 }
 
-fn golden_net(pg: &PolicyGolden) -> Net {
+fn golden_net(dense: &DenseGolden) -> Net {
     let mut net = Net {
         w: [0.0; 535],
         m: [false; 535],
         b: [0.0; 39],
     };
-    for &(k, bits) in pg.weights {
+    for &(k, bits) in dense.weights {
         net.w[k as usize] = f32::from_bits(bits);
         net.m[k as usize] = true;
     }
-    for &(k, bits) in pg.biases {
+    for &(k, bits) in dense.biases {
         net.b[k as usize] = f32::from_bits(bits);
     }
     net
@@ -191,6 +195,11 @@ fn golden_net(pg: &PolicyGolden) -> Net {
 
 fn dense_network_matches_golden() -> TestResult {
     let g = golden_or_skip!();
+    if g.iter().all(|pg| pg.dense.is_none()) {
+        return Ok(Outcome::Skip(
+            "no dense networks in the golden vectors (an exported bank)",
+        ));
+    }
     let arch = csp_core::Arch::new(csp_core::ArchKind::Arranged0, 4)
         .map_err(|_| fail("arch 0 for n = 4", 0, 0, 0))?;
     ensure!(
@@ -198,7 +207,10 @@ fn dense_network_matches_golden() -> TestResult {
         "arch-0 sizes for n = 4"
     );
     for (i, pg) in g.iter().enumerate() {
-        let net = golden_net(pg);
+        let Some(dense) = &pg.dense else {
+            return Err(fail("policy without its dense network", i as u64, 0, 0));
+        };
+        let net = golden_net(dense);
         let params = NetworkParams {
             weights: &net.w,
             mask: &net.m,
@@ -251,9 +263,14 @@ fn generated_code_matches_golden() -> TestResult {
 
 fn floor_matches_first_policy() -> TestResult {
     let g = golden_or_skip!();
+    if !floor::HAS_COEFS {
+        return Ok(Outcome::Skip(
+            "no hand-made coefficients in the golden vectors (an exported bank)",
+        ));
+    }
     let pg = &g[0];
     ensure!(
-        pg.coefs == [floor::C1.to_bits(), floor::C2.to_bits(), floor::B.to_bits()],
+        pg.coefs == Some([floor::C1.to_bits(), floor::C2.to_bits(), floor::B.to_bits()]),
         "floor coefficients"
     );
     for (k, o) in pg.observations.iter().enumerate() {
@@ -273,7 +290,7 @@ fn context_switching_across_contexts() -> TestResult {
     let bank = bank()?;
     let g = golden_or_skip!();
     let n = g.len();
-    let mut seen = [false; csp_embedded::MAX_POLICIES];
+    let mut seen = [false; MAX_POLICIES];
     let mut last = usize::MAX;
     let mut switches = 0;
     for k in 0..120usize {
@@ -360,9 +377,12 @@ fn non_finite_observation_is_rejected() -> TestResult {
     Ok(Outcome::Pass)
 }
 
+/// Bytes of the corruption buffer: the blob and one trailing byte.
+const COPY_CAP: usize = BANK_LEN + 1;
+
 /// A copy of the embedded blob in RAM, to corrupt.
 struct Copy {
-    buf: [u8; 2048],
+    buf: [u8; COPY_CAP],
     len: usize,
 }
 
@@ -370,13 +390,13 @@ impl Copy {
     fn new() -> Result<Self, Fail> {
         let len = BANK_BLOB.len();
         ensure!(
-            len < 2048 && len > FRAME_LEN,
+            len < COPY_CAP && len > FRAME_LEN,
             "blob does not fit the test buffer",
             len,
             0,
             0
         );
-        let mut buf = [0u8; 2048];
+        let mut buf = [0u8; COPY_CAP];
         buf[..len].copy_from_slice(BANK_BLOB);
         Ok(Copy { buf, len })
     }
@@ -473,7 +493,7 @@ fn capacity_too_small_is_rejected() -> TestResult {
         r == Err(BlobError::Capacity(CapacityError::Policies)),
         "too many policies accepted"
     );
-    let r = PolicyBank::<8, 1>::decode(BANK_BLOB).map(|_| ());
+    let r = PolicyBank::<MAX_POLICIES, 1>::decode(BANK_BLOB).map(|_| ());
     ensure!(
         r == Err(BlobError::Capacity(CapacityError::Pool)),
         "too small pools accepted"
@@ -532,23 +552,40 @@ fn closed_loop_matches_host_trajectory() -> TestResult {
             0,
             0,
         ))?;
+        // The host ran every step up to and including the one that reached a terminal state.
+        let ran = if pg.balanced == app::STEPS {
+            app::STEPS
+        } else {
+            pg.balanced + 1
+        };
         ensure!(
-            pg.trajectory_states.len() == app::STEPS + 1,
-            "golden trajectory length",
+            pg.balanced <= app::STEPS
+                && pg.trajectory_actions.len() == ran
+                && pg.trajectory_states.len() == ran + 1,
+            "golden trajectory length (policy, balanced, actions)",
             i,
-            0,
-            0
+            pg.balanced,
+            pg.trajectory_actions.len()
         );
         let s0: CartPoleState = pg.trajectory_states[0].map(f64::from_bits);
         let mut first_bad: Option<(usize, u64)> = None;
+        let mut visited = 0usize;
         let balanced = app::run_episode(&p, &params, s0, app::STEPS, |t, a, s| {
+            visited += 1;
             if first_bad.is_some() {
                 return;
             }
-            if a.to_bits() != pg.trajectory_actions[t] {
-                first_bad = Some((t, u64::from(a.to_bits())));
-            } else if s.map(f64::to_bits) != pg.trajectory_states[t + 1] {
-                first_bad = Some((t, s[2].to_bits()));
+            match (
+                pg.trajectory_actions.get(t),
+                pg.trajectory_states.get(t + 1),
+            ) {
+                (Some(&ga), _) if a.to_bits() != ga => {
+                    first_bad = Some((t, u64::from(a.to_bits())))
+                }
+                (Some(_), Some(gs)) if s.map(f64::to_bits) == *gs => {}
+                (Some(_), _) => first_bad = Some((t, s[2].to_bits())),
+                // The device goes on after the host's episode ended.
+                (None, _) => first_bad = Some((t, u64::MAX)),
             }
         })
         .map_err(|_| fail("evaluation error in the loop", i as u64, 0, 0))?;
@@ -561,17 +598,35 @@ fn closed_loop_matches_host_trajectory() -> TestResult {
             ));
         }
         ensure!(
-            balanced == app::STEPS,
-            "the pole fell (policy, steps)",
+            visited == ran && balanced == pg.balanced,
+            "the device's episode ended at another step than the host's (policy, device, host)",
             i,
             balanced,
-            0
+            pg.balanced
         );
+        hprintln!(
+            "  context {}: {} steps equal to the host's bit for bit; the pole stayed up {} of {} steps",
+            pg.context_id,
+            visited,
+            balanced,
+            app::STEPS
+        );
+        if GOLDEN.must_balance {
+            ensure!(
+                balanced == app::STEPS,
+                "the pole fell (policy, steps)",
+                i,
+                balanced,
+                0
+            );
+        }
     }
     Ok(Outcome::Pass)
 }
 
-fn app_start_balances_every_context() -> TestResult {
+fn app_start_closed_loop_every_context() -> TestResult {
+    // The application's own start (`app::START`): every context must balance for a bank whose
+    // golden vectors say so (the hand-made default bank); otherwise the steps are reported.
     let bank = bank()?;
     ensure!(
         bank.len() >= 3,
@@ -586,7 +641,16 @@ fn app_start_balances_every_context() -> TestResult {
             app::plant(&p.context().values).ok_or(fail("no plant for context", id as u64, 0, 0))?;
         let n = app::run_episode(&p, &params, app::START, app::STEPS, |_, _, _| {})
             .map_err(|_| fail("evaluation error", id as u64, 0, 0))?;
-        ensure!(n == app::STEPS, "the pole fell (context, steps)", id, n, 0);
+        if GOLDEN.must_balance {
+            ensure!(n == app::STEPS, "the pole fell (context, steps)", id, n, 0);
+        } else {
+            hprintln!(
+                "  context {}: the pole stayed up {} of {} steps from app::START",
+                id,
+                n,
+                app::STEPS
+            );
+        }
     }
     Ok(Outcome::Pass)
 }
@@ -637,18 +701,20 @@ const TESTS: &[Test] = &[
         closed_loop_matches_host_trajectory,
     ),
     (
-        "app_start_balances_every_context",
-        app_start_balances_every_context,
+        "app_start_closed_loop_every_context",
+        app_start_closed_loop_every_context,
     ),
 ];
 
 #[entry]
 fn main() -> ! {
     hprintln!(
-        "running {} on-target tests (bank: {} bytes, {} golden policies)",
+        "running {} on-target tests (bank: {} bytes, {} golden policies, must_balance {}, layout {})",
         TESTS.len(),
         BANK_BLOB.len(),
-        GOLDEN.policies.len()
+        GOLDEN.policies.len(),
+        GOLDEN.must_balance,
+        csp_embedded::LAYOUT
     );
     let (mut passed, mut failed, mut skipped) = (0u32, 0u32, 0u32);
     for (name, test) in TESTS {

@@ -1,13 +1,20 @@
 //! One full meta-training gradient step (encoder, twin critics, policy, target update) at the
 //! paper's sizes for cartpole-fl-ood: meta-batch 10, 256 RL rows and 100 context rows per task,
-//! critics 300x3, encoder 200x3, policy 300x3, latent 5.
+//! critics 300x3, encoder 200x3, latent 5; with PEARL's policy (300x3) and with CSP's (arch 0,
+//! generators 64x2 per action dim, two relaxed masks), the latter also at Hopper's sizes
+//! (n = 11, A = 3).
 //!
 //! Run with `cargo bench -p csp-host --bench train_step`; pin to one core with
 //! `taskset -c 0 cargo bench ...`. Throughput is reported as steps per second.
 
+// criterion_group! generates undocumented functions.
+#![allow(missing_docs)]
+
 use criterion::{Criterion, Throughput, criterion_group, criterion_main};
 use csp_host::nn::rng::{normals, seeded};
 use csp_host::nn::train_device;
+use csp_host::policies::Policy;
+use csp_host::policies::csp::{CspConfig, CspPolicy};
 use csp_host::policies::pearl_mlp::{PearlMlpConfig, PearlMlpPolicy};
 use csp_host::sac::{Sac, SacConfig, SacSizes, StepBatch};
 use std::time::Duration;
@@ -63,6 +70,26 @@ fn bench(c: &mut Criterion) {
     g.bench_function("cartpole_paper_sizes", |bch| {
         bch.iter(|| sac.step(&mut policy, &batch, &mut rng, &dev));
     });
+    for (name, n, a) in [
+        ("csp_cartpole_paper_sizes", 4, 1),
+        ("csp_hopper_paper_sizes", 11, 3),
+    ] {
+        let mut csp = CspPolicy::new(CspConfig::paper(n, a, l), &mut rng, &dev);
+        csp.begin_iteration(10);
+        let sizes = SacSizes {
+            obs_dim: n,
+            action_dim: a,
+            latent_dim: l,
+            context_dim: 2 * n + a + 1,
+            q_hidden: vec![300; 3],
+            encoder_hidden: vec![200; 3],
+        };
+        let mut sac = Sac::new(SacConfig::paper(), &sizes, &csp, &mut rng, &dev);
+        let batch = paper_batch(10, 256, 100, n, a);
+        g.bench_function(name, |bch| {
+            bch.iter(|| sac.step(&mut csp, &batch, &mut rng, &dev));
+        });
+    }
     g.finish();
 }
 

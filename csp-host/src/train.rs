@@ -31,6 +31,8 @@ pub const CONFIG_FILE: &str = "config.toml";
 pub const METRICS_FILE: &str = "metrics.csv";
 /// The checkpoint.
 pub const CHECKPOINT_FILE: &str = "checkpoint.bin";
+/// CSP's formula of the last evaluated test task, one line per evaluation (tab separated).
+pub const FORMULAS_FILE: &str = "formulas.tsv";
 /// Learning-curve file stem (`.png` and `.svg`).
 pub const CURVE_STEM: &str = "curve";
 
@@ -116,8 +118,14 @@ pub struct MetricsRow {
     pub test_return: Option<f64>,
     /// Mean protocol score on `eval_train_tasks` random train tasks, if evaluated.
     pub train_return: Option<f64>,
-    /// Loss terms averaged over the iteration's gradient steps ([`Trainer::loss_names`]).
+    /// Loss terms averaged over the iteration's gradient steps ([`Trainer::loss_names`]),
+    /// followed by the policy's rollout metrics (CSP: selected paths per action dimension of the
+    /// policy of the last evaluated test task, or of the last collected train trajectory).
     pub losses: Vec<f32>,
+    /// The readable formula of that rollout policy, when the policy has one (CSP) and the
+    /// iteration was evaluated.
+    #[serde(default)]
+    pub formula: Option<String>,
 }
 
 /// The checkpoint file's content.
@@ -162,6 +170,8 @@ pub struct Progress {
     pub env_steps: u64,
     /// The latest test return.
     pub last_test_return: Option<f64>,
+    /// The latest formula of a test task's policy (CSP), as it takes shape.
+    pub last_formula: Option<String>,
 }
 
 /// How to start a new run.
@@ -366,6 +376,12 @@ impl Trainer {
             .map(|s| s.to_string())
             .collect();
         v.extend(self.policy.extra_loss_names().iter().map(|s| s.to_string()));
+        v.extend(
+            self.policy
+                .rollout_metrics()
+                .iter()
+                .map(|(n, _)| n.to_string()),
+        );
         v
     }
 
@@ -547,6 +563,16 @@ impl Trainer {
         } else {
             (None, None)
         };
+        if self.sac.is_some() {
+            losses.extend(self.policy.rollout_metrics().iter().map(|(_, v)| *v as f32));
+        }
+        let formula = if eval_now {
+            let names = crate::envs::input_names(&self.cfg.env);
+            let names: Vec<&str> = names.to_vec();
+            self.policy.rollout_formula(&names)
+        } else {
+            None
+        };
         let row = MetricsRow {
             iteration: it,
             env_steps: self.env_steps,
@@ -554,6 +580,7 @@ impl Trainer {
             test_return,
             train_return,
             losses,
+            formula,
         };
         self.metrics.push(row.clone());
         self.iteration += 1;
@@ -661,6 +688,22 @@ impl Trainer {
     fn write_outputs(&self, dir: &Path) -> Result<(), TrainError> {
         let path = dir.join(METRICS_FILE);
         crate::io::write_atomic(&path, self.metrics_csv().as_bytes()).map_err(io_err(&path))?;
+        let formulas: String = self
+            .metrics
+            .iter()
+            .filter_map(|r| {
+                r.formula
+                    .as_ref()
+                    .map(|f| format!("{}\t{}\t{f}\n", r.iteration, r.env_steps))
+            })
+            .collect();
+        if !formulas.is_empty() {
+            let path = dir.join(FORMULAS_FILE);
+            let text = format!(
+                "iteration\tenv_steps\tformula of the last evaluated test task\n{formulas}"
+            );
+            crate::io::write_atomic(&path, text.as_bytes()).map_err(io_err(&path))?;
+        }
         let pts = |f: fn(&MetricsRow) -> Option<f64>| -> Vec<(f64, f64)> {
             self.metrics
                 .iter()
@@ -718,6 +761,7 @@ impl Trainer {
                 total,
                 env_steps: self.env_steps,
                 last_test_return: last_test,
+                last_formula: row.formula.clone(),
             });
             if last {
                 break;

@@ -1,1 +1,678 @@
-//! End-to-end tests live in tests/.
+//! Shared code of the workspace's end-to-end tests, and the generator of the firmware's golden
+//! vectors (`make-firmware-bank`).
+//!
+//! Two kinds of firmware fixtures are made here:
+//!
+//! - [`generate`]: the committed default fixtures of `csp-embedded`, a bank of CartPole policies
+//!   made in code (`banks/default.bin`) and its golden vectors (`banks/default.golden.rs`). Every
+//!   policy has the form `tanh(c1*theta + c2*theta_dot + b)` inside the full arch-0 network for
+//!   CartPole (n = 4: 535 masked weights, 39 biases), plus an inert dead branch (a layer-1
+//!   product of `x` and `x_dot` that nothing downstream reads), so compilation has something to
+//!   drop. One policy per `cartpole-fl-ood` context (force_mag, pole half-length); the
+//!   coefficients below were found by [`search`] with csp-core's own plant and are checked here:
+//!   each policy keeps the pole up for [`STEPS`] steps in its context from every one of
+//!   [`CHECK_STARTS`] initial states. Their golden vectors carry the dense networks and the
+//!   coefficients, and `must_balance: true`.
+//! - [`golden_for`]: golden vectors for any CartPole-shaped bank file (4 observations, 1 action),
+//!   for example one `csp export` wrote from a trained agent: the same observations, the
+//!   expressions and actions csp-core computes on the host, and each context's closed-loop
+//!   trajectory up to [`STEPS`] steps or the first terminal state. They carry no dense network and
+//!   no coefficients (the on-target dense and floor tests skip), and `must_balance: false`: a
+//!   trained policy may let the pole fall, and the device must then fall at the same step.
+//!
+//! The golden format is `csp-embedded/src/golden.rs`; the firmware includes the file at build
+//! time (`CSP_GOLDEN`) and compares bit for bit.
+
+use csp_core::arch::{Arch, ArchKind};
+use csp_core::bank::{ActionMap, Context, PolicyBank, PolicyRef};
+use csp_core::dense::{NetworkParams, evaluate};
+use csp_core::ops::Op;
+use csp_core::plants::cartpole::{CartPoleParams, CartPoleState, is_terminal, observe, step};
+use std::fmt::Write as _;
+use std::path::Path;
+
+/// Steps of one closed-loop episode (the `cartpole-fl-ood` horizon).
+pub const STEPS: usize = 200;
+/// Initial states every policy must balance from, on the host, for the bank to be written.
+pub const CHECK_STARTS: usize = 16;
+/// The default bank's capacity: what the firmware's `csp_embedded::Bank` is at least
+/// (`PolicyBank<8, 64>`; its build script raises the capacity for a bank that needs more).
+pub type Bank = PolicyBank<8, 64>;
+/// A capacity for any bank the host exports: csp-host's `HostBank` (about 430 KB; always boxed).
+pub type AnyBank = PolicyBank<128, 8192>;
+
+/// One context of the bank and the coefficients of its policy.
+#[derive(Clone, Copy, Debug)]
+pub struct Task {
+    /// Context id the firmware selects the policy by.
+    pub id: u32,
+    /// Force for an action of 1 (N); stored as the first context value.
+    pub force_mag: f32,
+    /// Pole half-length (m); stored as the second context value.
+    pub length: f32,
+    /// Coefficient of theta.
+    pub c1: f32,
+    /// Coefficient of theta_dot.
+    pub c2: f32,
+    /// Bias of the output unit.
+    pub b: f32,
+}
+
+/// The bank's contexts: the Gymnasium default, the two corners of the training box, and two
+/// out-of-distribution tasks. Context values are exact in `f32`, so `f64::from` gives the host and
+/// the device the same plant parameters.
+pub const TASKS: [Task; 5] = [
+    Task {
+        id: 1,
+        force_mag: 10.0,
+        length: 0.5,
+        c1: 4.0,
+        c2: 0.1,
+        b: 0.005,
+    },
+    Task {
+        id: 2,
+        force_mag: 5.0,
+        length: 0.25,
+        c1: 5.5,
+        c2: 0.3,
+        b: -0.005,
+    },
+    Task {
+        id: 3,
+        force_mag: 15.0,
+        length: 0.75,
+        c1: 3.5,
+        c2: 0.1,
+        b: 0.005,
+    },
+    Task {
+        id: 4,
+        force_mag: 3.0,
+        length: 0.875,
+        c1: 7.0,
+        c2: 0.3,
+        b: -0.005,
+    },
+    Task {
+        id: 7,
+        force_mag: 18.0,
+        length: 0.125,
+        c1: 2.0,
+        c2: 0.1,
+        b: 0.005,
+    },
+];
+
+/// The plant of a context, as the firmware builds it: `CartPoleParams::with_task` of the first
+/// two context values widened to `f64`.
+pub fn plant(values: &[f32]) -> CartPoleParams {
+    CartPoleParams::with_task(f64::from(values[0]), f64::from(values[1]))
+}
+
+/// A full arch-0 network in the flat layout.
+#[derive(Clone, Debug)]
+pub struct Net {
+    /// Weights (`arch.num_weights()`).
+    pub w: Vec<f32>,
+    /// Mask (`arch.num_weights()`).
+    pub m: Vec<bool>,
+    /// Biases (`arch.num_biases()`).
+    pub b: Vec<f32>,
+}
+
+impl Net {
+    /// Borrowed parameters for csp-core.
+    pub fn params(&self) -> NetworkParams<'_> {
+        NetworkParams {
+            weights: &self.w,
+            mask: &self.m,
+            biases: &self.b,
+        }
+    }
+}
+
+/// The arch-0 network of CartPole (n = 4).
+pub fn arch() -> Arch {
+    Arch::new(ArchKind::Arranged0, 4).expect("arch 0 takes 4 inputs")
+}
+
+/// `tanh(c1*theta + c2*theta_dot + b)` inside the full arch-0 network, with an inert dead branch.
+pub fn cartpole_net(arch: &Arch, c1: f32, c2: f32, b: f32) -> Net {
+    let mut net = Net {
+        w: vec![0.0; arch.num_weights()],
+        m: vec![false; arch.num_weights()],
+        b: vec![0.0; arch.num_biases()],
+    };
+    let mut set = |l: usize, unit: usize, input: usize, w: f32| {
+        let i = arch.weight_offset(l) + unit * arch.layer_input_dim(l) + input;
+        net.w[i] = w;
+        net.m[i] = true;
+    };
+    let out = arch.num_layers();
+    set(out, 0, 2, c1);
+    set(out, 0, 3, c2);
+    // Dead branch: layer-1 product #0 of x and x_dot; nothing reads it, so it compiles away.
+    set(0, 0, 0, 0.75);
+    set(0, 1, 1, -1.25);
+    net.b[arch.bias_offset(out)] = b;
+    net
+}
+
+/// splitmix64: the deterministic generator of every pseudo-random number here.
+pub struct SplitMix(pub u64);
+
+impl SplitMix {
+    /// Next 64 random bits.
+    pub fn next_u64(&mut self) -> u64 {
+        self.0 = self.0.wrapping_add(0x9E37_79B9_7F4A_7C15);
+        let mut z = self.0;
+        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+        z ^ (z >> 31)
+    }
+
+    /// Uniform in `[lo, hi)`.
+    pub fn uniform(&mut self, lo: f64, hi: f64) -> f64 {
+        lo + (hi - lo) * ((self.next_u64() >> 11) as f64 / (1u64 << 53) as f64)
+    }
+}
+
+/// Gymnasium's reset distribution: every state value uniform in [-0.05, 0.05).
+pub fn initial_state(rng: &mut SplitMix) -> CartPoleState {
+    core::array::from_fn(|_| rng.uniform(-0.05, 0.05))
+}
+
+/// One closed-loop episode, exactly as the firmware runs it: observe (f32), act, step (f64).
+pub struct Episode {
+    /// Action of each step.
+    pub actions: Vec<f32>,
+    /// The initial state, then the state after each step.
+    pub states: Vec<CartPoleState>,
+    /// Steps before the first terminal state (`STEPS` when the pole stayed up).
+    pub balanced: usize,
+}
+
+/// Runs `act` in the plant `params` from `s0` for up to [`STEPS`] steps, stopping at a terminal
+/// state.
+pub fn rollout(
+    params: &CartPoleParams,
+    s0: CartPoleState,
+    mut act: impl FnMut(&[f32; 4]) -> f32,
+) -> Episode {
+    let mut ep = Episode {
+        actions: Vec::new(),
+        states: vec![s0],
+        balanced: 0,
+    };
+    let mut s = s0;
+    for _ in 0..STEPS {
+        let a = act(&observe(&s));
+        s = step(params, &s, f64::from(a));
+        ep.actions.push(a);
+        ep.states.push(s);
+        if is_terminal(&s) {
+            return ep;
+        }
+        ep.balanced += 1;
+    }
+    ep
+}
+
+/// Worst fraction of the cart or pole limit reached over `starts` episodes of `act` in the
+/// context of `task` (below 1: the pole stayed up in all of them; infinite: it fell once).
+pub fn margin(task: &Task, starts: usize, mut act: impl FnMut(&[f32; 4]) -> f32) -> f64 {
+    let params = plant(&[task.force_mag, task.length]);
+    let mut rng = SplitMix(0xC5B0_0000 + u64::from(task.id));
+    let mut worst = 0.0f64;
+    for _ in 0..starts {
+        let ep = rollout(&params, initial_state(&mut rng), &mut act);
+        if ep.balanced < STEPS {
+            return f64::INFINITY;
+        }
+        for s in &ep.states {
+            let m = (s[0].abs() / 2.4).max(s[2].abs() / (12.0f64.to_radians()));
+            worst = worst.max(m);
+        }
+    }
+    worst
+}
+
+/// Grid search for the coefficients of one context: the pair (c1, c2) with the smallest worst
+/// excursion over [`CHECK_STARTS`] starts (`make-firmware-bank --search` prints them).
+pub fn search(task: &Task) -> (f32, f32, f64) {
+    let mut best = (0.0, 0.0, f64::INFINITY);
+    for i in 1..=40 {
+        for j in 1..=30 {
+            let (c1, c2) = (i as f32 * 0.5, j as f32 * 0.1);
+            let m = margin(task, CHECK_STARTS, |o| {
+                Op::Tanh.apply(&[((0.0 + c1 * o[2]) + c2 * o[3]) + task.b])
+            });
+            if m < best.2 {
+                best = (c1, c2, m);
+            }
+        }
+    }
+    best
+}
+
+/// The fixtures: the blob and the golden vectors as Rust source.
+pub struct Fixtures {
+    /// The policy-bank blob (`csp-embedded/banks/default.bin`).
+    pub blob: Vec<u8>,
+    /// The golden vectors (`csp-embedded/banks/default.golden.rs`).
+    pub golden: String,
+}
+
+/// Observations the golden vectors are computed for: edge cases, then pseudo-random ones.
+pub fn golden_observations() -> Vec<[f32; 4]> {
+    let mut obs = vec![
+        [0.0, 0.0, 0.0, 0.0],
+        [-0.0, -0.0, -0.0, -0.0],
+        [0.0, 0.0, 0.05, 0.1],
+        [0.0, 0.0, -0.05, -0.1],
+        [0.1, -0.2, 0.2, 3.0],
+        [-0.1, 0.2, -0.2, -3.5],
+        [2.4, 1.0, 0.0, 0.0],
+        [1e-40, -1e-40, 1e-40, -1e-40],
+        [0.0, 0.0, 1e30, -1e30],
+        [f32::MAX, f32::MIN, f32::MAX, f32::MAX],
+        [0.0, 0.0, 0.013, -0.0371],
+    ];
+    let mut rng = SplitMix(0x0B5E_4A71_0000_0001);
+    for _ in 0..21 {
+        obs.push([
+            rng.uniform(-2.4, 2.4) as f32,
+            rng.uniform(-2.0, 2.0) as f32,
+            rng.uniform(-0.21, 0.21) as f32,
+            rng.uniform(-3.0, 3.0) as f32,
+        ]);
+    }
+    obs
+}
+
+fn hex_list<T: Copy>(out: &mut String, indent: &str, items: &[T], f: impl Fn(T) -> String) {
+    for chunk in items.chunks(4) {
+        let line: Vec<String> = chunk.iter().map(|v| f(*v)).collect();
+        let _ = writeln!(out, "{indent}{},", line.join(", "));
+    }
+}
+
+fn state_hex(s: &CartPoleState) -> String {
+    let v: Vec<String> = s
+        .iter()
+        .map(|x| format!("0x{:016x}", x.to_bits()))
+        .collect();
+    format!("[{}]", v.join(", "))
+}
+
+/// Formulas longer than this are cut in the golden file's comments (a trained policy's formula
+/// runs to tens of kilobytes; the file is for the device, `csp show` prints formulas in full).
+const FORMULA_COMMENT_CHARS: usize = 160;
+
+/// The CRC-32 of a blob's payload, as its frame stores it (bytes 12..16).
+pub fn blob_crc(blob: &[u8]) -> Result<u32, String> {
+    match blob.get(12..16) {
+        Some(b) => Ok(u32::from_le_bytes([b[0], b[1], b[2], b[3]])),
+        None => Err("the blob is shorter than its frame".into()),
+    }
+}
+
+/// What a policy's golden vectors carry beyond the bank itself: only the hand-made policies of
+/// the default bank have coefficients and the dense network they were compiled from.
+#[derive(Clone, Copy)]
+struct Origin<'a> {
+    coefs: Option<[f32; 3]>,
+    dense: Option<(&'a Arch, &'a Net)>,
+}
+
+/// One closed-loop episode of a bank policy (see [`rollout`]); an evaluation error is an error.
+fn policy_episode<const P: usize, const N: usize>(
+    policy: &PolicyRef<'_, P, N>,
+    s0: CartPoleState,
+) -> Result<Episode, String> {
+    let ctx = policy.context();
+    if ctx.values.len() < 2 || !(ctx.values[0] > 0.0 && ctx.values[1] > 0.0) {
+        return Err(format!(
+            "context {}: the context values are not (force_mag, length)",
+            ctx.id
+        ));
+    }
+    let params = plant(&ctx.values);
+    let mut failed = None;
+    let ep = rollout(&params, s0, |o| {
+        let mut a = [0.0f32];
+        match policy.act(o, &mut a) {
+            Ok(()) => a[0],
+            Err(e) => {
+                failed.get_or_insert(e);
+                f32::NAN
+            }
+        }
+    });
+    match failed {
+        Some(e) => Err(format!(
+            "context {}: evaluation error in the closed loop: {e}",
+            ctx.id
+        )),
+        None => Ok(ep),
+    }
+}
+
+/// The start state of a context's golden trajectory.
+pub fn golden_start(context_id: u32) -> CartPoleState {
+    initial_state(&mut SplitMix(0x1A17_0000 + u64::from(context_id)))
+}
+
+/// Renders the golden vectors of one policy; returns the steps its golden episode balanced.
+fn render_policy<const P: usize, const N: usize>(
+    g: &mut String,
+    policy: &PolicyRef<'_, P, N>,
+    origin: Origin<'_>,
+    must_balance: bool,
+) -> Result<usize, String> {
+    let ctx = policy.context();
+    let id = ctx.id;
+    let names = ["x", "x_dot", "theta", "theta_dot"];
+    let mut formula = format!("{}", policy.expression(0, &names).ok_or("expression")?);
+    if let Some((cut, _)) = formula.char_indices().nth(FORMULA_COMMENT_CHARS) {
+        formula.truncate(cut);
+        formula.push_str(" ...");
+    }
+    let (force, length) = (
+        ctx.values.first().copied().unwrap_or(f32::NAN),
+        ctx.values.get(1).copied().unwrap_or(f32::NAN),
+    );
+    let _ = writeln!(
+        g,
+        "        // context {id}: force_mag {force} N, length {length} m: {formula}"
+    );
+    let _ = writeln!(g, "        PolicyGolden {{");
+    let _ = writeln!(g, "            context_id: {id},");
+    let values: Vec<String> = ctx
+        .values
+        .iter()
+        .map(|v| format!("0x{:08x}", v.to_bits()))
+        .collect();
+    let _ = writeln!(g, "            context_values: &[{}],", values.join(", "));
+    match origin.coefs {
+        Some([c1, c2, b]) => {
+            let _ = writeln!(
+                g,
+                "            coefs: Some([0x{:08x}, 0x{:08x}, 0x{:08x}]),",
+                c1.to_bits(),
+                c2.to_bits(),
+                b.to_bits()
+            );
+        }
+        None => {
+            let _ = writeln!(g, "            coefs: None,");
+        }
+    }
+    match origin.dense {
+        Some((_, net)) => {
+            let active: Vec<(usize, f32)> = (0..net.w.len())
+                .filter(|&k| net.m[k])
+                .map(|k| (k, net.w[k]))
+                .collect();
+            let _ = writeln!(g, "            dense: Some(DenseGolden {{");
+            let _ = writeln!(g, "                weights: &[");
+            hex_list(g, "                    ", &active, |(k, w)| {
+                format!("({k}, 0x{:08x})", w.to_bits())
+            });
+            let _ = writeln!(g, "                ],");
+            let biases: Vec<(usize, f32)> = (0..net.b.len())
+                .filter(|&k| net.b[k] != 0.0)
+                .map(|k| (k, net.b[k]))
+                .collect();
+            let _ = writeln!(g, "                biases: &[");
+            hex_list(g, "                    ", &biases, |(k, b)| {
+                format!("({k}, 0x{:08x})", b.to_bits())
+            });
+            let _ = writeln!(g, "                ],");
+            let _ = writeln!(g, "            }}),");
+        }
+        None => {
+            let _ = writeln!(g, "            dense: None,");
+        }
+    }
+
+    let obs = golden_observations();
+    let (mut exprs, mut acts) = (Vec::new(), Vec::new());
+    for o in &obs {
+        let (mut e, mut a) = ([0.0f32], [0.0f32]);
+        policy
+            .expressions(o, &mut e)
+            .map_err(|e| format!("context {id}: {e}"))?;
+        policy
+            .act(o, &mut a)
+            .map_err(|e| format!("context {id}: {e}"))?;
+        if let Some((arch, net)) = origin.dense {
+            let dense = evaluate(arch, &net.params(), o).map_err(|e| e.to_string())?;
+            if dense.to_bits() != e[0].to_bits() {
+                return Err(format!(
+                    "context {id}: compiled and dense evaluation differ"
+                ));
+            }
+        }
+        // NaN bits are not portable (x86 and Arm make different default NaNs).
+        if e[0].is_nan() || a[0].is_nan() {
+            return Err(format!(
+                "context {id}: the policy computes NaN for observation {o:?}"
+            ));
+        }
+        exprs.push(e[0]);
+        acts.push(a[0]);
+    }
+    let _ = writeln!(g, "            observations: &[");
+    for o in &obs {
+        let _ = writeln!(
+            g,
+            "                [0x{:08x}, 0x{:08x}, 0x{:08x}, 0x{:08x}],",
+            o[0].to_bits(),
+            o[1].to_bits(),
+            o[2].to_bits(),
+            o[3].to_bits()
+        );
+    }
+    let _ = writeln!(g, "            ],");
+    let _ = writeln!(g, "            expressions: &[");
+    hex_list(g, "                ", &exprs, |v| {
+        format!("0x{:08x}", v.to_bits())
+    });
+    let _ = writeln!(g, "            ],");
+    let _ = writeln!(g, "            actions: &[");
+    hex_list(g, "                ", &acts, |v| {
+        format!("0x{:08x}", v.to_bits())
+    });
+    let _ = writeln!(g, "            ],");
+
+    let ep = policy_episode(policy, golden_start(id))?;
+    if must_balance && ep.balanced != STEPS {
+        return Err(format!(
+            "context {id}: golden episode fell after {} steps",
+            ep.balanced
+        ));
+    }
+    let _ = writeln!(g, "            balanced: {},", ep.balanced);
+    let _ = writeln!(g, "            trajectory_actions: &[");
+    hex_list(g, "                ", &ep.actions, |v| {
+        format!("0x{:08x}", v.to_bits())
+    });
+    let _ = writeln!(g, "            ],");
+    let _ = writeln!(g, "            trajectory_states: &[");
+    for s in &ep.states {
+        let _ = writeln!(g, "                {},", state_hex(s));
+    }
+    let _ = writeln!(g, "            ],");
+    let _ = writeln!(g, "        }},");
+    Ok(ep.balanced)
+}
+
+/// Renders a bank's golden file: `header` (comment lines), then the `Golden` literal.
+fn render_golden<const P: usize, const N: usize>(
+    header: &str,
+    bank: &PolicyBank<P, N>,
+    crc: u32,
+    must_balance: bool,
+    origins: &[Origin<'_>],
+) -> Result<(String, Vec<usize>), String> {
+    let mut g = String::new();
+    g.push_str(header);
+    let _ = writeln!(
+        g,
+        "// f32 and f64 values are raw bits (to_bits), compared bit for bit on the device."
+    );
+    let _ = writeln!(g, "Golden {{");
+    let _ = writeln!(g, "    bank_crc: 0x{crc:08x},");
+    let _ = writeln!(g, "    steps: {STEPS},");
+    let _ = writeln!(g, "    must_balance: {must_balance},");
+    let _ = writeln!(g, "    policies: &[");
+    let mut balanced = Vec::new();
+    for (i, origin) in origins.iter().enumerate() {
+        let policy = bank.policy(i).ok_or("policy missing")?;
+        balanced.push(render_policy(&mut g, &policy, *origin, must_balance)?);
+    }
+    let _ = writeln!(g, "    ],");
+    let _ = writeln!(g, "}}");
+    Ok((g, balanced))
+}
+
+/// Builds the default bank, checks every policy on the host, and renders the fixtures.
+pub fn generate() -> Result<Fixtures, String> {
+    let arch = arch();
+    let mut bank = Bank::new(arch, 1).map_err(|e| e.to_string())?;
+    let mut nets = Vec::new();
+    for t in &TASKS {
+        let net = cartpole_net(&arch, t.c1, t.c2, t.b);
+        let mut ctx = Context {
+            id: t.id,
+            values: Default::default(),
+        };
+        for v in [t.force_mag, t.length] {
+            ctx.values.push(v).map_err(|_| "context values")?;
+        }
+        let index = bank
+            .push_compiled(&arch, ctx, &[net.params()], &[ActionMap::UNIT])
+            .map_err(|e| format!("context {}: {e}", t.id))?;
+        let policy = bank.policy(index).ok_or("policy missing")?;
+        let m = margin(t, CHECK_STARTS, |o| {
+            let mut a = [0.0f32];
+            policy.act(o, &mut a).map(|()| a[0]).unwrap_or(f32::NAN)
+        });
+        if m >= 1.0 {
+            return Err(format!(
+                "context {}: the policy does not balance for {STEPS} steps",
+                t.id
+            ));
+        }
+        nets.push(net);
+    }
+    let mut blob = vec![0u8; bank.encoded_len_bound()];
+    let len = bank.encode(&mut blob).map_err(|e| e.to_string())?;
+    blob.truncate(len);
+    // The blob must round-trip: the firmware decodes exactly this.
+    let bank = Bank::decode(&blob).map_err(|e| format!("decode: {e}"))?;
+    let crc = blob_crc(&blob)?;
+    let origins: Vec<Origin<'_>> = TASKS
+        .iter()
+        .zip(&nets)
+        .map(|(t, net)| Origin {
+            coefs: Some([t.c1, t.c2, t.b]),
+            dense: Some((&arch, net)),
+        })
+        .collect();
+    let header = "// @generated by `cargo run -p csp-tests --bin make-firmware-bank`: golden vectors computed\n\
+                  // by csp-core on the host for banks/default.bin. Do not edit; rerun the command instead.\n";
+    let (golden, _) = render_golden(header, &bank, crc, true, &origins)?;
+    Ok(Fixtures { blob, golden })
+}
+
+/// One policy of a bank and how long it kept the pole up in a host episode.
+#[derive(Clone, Debug, PartialEq)]
+pub struct PolicySummary {
+    /// Context id.
+    pub id: u32,
+    /// Context values (`force_mag, length` for CartPole).
+    pub values: Vec<f32>,
+    /// Steps before the episode's first terminal state (of [`STEPS`]).
+    pub balanced: usize,
+}
+
+/// The golden vectors of an arbitrary CartPole bank, and what its policies did on the host.
+pub struct BankGolden {
+    /// The golden file (Rust source for `csp-embedded`'s `CSP_GOLDEN`).
+    pub golden: String,
+    /// Per policy, in bank order, with the steps of its golden episode (from [`golden_start`]).
+    pub policies: Vec<PolicySummary>,
+}
+
+/// Golden vectors for any CartPole-shaped bank blob (4 observations, 1 action, context values
+/// `(force_mag, length, ...)`), for example one `csp export` wrote: per policy the golden
+/// observations with the expressions and actions csp-core computes here, and the closed-loop
+/// trajectory from [`golden_start`] up to [`STEPS`] steps or the first terminal state. No dense
+/// network, no coefficients, `must_balance: false`. `name` is only written into the header
+/// comment.
+pub fn golden_for(blob: &[u8], name: &str) -> Result<BankGolden, String> {
+    let (blob, name) = (blob.to_vec(), name.to_string());
+    // The bank is about 430 KB and built in place on the stack before it is boxed: give it room
+    // whatever thread (a test's has 2 MiB) calls this.
+    std::thread::Builder::new()
+        .name("golden-for".into())
+        .stack_size(64 << 20)
+        .spawn(move || golden_for_inner(&blob, &name))
+        .map_err(|e| format!("spawn: {e}"))?
+        .join()
+        .map_err(|_| "the golden generator panicked".to_string())?
+}
+
+fn golden_for_inner(blob: &[u8], name: &str) -> Result<BankGolden, String> {
+    let mut bank = Box::new(AnyBank::empty());
+    bank.decode_into(blob)
+        .map_err(|e| format!("{name}: the bank does not decode: {e}"))?;
+    if bank.n_obs() != 4 || bank.n_actions() != 1 {
+        return Err(format!(
+            "{name}: not a CartPole bank ({} observations, {} actions; want 4 and 1)",
+            bank.n_obs(),
+            bank.n_actions()
+        ));
+    }
+    if bank.is_empty() {
+        return Err(format!("{name}: the bank holds no policies"));
+    }
+    let crc = blob_crc(blob)?;
+    let origins = vec![
+        Origin {
+            coefs: None,
+            dense: None,
+        };
+        bank.len()
+    ];
+    let header = format!(
+        "// @generated by `cargo run -p csp-tests --bin make-firmware-bank -- --golden-for {name}`:\n\
+         // golden vectors computed by csp-core on the host for that bank. Do not edit; rerun instead.\n"
+    );
+    let (golden, balanced) = render_golden(&header, &*bank, crc, false, &origins)?;
+    let policies = bank
+        .iter()
+        .zip(balanced)
+        .map(|(p, balanced)| PolicySummary {
+            id: p.context().id,
+            values: p.context().values.to_vec(),
+            balanced,
+        })
+        .collect();
+    Ok(BankGolden { golden, policies })
+}
+
+/// [`golden_for`] of a bank file, written to `out`; the header names the file by its file name.
+pub fn write_golden_for(bank: &Path, out: &Path) -> Result<BankGolden, String> {
+    let blob = std::fs::read(bank).map_err(|e| format!("{}: {e}", bank.display()))?;
+    let name = bank.file_name().map_or_else(
+        || bank.display().to_string(),
+        |n| n.to_string_lossy().into_owned(),
+    );
+    let g = golden_for(&blob, &name)?;
+    std::fs::write(out, &g.golden).map_err(|e| format!("{}: {e}", out.display()))?;
+    Ok(g)
+}

@@ -5,9 +5,7 @@
 //!
 //! The on-target half runs under QEMU: `csp-embedded/run-qemu-tests.sh`.
 
-#[allow(dead_code)]
-#[path = "../src/bin/make-firmware-bank/bank.rs"]
-mod bank;
+use csp_tests as bank;
 
 use std::path::PathBuf;
 
@@ -62,6 +60,69 @@ fn every_policy_balances_its_context_on_the_host() {
         });
         assert_eq!(ep.balanced, bank::STEPS, "policy {i} fell");
     }
+}
+
+/// A golden file without what only the hand-made default bank carries (header comments, the
+/// coefficients, the dense networks and the `must_balance` flag).
+fn portable_part(golden: &str) -> String {
+    let mut out = String::new();
+    let mut in_dense = false;
+    for l in golden.lines() {
+        let t = l.trim_start();
+        if in_dense {
+            in_dense = t != "}),";
+            continue;
+        }
+        if t.starts_with("dense: Some(") {
+            in_dense = true;
+            continue;
+        }
+        if l.starts_with("//")
+            || t.starts_with("coefs:")
+            || t.starts_with("dense: None")
+            || t.starts_with("must_balance:")
+        {
+            continue;
+        }
+        out.push_str(l);
+        out.push('\n');
+    }
+    out
+}
+
+#[test]
+fn golden_for_the_default_bank_gives_the_default_vectors() {
+    // `make-firmware-bank --golden-for` on the committed bank computes the very vectors of the
+    // committed golden file; it leaves out the dense networks and coefficients and does not
+    // require balancing.
+    let blob = std::fs::read(embedded().join("banks/default.bin")).expect("committed bank");
+    let g = bank::golden_for(&blob, "default.bin").expect("golden vectors of the default bank");
+    let fx = bank::generate().expect("the generator runs");
+    assert!(g.golden.contains("must_balance: false,"));
+    assert!(!g.golden.contains("dense: Some"));
+    assert_eq!(g.golden.matches("coefs: None,").count(), bank::TASKS.len());
+    assert_eq!(g.golden.matches("dense: None,").count(), bank::TASKS.len());
+    assert!(portable_part(&g.golden) == portable_part(&fx.golden));
+    let ids: Vec<u32> = g.policies.iter().map(|p| p.id).collect();
+    let want: Vec<u32> = bank::TASKS.iter().map(|t| t.id).collect();
+    assert_eq!(ids, want);
+    assert!(g.policies.iter().all(|p| p.balanced == bank::STEPS));
+}
+
+#[test]
+fn golden_for_rejects_what_is_not_a_cartpole_bank() {
+    let b = csp_host::bank::random_bank(csp_core::ArchKind::Arranged0, 3, 1, 3, 0.5, 7);
+    let mut blob = vec![0u8; b.encoded_len_bound()];
+    let n = b.encode(&mut blob).expect("encode");
+    blob.truncate(n);
+    let e = bank::golden_for(&blob, "three.bin")
+        .err()
+        .expect("3 observations is not CartPole");
+    assert!(e.contains("not a CartPole bank"), "{e}");
+    let e = bank::golden_for(&blob[..n - 1], "cut.bin")
+        .err()
+        .expect("a truncated blob");
+    assert!(e.contains("does not decode"), "{e}");
 }
 
 fn locked_version(lock: &str, name: &str) -> Option<String> {

@@ -200,6 +200,12 @@ fn main() -> ! {
         );
         host::exit(host::EXIT_FAILED)
     };
+    let Some(dense) = &pg.dense else {
+        hprintln!(
+            "report: the golden vectors have no dense network (only the hand-made default bank has one)"
+        );
+        host::exit(host::EXIT_FAILED)
+    };
     let Ok(policy) = bank.select(pg.context_id) else {
         host::exit(host::EXIT_EVAL)
     };
@@ -258,11 +264,11 @@ fn main() -> ! {
     // (b) The masked dense network the policy was compiled from, and a fully-on mask.
     let arch = bank.header().arch;
     let (mut w, mut m, mut b) = ([0.0f32; 535], [false; 535], [0.0f32; 39]);
-    for &(k, bits) in pg.weights {
+    for &(k, bits) in dense.weights {
         w[k as usize] = f32::from_bits(bits);
         m[k as usize] = true;
     }
-    for &(k, bits) in pg.biases {
+    for &(k, bits) in dense.biases {
         b[k as usize] = f32::from_bits(bits);
     }
     let map = policy.program(0).map_or(ActionMap::UNIT, |p| p.map);

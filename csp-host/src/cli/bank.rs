@@ -155,21 +155,17 @@ pub struct ShowArgs {
     env: Option<String>,
 }
 
-/// Input and task-parameter names of an env, if known.
-fn names_of(
-    env: Option<&str>,
-) -> Result<(Vec<&'static str>, Vec<String>), Box<dyn std::error::Error>> {
+/// Input names and task-parameter names of an env.
+type Names = (&'static [&'static str], Vec<String>);
+
+/// The names of env `id` (none without an env).
+fn names_of(env: Option<&str>) -> Result<Names, Box<dyn std::error::Error>> {
     let Some(id) = env else {
-        return Ok((Vec::new(), Vec::new()));
+        return Ok((&[], Vec::new()));
     };
     let spec = env_spec(id)?;
-    let inputs = match id {
-        "cartpole-fl-ood" => vec!["x", "x_dot", "theta", "theta_dot"],
-        "pendulum-params" => vec!["cos_th", "sin_th", "th_dot"],
-        _ => Vec::new(),
-    };
     Ok((
-        inputs,
+        csp_host::envs::input_names(id),
         spec.params.iter().map(|p| p.name.to_string()).collect(),
     ))
 }
@@ -178,7 +174,7 @@ fn names_of(
 pub fn show(args: ShowArgs) -> CliResult {
     let bank = read_bank(&args.bank)?;
     let (inputs, params) = names_of(args.env.as_deref())?;
-    print!("{}", describe(&bank, &inputs, &params));
+    print!("{}", describe(&bank, inputs, &params));
     let table = selected_path_table(&bank);
     let a = bank.n_actions();
     if !table.is_empty() {

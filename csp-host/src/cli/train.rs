@@ -109,6 +109,9 @@ pub fn train(args: TrainArgs) -> CliResult {
             .map(|r| format!("{r:.1}"))
             .unwrap_or_else(|| "-".into());
         bar.set_message(format!("env steps {} | test return {ret}", p.env_steps));
+        if let Some(f) = &p.last_formula {
+            bar.println(format!("it {}: {f}", p.done));
+        }
     };
     trainer.run(&dir, args.stop_after, &mut report)?;
     bar.finish();

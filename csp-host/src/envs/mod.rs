@@ -188,6 +188,16 @@ pub fn parse_state<const N: usize>(
     Ok(out)
 }
 
+/// Names of the observation values of env `id`, for printing formulas (`s0, s1, ...` where an
+/// env has none listed).
+pub fn input_names(id: &str) -> &'static [&'static str] {
+    match id {
+        "cartpole-fl-ood" => &["x", "x_dot", "theta", "theta_dot"],
+        "pendulum-params" => &["cos_th", "sin_th", "th_dot"],
+        _ => &[],
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -334,7 +334,8 @@ impl CspPolicy {
         (w, b, logits)
     }
 
-    /// Mean and log std `[S*T, B, A]` of the symbolic network under masks `m: [S, A, T, W]`.
+    /// Mean and log std `[S*T, B, A]` of the symbolic network under masks `m: [S, A, T, W]`,
+    /// and the operator penalty (training forward only: `constant` is the target forward).
     fn mean_and_log_std(
         &self,
         obs: Tensor<3>,
@@ -343,8 +344,9 @@ impl CspPolicy {
         b_g: Tensor<3>,
         mask: Tensor<4>,
         constant: bool,
-        with_penalty: bool,
     ) -> (Tensor<3>, Tensor<3>, Tensor<1>) {
+        // Penalties belong to the training forward only (the authors' mode 1).
+        let with_penalty = !constant;
         let [t, bsz, n] = obs.dims();
         let [s, a, _, w] = mask.dims();
         let bn = self.arch.num_biases();
@@ -455,8 +457,7 @@ impl Policy for CspPolicy {
                 Tensor::stack(vec![keep; s], 0)
             }
         };
-        let (mean, log_std, penalty) =
-            self.mean_and_log_std(obs, z, w_g.clone(), b_g, mask, false, true);
+        let (mean, log_std, penalty) = self.mean_and_log_std(obs, z, w_g.clone(), b_g, mask, false);
         let eps = tensor3(normals(rng, s * t * bsz * a), [s * t, bsz, a], &device);
         let u = mean.clone() + log_std.clone().exp() * eps;
         let action = u.clone().tanh();
@@ -527,7 +528,7 @@ impl Policy for CspPolicy {
             Selector::L1 => Tensor::ones([a, t, w], &device),
         };
         let mask: Tensor<4> = keep.unsqueeze_dim(0);
-        let (mean, log_std, _) = self.mean_and_log_std(obs, z, w_g, b_g, mask, true, false);
+        let (mean, log_std, _) = self.mean_and_log_std(obs, z, w_g, b_g, mask, true);
         let eps = tensor3(normals(rng, t * bsz * a), [t, bsz, a], &device);
         let u = mean.clone() + log_std.clone().exp() * eps;
         let action = u.clone().tanh();

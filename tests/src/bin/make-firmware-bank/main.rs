@@ -1,40 +1,86 @@
-//! Remakes the fixtures of the firmware crate: `csp-embedded/banks/default.bin` (a policy bank of
-//! CartPole policies made in code) and `csp-embedded/banks/default.golden.rs` (the observations,
-//! actions and 200-step closed-loop trajectories csp-core computes for it on the host).
+//! Makes the golden vectors of the firmware crate (`csp-embedded`).
+//!
+//! Without `--golden-for` it remakes the committed fixtures: `csp-embedded/banks/default.bin` (a
+//! policy bank of CartPole policies made in code) and `csp-embedded/banks/default.golden.rs` (the
+//! observations, actions and 200-step closed-loop trajectories csp-core computes for it on the
+//! host). With `--golden-for BANK.bin` it writes the golden vectors of any CartPole-shaped bank
+//! file, for example one `csp export` made from a trained agent (see `csp_tests::golden_for`).
 //!
 //! ```text
 //! cargo run -p csp-tests --bin make-firmware-bank             # write the fixtures
 //! cargo run -p csp-tests --bin make-firmware-bank -- --check  # fail if they are out of date
 //! cargo run -p csp-tests --bin make-firmware-bank -- --search # print coefficients per context
 //! cargo run -p csp-tests --bin make-firmware-bank -- --out DIR
+//! cargo run -p csp-tests --bin make-firmware-bank -- --golden-for BANK.bin [--out FILE.golden.rs]
 //! ```
+//!
+//! `--golden-for` writes `--out` (default: the bank's path with `.bin` replaced by `.golden.rs`,
+//! where the firmware's build script looks for it) and prints one line per context with the
+//! steps its golden episode kept the pole up.
 
-mod bank;
-
+use csp_tests as bank;
 use std::path::PathBuf;
 use std::process::ExitCode;
 
+const USAGE: &str = "usage: make-firmware-bank [--check] [--search] [--out DIR]\n       \
+                     make-firmware-bank --golden-for BANK.bin [--out FILE.golden.rs]";
+
 fn main() -> ExitCode {
-    let mut out = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../csp-embedded/banks");
+    let mut out: Option<PathBuf> = None;
+    let mut golden_for: Option<PathBuf> = None;
     let (mut check, mut search) = (false, false);
     let mut args = std::env::args().skip(1);
     while let Some(a) = args.next() {
         match a.as_str() {
             "--check" => check = true,
             "--search" => search = true,
-            "--out" => match args.next() {
-                Some(dir) => out = PathBuf::from(dir),
+            "--out" | "--golden-for" => match args.next() {
+                Some(p) if a == "--out" => out = Some(PathBuf::from(p)),
+                Some(p) => golden_for = Some(PathBuf::from(p)),
                 None => {
-                    eprintln!("--out needs a directory");
+                    eprintln!("{a} needs a path\n{USAGE}");
                     return ExitCode::from(2);
                 }
             },
             _ => {
-                eprintln!("usage: make-firmware-bank [--check] [--search] [--out DIR]");
+                eprintln!("{USAGE}");
                 return ExitCode::from(2);
             }
         }
     }
+    if let Some(bank_path) = golden_for {
+        if check || search {
+            eprintln!("--golden-for takes no --check or --search\n{USAGE}");
+            return ExitCode::from(2);
+        }
+        let out = out.unwrap_or_else(|| bank_path.with_extension("golden.rs"));
+        return match bank::write_golden_for(&bank_path, &out) {
+            Ok(g) => {
+                for p in &g.policies {
+                    println!(
+                        "context {} {:?}: the host's golden episode balanced {} of {} steps",
+                        p.id,
+                        p.values,
+                        p.balanced,
+                        bank::STEPS
+                    );
+                }
+                println!(
+                    "wrote {} ({} policies, {} bytes)",
+                    out.display(),
+                    g.policies.len(),
+                    g.golden.len()
+                );
+                ExitCode::SUCCESS
+            }
+            Err(e) => {
+                eprintln!("make-firmware-bank: {e}");
+                ExitCode::FAILURE
+            }
+        };
+    }
+    let out = out
+        .unwrap_or_else(|| PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../csp-embedded/banks"));
     if search {
         for t in &bank::TASKS {
             let (c1, c2, m) = bank::search(t);
