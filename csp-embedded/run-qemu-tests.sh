@@ -59,6 +59,9 @@ cargo test
 cargo test --release
 echo "== on-target tests on netduinoplus2 (STM32F405 layout)"
 CARGO_TARGET_THUMBV7EM_NONE_EABIHF_RUNNER="$NETDUINO" cargo test --release --features stm32f405
+echo "== on-target tests with the trained, exported CartPole bank (banks/trained-cartpole.bin)"
+CSP_BANK=banks/trained-cartpole.bin cargo test --release
+CSP_BANK=banks/trained-cartpole.bin cargo run --release
 
 echo "== cost report (instructions per action; timings are reported, never asserted)"
 cargo run -q --profile bench-report --features mps2-full --bin report

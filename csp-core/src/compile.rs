@@ -129,6 +129,50 @@ pub fn liveness(arch: &Arch, mask: &[bool]) -> Result<Liveness, EvalError> {
     })
 }
 
+/// Whether weight `i` of one action dimension's mask is a selected path: active, fed by an alive
+/// slot, and into a unit that reaches the output. Writes one flag per weight into `out`.
+pub fn valid_edges(arch: &Arch, mask: &[bool], out: &mut [bool]) -> Result<usize, EvalError> {
+    let live = liveness(arch, mask)?;
+    if out.len() != mask.len() {
+        return Err(EvalError::ParamLength);
+    }
+    out.iter_mut().for_each(|o| *o = false);
+    let layers = arch.num_layers();
+    let mut count = 0;
+    for l in 0..=layers {
+        let d = arch.layer_input_dim(l);
+        let off = arch.weight_offset(l);
+        let mut unit = 0;
+        // The output layer is one unit, always needed; an operator's units are needed with it.
+        let groups: &[crate::ops::Op] = if l == layers { &[] } else { arch.layer_ops(l) };
+        let mut needed_units = [false; crate::arch::MAX_LAYER_UNITS];
+        if l == layers {
+            needed_units[0] = true;
+        } else {
+            let base = arch.outputs_before(l);
+            for (i, op) in groups.iter().enumerate() {
+                for k in unit..unit + op.arity() {
+                    needed_units[k] = live.needed[base + i];
+                }
+                unit += op.arity();
+            }
+        }
+        for (k, needed) in needed_units.iter().enumerate().take(arch.layer_units(l)) {
+            if !needed {
+                continue;
+            }
+            for j in 0..d {
+                let i = off + k * d + j;
+                if mask[i] && live.alive[arch.input_slot(l, j)] {
+                    out[i] = true;
+                    count += 1;
+                }
+            }
+        }
+    }
+    Ok(count)
+}
+
 /// Number of selected paths of one action dimension's mask (paper Table 2).
 pub fn selected_paths(arch: &Arch, mask: &[bool]) -> Result<usize, EvalError> {
     liveness(arch, mask).map(|l| l.selected_paths)

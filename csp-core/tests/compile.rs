@@ -268,3 +268,19 @@ fn dense_formulas_print_as_definitions_not_exponential_inlines() {
         .to_string();
     assert!(!text.contains("n0"), "{text}");
 }
+
+#[test]
+fn valid_edges_agree_with_the_path_count_and_the_compiled_terms() {
+    let mut rng = Rng(5);
+    for kind in ArchKind::ALL {
+        let arch = Arch::new(kind, 6).unwrap();
+        for density in [0.01f32, 0.05, 0.2] {
+            let net = random_net(&arch, &mut rng, density, 1.0);
+            let mut flags = vec![false; arch.num_weights()];
+            let n = csp_core::compile::valid_edges(&arch, &net.m, &mut flags).unwrap();
+            assert_eq!(n, selected_paths(&arch, &net.m).unwrap());
+            assert_eq!(n, flags.iter().filter(|f| **f).count());
+            assert!(flags.iter().zip(&net.m).all(|(f, m)| !f || *m));
+        }
+    }
+}

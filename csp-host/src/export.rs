@@ -114,6 +114,12 @@ pub struct ExportReport {
     pub rows: Vec<ExportRow>,
     /// Episodes per return.
     pub episodes: usize,
+    /// Table 2's "selected paths": valid edges per action dimension, averaged over tasks and
+    /// action dimensions (of the exported mask).
+    pub selected_paths: f64,
+    /// Table 2's "mostly selected": per action dimension, the edges valid in at least 90% of the
+    /// exported tasks, averaged over action dimensions.
+    pub mostly_selected: f64,
 }
 
 impl ExportReport {
@@ -306,12 +312,19 @@ pub fn export_run(
         })
         .collect();
     let bank = build_bank(csp.arch(), &maps, &entries)?;
+    let (selected_paths, mostly_selected) = path_statistics(
+        csp.arch(),
+        maps.len(),
+        entries_data.iter().map(|(_, _, _, m)| m.as_slice()),
+    );
     Ok((
         bank,
         ExportReport {
             choices: choices.to_vec(),
             rows,
             episodes,
+            selected_paths,
+            mostly_selected,
         },
     ))
 }
@@ -369,5 +382,62 @@ fn choose_mask(
             }
             best.map(|(_, m)| m).unwrap_or_default()
         }
+    }
+}
+
+/// Table 2's path statistics over a set of masks (each `A x W`): mean selected paths per action
+/// dimension, and the mean over action dimensions of the edges valid in at least 90% of masks.
+pub fn path_statistics<'m>(
+    arch: &csp_core::Arch,
+    action_dim: usize,
+    masks: impl Iterator<Item = &'m [bool]>,
+) -> (f64, f64) {
+    let w = arch.num_weights();
+    let mut counts = vec![0usize; action_dim * w];
+    let mut total = 0usize;
+    let mut tasks = 0usize;
+    let mut flags = vec![false; w];
+    for mask in masks {
+        tasks += 1;
+        for d in 0..action_dim {
+            total += csp_core::compile::valid_edges(arch, &mask[d * w..(d + 1) * w], &mut flags)
+                .unwrap_or(0);
+            for (c, f) in counts[d * w..(d + 1) * w].iter_mut().zip(&flags) {
+                *c += usize::from(*f);
+            }
+        }
+    }
+    if tasks == 0 {
+        return (0.0, 0.0);
+    }
+    let selected = total as f64 / (tasks * action_dim) as f64;
+    let mostly = counts
+        .iter()
+        .filter(|c| (**c as f64) >= 0.9 * tasks as f64)
+        .count() as f64
+        / action_dim as f64;
+    (selected, mostly)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use csp_core::{Arch, ArchKind};
+
+    #[test]
+    fn path_statistics_count_selected_and_mostly_selected() {
+        let arch = Arch::new(ArchKind::Arranged0, 4).unwrap();
+        let out = arch.weight_offset(6);
+        let mut a = vec![false; arch.num_weights()];
+        a[out + 2] = true; // theta
+        a[out + 3] = true; // theta_dot
+        let mut b = a.clone();
+        b[out] = true; // x, in one task of two
+        let mut dead = a.clone();
+        dead[0] = true; // a layer-1 weight whose mul never reaches the output: not a path
+        let (sel, mostly) = path_statistics(&arch, 1, [a.as_slice(), b.as_slice()].into_iter());
+        assert_eq!((sel, mostly), (2.5, 2.0));
+        let (sel, mostly) = path_statistics(&arch, 1, [dead.as_slice()].into_iter());
+        assert_eq!((sel, mostly), (2.0, 2.0));
     }
 }

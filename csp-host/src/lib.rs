@@ -4,6 +4,7 @@
 //! encoder -> policies -> training and evaluation.
 
 pub mod bank;
+pub mod compare;
 pub mod config;
 pub mod envs;
 pub mod eval;

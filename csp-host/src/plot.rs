@@ -20,13 +20,15 @@ pub enum PlotError {
     },
 }
 
-/// One curve: a name and `(x, y)` points.
-#[derive(Clone, Debug, PartialEq)]
+/// One curve: a name and `(x, y)` points, with an optional shaded spread.
+#[derive(Clone, Debug, PartialEq, Default)]
 pub struct Series {
     /// Legend label.
     pub label: String,
     /// Points.
     pub points: Vec<(f64, f64)>,
+    /// `(x, low, high)` of a band drawn under the curve (for example min and max over seeds).
+    pub band: Vec<(f64, f64, f64)>,
 }
 
 fn draw<DB: DrawingBackend>(
@@ -41,7 +43,10 @@ where
     root.fill(&WHITE).map_err(|x| e(&x))?;
     let pts = series.iter().flat_map(|s| s.points.iter());
     let (mut x0, mut x1, mut y0, mut y1) = (f64::MAX, f64::MIN, f64::MAX, f64::MIN);
-    for &(x, y) in pts {
+    let band_pts = series
+        .iter()
+        .flat_map(|s| s.band.iter().flat_map(|&(x, lo, hi)| [(x, lo), (x, hi)]));
+    for (x, y) in pts.copied().chain(band_pts) {
         x0 = x0.min(x);
         x1 = x1.max(x);
         y0 = y0.min(y);
@@ -70,6 +75,13 @@ where
     let colors = [BLUE, RED, BLACK, GREEN, MAGENTA];
     for (i, s) in series.iter().enumerate() {
         let c = colors[i % colors.len()];
+        if s.band.len() >= 2 {
+            let mut poly: Vec<(f64, f64)> = s.band.iter().map(|&(x, _, hi)| (x, hi)).collect();
+            poly.extend(s.band.iter().rev().map(|&(x, lo, _)| (x, lo)));
+            chart
+                .draw_series(std::iter::once(Polygon::new(poly, c.mix(0.15).filled())))
+                .map_err(|x| e(&x))?;
+        }
         chart
             .draw_series(LineSeries::new(s.points.iter().copied(), c.stroke_width(2)))
             .map_err(|x| e(&x))?

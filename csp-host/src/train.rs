@@ -713,12 +713,14 @@ impl Trainer {
         let mut series = vec![crate::plot::Series {
             label: "test tasks".into(),
             points: pts(|r| r.test_return),
+            ..Default::default()
         }];
         let train = pts(|r| r.train_return);
         if !train.is_empty() {
             series.push(crate::plot::Series {
                 label: "train tasks".into(),
                 points: train,
+                ..Default::default()
             });
         }
         let title = format!(

@@ -152,3 +152,23 @@ fn host_and_firmware_lock_the_same_float_code() {
         );
     }
 }
+
+#[test]
+fn trained_bank_fixture_is_current() {
+    // banks/trained-cartpole.bin is a real export: `csp train --env cartpole-fl-ood --policy csp
+    // --preset quick --seed 0 --out runs/csp-s0 && csp export runs/csp-s0 --tasks test --out
+    // csp-embedded/banks/trained-cartpole.bin`; its golden file must match what csp-core computes.
+    let dir = embedded().join("banks");
+    let blob = std::fs::read(dir.join("trained-cartpole.bin")).expect("committed trained bank");
+    let g = bank::golden_for(&blob, "trained-cartpole.bin").expect("a CartPole bank");
+    let committed =
+        std::fs::read_to_string(dir.join("trained-cartpole.golden.rs")).expect("committed golden");
+    assert!(
+        committed == g.golden,
+        "stale: run cargo run -p csp-tests --bin make-firmware-bank -- --golden-for \
+         csp-embedded/banks/trained-cartpole.bin --out csp-embedded/banks/trained-cartpole.golden.rs"
+    );
+    assert_eq!(g.policies.len(), 10, "one policy per test task");
+    let ids: Vec<u32> = g.policies.iter().map(|p| p.id).collect();
+    assert_eq!(ids, (40..50).collect::<Vec<u32>>());
+}

@@ -131,6 +131,10 @@ pub fn export(args: ExportArgs) -> CliResult {
         println!("{n}: {frac:.1}% of the full agent's return");
     }
     println!(
+        "selected paths per action dim {:.2}, mostly selected (>= 90% of tasks) {:.2}",
+        report.selected_paths, report.mostly_selected
+    );
+    println!(
         "wrote {} ({} policies, mask {}, {} episodes per return)",
         args.out.display(),
         bank.len(),
@@ -184,10 +188,7 @@ pub fn show(args: ShowArgs) -> CliResult {
             let mean = counts.iter().sum::<usize>() as f64 / counts.len() as f64;
             println!("action dim {d}: selected paths per context {counts:?}, mean {mean:.2}");
         }
-        println!(
-            "(\"mostly selected\" needs the paths themselves: csp show prints per-context formulas; \
-             the export report lists the counts per task)"
-        );
+        println!("(\"mostly selected\", Table 2's second column, is printed by csp export)");
     }
     Ok(())
 }
@@ -233,6 +234,61 @@ pub fn codegen_cmd(args: CodegenArgs) -> CliResult {
         args.out.display(),
         bank.len(),
         bank.n_actions()
+    );
+    Ok(())
+}
+
+/// Arguments of `csp compare`.
+#[derive(Args)]
+#[command(
+    after_help = "Example:\n  csp compare runs/csp-s0 runs/csp-s1 runs/pearl-s0 runs/pearl-s1 --reference LQR=200 --out results\n\n\
+Writes <stem>.png and <stem>.svg (test return against env steps: the mean over each policy's \
+seeds with a min-max band, and the reference lines), <stem>.csv and <stem>.md (final test return \
+per policy, mean ± std over seeds, and the mean wall time of a run)."
+)]
+pub struct CompareArgs {
+    /// Run folders (any mix of policies; seeds of the same policy are averaged).
+    #[arg(required = true)]
+    runs: Vec<PathBuf>,
+    /// A horizontal reference line, `LABEL=VALUE` (repeatable), e.g. `LQR=200`.
+    #[arg(long = "reference", value_name = "LABEL=VALUE")]
+    references: Vec<String>,
+    /// Output folder.
+    #[arg(long, value_name = "DIR")]
+    out: PathBuf,
+    /// File stem of the outputs.
+    #[arg(long, default_value = "compare")]
+    stem: String,
+    /// Plot title.
+    #[arg(long, default_value = "test return on the test tasks")]
+    title: String,
+}
+
+/// Runs `csp compare`.
+pub fn compare(args: CompareArgs) -> CliResult {
+    let mut refs = Vec::new();
+    for r in &args.references {
+        let (label, value) = r
+            .split_once('=')
+            .ok_or_else(|| format!("--reference `{r}`: expected LABEL=VALUE"))?;
+        let value: f64 = value
+            .parse()
+            .map_err(|_| format!("--reference `{r}`: `{value}` is not a number"))?;
+        refs.push((label.to_string(), value));
+    }
+    std::fs::create_dir_all(&args.out)?;
+    let summaries =
+        csp_host::compare::compare(&args.runs, &refs, &args.title, &args.out, &args.stem)?;
+    for s in &summaries {
+        println!(
+            "{:<8} seeds {:?}: final test return {:.1} ± {:.1} (per seed {:?}), {:.0} s per run",
+            s.policy, s.seeds, s.mean, s.std, s.finals, s.wall_seconds
+        );
+    }
+    println!(
+        "wrote {}/{}.{{png,svg,csv,md}}",
+        args.out.display(),
+        args.stem
     );
     Ok(())
 }

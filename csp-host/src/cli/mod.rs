@@ -34,6 +34,8 @@ enum Command {
     Show(bank::ShowArgs),
     /// Generate no_std Rust or C99 functions that compute a bank's actions.
     Codegen(bank::CodegenArgs),
+    /// Plot and tabulate several runs: mean and spread over seeds per policy, with references.
+    Compare(bank::CompareArgs),
 }
 
 /// Parses the command line, runs the subcommand and turns an error into a readable message and a
@@ -48,6 +50,7 @@ pub fn run() -> ExitCode {
         Command::Export(args) => bank::export(args),
         Command::Show(args) => bank::show(args),
         Command::Codegen(args) => bank::codegen_cmd(args),
+        Command::Compare(args) => bank::compare(args),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,
