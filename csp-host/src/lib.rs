@@ -16,4 +16,5 @@ pub mod pearl;
 pub mod plot;
 pub mod policies;
 pub mod sac;
+pub mod table1;
 pub mod train;

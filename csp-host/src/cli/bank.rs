@@ -292,3 +292,72 @@ pub fn compare(args: CompareArgs) -> CliResult {
     );
     Ok(())
 }
+
+/// Arguments of `csp bench`.
+#[derive(Args)]
+#[command(
+    after_help = "Example:\n  csp bench --bank cartpole-fl-ood=bank.bin --out results\n\n\
+Every env the project has gets a row; CSP columns need an exported bank for that env \
+(--bank ENV=FILE, repeatable). Times are medians over repeated passes on this machine: compare \
+them as ratios within one run."
+)]
+pub struct BenchArgs {
+    /// Only this env (default: every env).
+    #[arg(long, value_name = "ID")]
+    env: Option<String>,
+    /// An exported CSP bank for an env, `ENV=FILE` (repeatable).
+    #[arg(long = "bank", value_name = "ENV=FILE")]
+    banks: Vec<String>,
+    /// Simulated robots per step (the paper: 5000).
+    #[arg(long, default_value_t = 5000)]
+    robots: usize,
+    /// Timed repetitions (the median is reported).
+    #[arg(long, default_value_t = 21)]
+    reps: usize,
+    /// Output folder for table1.csv and table1.md.
+    #[arg(long, value_name = "DIR")]
+    out: Option<PathBuf>,
+}
+
+/// Runs `csp bench`.
+pub fn bench(args: BenchArgs) -> CliResult {
+    let mut banks = std::collections::HashMap::new();
+    for b in &args.banks {
+        let (env, file) = b
+            .split_once('=')
+            .ok_or_else(|| format!("--bank `{b}`: expected ENV=FILE"))?;
+        env_spec(env)?;
+        banks.insert(env.to_string(), read_bank(std::path::Path::new(file))?);
+    }
+    let envs: Vec<String> = match &args.env {
+        Some(e) => {
+            env_spec(e)?;
+            vec![e.clone()]
+        }
+        None => csp_host::envs::env_specs()
+            .iter()
+            .map(|s| s.id.to_string())
+            .collect(),
+    };
+    let mut rows = Vec::new();
+    for e in &envs {
+        rows.push(csp_host::table1::bench_env(
+            e,
+            banks.get(e).map(|b| b.as_ref()),
+            args.robots.max(1),
+            args.reps.max(1),
+        )?);
+    }
+    let md = csp_host::table1::markdown(&rows, args.robots);
+    print!("{md}");
+    if let Some(dir) = args.out {
+        std::fs::create_dir_all(&dir)?;
+        write_atomic(&dir.join("table1.md"), md.as_bytes())?;
+        write_atomic(
+            &dir.join("table1.csv"),
+            csp_host::table1::csv(&rows).as_bytes(),
+        )?;
+        println!("wrote {}/table1.{{md,csv}}", dir.display());
+    }
+    Ok(())
+}

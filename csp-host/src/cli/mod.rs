@@ -36,6 +36,8 @@ enum Command {
     Codegen(bank::CodegenArgs),
     /// Plot and tabulate several runs: mean and spread over seeds per policy, with references.
     Compare(bank::CompareArgs),
+    /// The paper's Table 1: FLOPs and wall time per step for 5000 robots, CSP vs PEARL vs Hyper.
+    Bench(bank::BenchArgs),
 }
 
 /// Parses the command line, runs the subcommand and turns an error into a readable message and a
@@ -51,6 +53,7 @@ pub fn run() -> ExitCode {
         Command::Show(args) => bank::show(args),
         Command::Codegen(args) => bank::codegen_cmd(args),
         Command::Compare(args) => bank::compare(args),
+        Command::Bench(args) => bank::bench(args),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

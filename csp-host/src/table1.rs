@@ -1,0 +1,244 @@
+//! `csp bench`: the paper's Table 1 for every env the project has: FLOPs per step and wall time
+//! per step for a batch of simulated robots, for CSP (the compiled bank), PEARL (an MLP on
+//! `[s, z]` at the paper's size) and Hyper (the generated primary network only).
+//!
+//! FLOP conventions (decisions.md): CSP counts the additions, multiplications and divisions of
+//! the compiled formula (transcendental calls reported apart); PEARL counts `300(n+5) + 2*300^2 +
+//! 300*A + 900` (the fit of the paper's numbers: the mean head's multiply-adds as one FLOP each,
+//! plus 900 element-wise operations); Hyper counts the generated `n -> H -> A` mean path the same
+//! way, `H(n + A) + 2H + A`. Times are the median of repeated passes over all robots, each robot
+//! with its own observation; CSP and Hyper run per robot in plain Rust (CSP through csp-core,
+//! exactly what the device runs), PEARL as batched matrix products on burn's CPU backend.
+
+use crate::bank::HostBank;
+use crate::envs::env_specs;
+use crate::nn::rng::{normals, seeded};
+use crate::nn::{Mlp, MlpInit, infer_device, tensor2, to_vec};
+use crate::policies::hyper::{HyperConfig, HyperPolicy};
+use std::time::Instant;
+
+/// The paper's Table 1 ratios (PEARL / CSP, Hyper / CSP FLOPs) for its six tasks, by env name.
+pub const PAPER_FLOPS_K: &[(&str, f64, f64, f64)] = &[
+    ("Walker2d", 3.11, 189.31, 5.64),
+    ("Hopper", 0.51, 186.90, 4.10),
+    ("InvDoublePend", 0.039, 186.00, 3.59),
+    ("Cartpole", 0.004, 183.90, 1.79),
+    ("Lunarlander-g", 0.015, 185.4, 3.08),
+    ("Cheetah-vel-ood", 0.53, 190.21, 7.18),
+];
+
+/// One row of the table.
+#[derive(Clone, Debug)]
+pub struct BenchRow {
+    /// Env id.
+    pub env: String,
+    /// CSP FLOPs per step (all action dims), if a bank was given.
+    pub csp_flops: Option<f64>,
+    /// CSP transcendental calls per step (formula plus the output tanh).
+    pub csp_transcendental: Option<f64>,
+    /// PEARL FLOPs per step.
+    pub pearl_flops: f64,
+    /// Hyper FLOPs per step.
+    pub hyper_flops: f64,
+    /// Milliseconds per step for all robots: CSP, PEARL, Hyper.
+    pub ms: (Option<f64>, f64, f64),
+}
+
+/// PEARL's FLOP count for an env of sizes `n`, `a` (the paper's convention).
+pub fn pearl_flops(n: usize, a: usize) -> f64 {
+    (300 * (n + 5) + 2 * 300 * 300 + 300 * a + 900) as f64
+}
+
+/// Hyper's FLOP count of the generated `n -> h -> a` mean path.
+pub fn hyper_flops(n: usize, a: usize, h: usize) -> f64 {
+    (h * (n + a) + 2 * h + a) as f64
+}
+
+fn median_ms(reps: usize, mut f: impl FnMut()) -> f64 {
+    f();
+    let mut t: Vec<f64> = (0..reps)
+        .map(|_| {
+            let s = Instant::now();
+            f();
+            s.elapsed().as_secs_f64() * 1e3
+        })
+        .collect();
+    t.sort_by(|a, b| a.total_cmp(b));
+    t[t.len() / 2]
+}
+
+/// Measures one env. `bank` is a CSP bank exported for the env (its first policy is timed and
+/// its mean counts over the policies are reported).
+pub fn bench_env(
+    env: &str,
+    bank: Option<&HostBank>,
+    robots: usize,
+    reps: usize,
+) -> Result<BenchRow, String> {
+    let spec = env_specs()
+        .iter()
+        .find(|s| s.id == env)
+        .ok_or_else(|| format!("unknown env `{env}`"))?;
+    let (n, a, l) = (spec.obs_dim, spec.action_dim, 5);
+    let mut rng = seeded(7, 7);
+    let obs: Vec<f32> = normals(&mut rng, robots * n)
+        .iter()
+        .map(|v| v * 0.1)
+        .collect();
+    let zs: Vec<f32> = normals(&mut rng, robots * l);
+
+    // CSP.
+    let (csp_flops, csp_transcendental, csp_ms) = match bank {
+        Some(bank) => {
+            if bank.n_obs() != n || bank.n_actions() != a {
+                return Err(format!(
+                    "the bank has {} observations and {} actions; {env} has {n} and {a}",
+                    bank.n_obs(),
+                    bank.n_actions()
+                ));
+            }
+            let costs: Vec<_> = bank.iter().map(|p| p.total_cost()).collect();
+            let k = costs.len().max(1) as f64;
+            let flops = costs.iter().map(|c| c.flops() as f64).sum::<f64>() / k;
+            let trans = costs
+                .iter()
+                .map(|c| (c.transcendental + c.squash) as f64)
+                .sum::<f64>()
+                / k;
+            let p = bank.policy(0).ok_or("the bank is empty")?;
+            let mut out = vec![0.0f32; a];
+            let ms = median_ms(reps, || {
+                for o in obs.chunks(n) {
+                    let _ = p.act(std::hint::black_box(o), &mut out);
+                    std::hint::black_box(&out);
+                }
+            });
+            (Some(flops), Some(trans), Some(ms))
+        }
+        None => (None, None, None),
+    };
+
+    // PEARL: the 300x3 MLP on [s, z], all robots in one batched product.
+    let device = infer_device();
+    let mlp = Mlp::new(
+        "pearl",
+        &[n + l, 300, 300, 300, 2 * a],
+        false,
+        MlpInit::POLICY_HEAD,
+        &mut rng,
+        &device,
+    );
+    let mut x = Vec::with_capacity(robots * (n + l));
+    for (o, z) in obs.chunks(n).zip(zs.chunks(l)) {
+        x.extend_from_slice(o);
+        x.extend_from_slice(z);
+    }
+    let pearl_ms = median_ms(reps, || {
+        let y = mlp.forward_const(tensor2(x.clone(), robots, n + l, &device));
+        std::hint::black_box(to_vec(y));
+    });
+
+    // Hyper: each robot's generated primary network (generated once per z, not timed).
+    let h = 256;
+    let hyper = HyperPolicy::new(
+        HyperConfig {
+            obs_dim: n,
+            action_dim: a,
+            latent_dim: l,
+            primary_hidden: h,
+            hyper_hidden: 256,
+            blocks: 2,
+        },
+        &mut rng,
+        &device,
+    );
+    // Generating 5000 networks is slow and not what is timed: robots share 16 generated nets.
+    let nets: Vec<_> = zs.chunks(l).take(16).map(|z| hyper.generate(z)).collect();
+    let hyper_ms = median_ms(reps, || {
+        for (i, o) in obs.chunks(n).enumerate() {
+            std::hint::black_box(hyper.primary_forward(&nets[i % nets.len()], o));
+        }
+    });
+    Ok(BenchRow {
+        env: env.to_string(),
+        csp_flops,
+        csp_transcendental,
+        pearl_flops: pearl_flops(n, a),
+        hyper_flops: hyper_flops(n, a, h),
+        ms: (csp_ms, pearl_ms, hyper_ms),
+    })
+}
+
+/// The table as Markdown, with the ratios against PEARL and Hyper and the paper's CartPole row.
+pub fn markdown(rows: &[BenchRow], robots: usize) -> String {
+    let mut s = format!(
+        "| env | CSP FLOPs | CSP transc. | PEARL FLOPs | Hyper FLOPs | PEARL/CSP | Hyper/CSP | CSP ms | PEARL ms | Hyper ms ({robots} robots) |\n|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|\n"
+    );
+    let opt =
+        |v: Option<f64>, p: usize| v.map(|x| format!("{x:.p$}")).unwrap_or_else(|| "-".into());
+    for r in rows {
+        let ratio = |x: f64| {
+            r.csp_flops
+                .filter(|c| *c > 0.0)
+                .map(|c| format!("{:.0}x", x / c))
+                .unwrap_or_else(|| "-".into())
+        };
+        s.push_str(&format!(
+            "| {} | {} | {} | {:.0} | {:.0} | {} | {} | {} | {:.3} | {:.3} |\n",
+            r.env,
+            opt(r.csp_flops, 1),
+            opt(r.csp_transcendental, 1),
+            r.pearl_flops,
+            r.hyper_flops,
+            ratio(r.pearl_flops),
+            ratio(r.hyper_flops),
+            opt(r.ms.0, 3),
+            r.ms.1,
+            r.ms.2
+        ));
+    }
+    s.push_str("\nThe paper's Table 1 (FLOPs in thousands, CSP | PEARL | Hyper; ratios PEARL/CSP, Hyper/CSP):\n\n| task | CSP | PEARL | Hyper | PEARL/CSP | Hyper/CSP |\n|---|---:|---:|---:|---:|---:|\n");
+    for (name, c, p, h) in PAPER_FLOPS_K {
+        s.push_str(&format!(
+            "| {name} | {c} | {p} | {h} | {:.0}x | {:.0}x |\n",
+            p / c,
+            h / c
+        ));
+    }
+    s
+}
+
+/// The table as CSV.
+pub fn csv(rows: &[BenchRow]) -> String {
+    let mut s = String::from(
+        "env,csp_flops,csp_transcendental,pearl_flops,hyper_flops,csp_ms,pearl_ms,hyper_ms\n",
+    );
+    let o = |v: Option<f64>| v.map(|x| x.to_string()).unwrap_or_default();
+    for r in rows {
+        s.push_str(&format!(
+            "{},{},{},{},{},{},{},{}\n",
+            r.env,
+            o(r.csp_flops),
+            o(r.csp_transcendental),
+            r.pearl_flops,
+            r.hyper_flops,
+            o(r.ms.0),
+            r.ms.1,
+            r.ms.2
+        ));
+    }
+    s
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn pearl_flops_match_the_paper() {
+        // Cartpole 183.90k (n 4, A 1), Lunar 185.4k (8, 2), IDP 186.00k (11, 1).
+        assert_eq!(pearl_flops(4, 1), 183_900.0);
+        assert_eq!(pearl_flops(8, 2), 185_400.0);
+        assert_eq!(pearl_flops(11, 1), 186_000.0);
+    }
+}
