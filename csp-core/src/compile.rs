@@ -151,8 +151,8 @@ pub fn valid_edges(arch: &Arch, mask: &[bool], out: &mut [bool]) -> Result<usize
         } else {
             let base = arch.outputs_before(l);
             for (i, op) in groups.iter().enumerate() {
-                for k in unit..unit + op.arity() {
-                    needed_units[k] = live.needed[base + i];
+                for flag in &mut needed_units[unit..unit + op.arity()] {
+                    *flag = live.needed[base + i];
                 }
                 unit += op.arity();
             }
