@@ -441,3 +441,158 @@ mod tests {
         assert_eq!((sel, mostly), (2.0, 2.0));
     }
 }
+
+/// A sweep axis: a task parameter and its grid values.
+#[derive(Clone, Debug, PartialEq)]
+pub struct SweepAxis {
+    /// Task parameter name.
+    pub name: String,
+    /// Grid values, ascending.
+    pub values: Vec<f64>,
+}
+
+impl SweepAxis {
+    /// Parses `name=lo:hi:count`.
+    pub fn parse(s: &str) -> Option<Self> {
+        let (name, range) = s.split_once('=')?;
+        let mut it = range.split(':');
+        let lo: f64 = it.next()?.parse().ok()?;
+        let hi: f64 = it.next()?.parse().ok()?;
+        let count: usize = it.next()?.parse().ok()?;
+        if it.next().is_some() || count == 0 || !(lo <= hi) {
+            return None;
+        }
+        let values = (0..count)
+            .map(|i| {
+                if count == 1 {
+                    lo
+                } else {
+                    lo + (hi - lo) * i as f64 / (count - 1) as f64
+                }
+            })
+            .collect();
+        Some(Self {
+            name: name.to_string(),
+            values,
+        })
+    }
+}
+
+/// One grid point of a sweep: the task values and the compiled policy's linear coefficients on
+/// each observation input (of action dimension 0's output unit) and its constant.
+#[derive(Clone, Debug, PartialEq)]
+pub struct SweepPoint {
+    /// Values of the two axes.
+    pub at: (f64, f64),
+    /// Coefficient per observation input (0 where the formula has no direct term).
+    pub coefs: Vec<f32>,
+    /// The constant: folded terms plus the bias.
+    pub constant: f32,
+    /// Whether the formula has operator nodes beyond the linear terms.
+    pub nonlinear: bool,
+    /// Selected paths of action dimension 0.
+    pub paths: usize,
+}
+
+/// Sweeps a CSP run over a grid of two task parameters: at each point the task is made, z is
+/// inferred from experience collected in it (as the protocol does), and the generated policy
+/// (mask by `choice`) is compiled and its coefficients recorded (the paper's Figure 5).
+pub fn sweep(
+    dir: &Path,
+    x: &SweepAxis,
+    y: &SweepAxis,
+    choice: MaskChoice,
+    seed: u64,
+) -> Result<Vec<SweepPoint>, ExportError> {
+    let mut trainer = Trainer::load(dir)?;
+    if trainer.cfg.policy != "csp" {
+        return Err(ExportError::NotCsp(trainer.cfg.policy.clone()));
+    }
+    let t = trainer.cfg.train.clone();
+    let spec = crate::envs::env_spec(&trainer.cfg.env)?;
+    let sac = trainer
+        .sac
+        .as_ref()
+        .ok_or_else(|| ExportError::NotCsp("untrained".into()))?;
+    let (encoder, qf) = (sac.encoder.clone(), sac.qf.clone());
+    let maps = action_maps(trainer.env.as_ref());
+    let mut rng = seeded(seed, 0x5EE9);
+    let mut points = Vec::new();
+    for &yv in &y.values {
+        for &xv in &x.values {
+            let mut obj = serde_json::Map::new();
+            obj.insert(x.name.clone(), xv.into());
+            obj.insert(y.name.clone(), yv.into());
+            let task = spec.task_from_json(&serde_json::Value::Object(obj))?;
+            trainer.env.set_task_params(&task)?;
+            let policy = trainer.policy.as_mut();
+            let mut belief = Belief::prior(t.latent_dim);
+            policy.set_rollout_z(&belief.sample(&mut rng), &mut rng);
+            let mut context = Batch::default();
+            for _ in 0..t.num_exp_traj_eval {
+                let path = rollout(
+                    trainer.env.as_mut(),
+                    policy,
+                    t.max_path_length,
+                    true,
+                    &mut rng,
+                )
+                .map_err(TrainError::from)?;
+                for tr in &path.transitions {
+                    context.rows += 1;
+                    context.obs.extend_from_slice(&tr.obs);
+                    context.actions.extend_from_slice(&tr.action);
+                    context.rewards.push(tr.reward);
+                    context.next_obs.extend_from_slice(&tr.next_obs);
+                    context.terminals.push(if tr.terminal { 1.0 } else { 0.0 });
+                }
+                policy.set_rollout_z(&belief.sample(&mut rng), &mut rng);
+            }
+            belief = encoder.belief(&context.context_rows(t.use_next_obs_in_context));
+            let z = belief.sample(&mut rng);
+            let csp = policy
+                .as_csp()
+                .ok_or_else(|| ExportError::NotCsp(trainer.cfg.policy.clone()))?;
+            let g = csp.generate(&z);
+            let mask = choose_mask(csp, &g, choice, &context.obs, &z, &qf, &mut rng);
+            let bank = build_bank(
+                csp.arch(),
+                &maps,
+                &[BankEntry {
+                    id: 0,
+                    values: &[],
+                    weights: &g.weights,
+                    mask: &mask,
+                    biases: &g.biases,
+                }],
+            )?;
+            points.push(linear_part(&bank, (xv, yv)));
+        }
+    }
+    Ok(points)
+}
+
+/// The linear coefficients of the first policy's action dimension 0.
+fn linear_part(bank: &HostBank, at: (f64, f64)) -> SweepPoint {
+    let n = bank.n_obs();
+    let p = bank.policy(0).expect("one policy");
+    let prog = p.program(0).expect("one action dim");
+    let out = bank.units()[prog.output_unit as usize];
+    let mut coefs = vec![0.0f32; n];
+    let mut constant = out.init;
+    let s = out.first_term as usize;
+    for t in &bank.terms()[s..s + out.n_terms as usize] {
+        if t.src == csp_core::bank::CONST_SRC {
+            constant += t.coef;
+        } else if (t.src as usize) < n {
+            coefs[t.src as usize] += t.coef;
+        }
+    }
+    SweepPoint {
+        at,
+        coefs,
+        constant: constant + out.bias,
+        nonlinear: prog.n_nodes > 0,
+        paths: p.selected_paths(0).unwrap_or(0),
+    }
+}

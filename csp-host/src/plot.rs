@@ -128,3 +128,107 @@ pub fn write_curve(
         source,
     })
 }
+
+/// A heatmap of `values[j][i]` over the grid `xs[i]` x `ys[j]`, written as `<stem>.svg` and
+/// `<stem>.png` into `dir` (blue = low, red = high; the colour bar's ends are printed in the title).
+pub fn write_heatmap(
+    dir: &Path,
+    stem: &str,
+    title: &str,
+    axes: (&str, &str),
+    xs: &[f64],
+    ys: &[f64],
+    values: &[Vec<f64>],
+) -> Result<(), PlotError> {
+    let finite = values.iter().flatten().copied().filter(|v| v.is_finite());
+    let (lo, hi) = finite.fold((f64::MAX, f64::MIN), |(a, b), v| (a.min(v), b.max(v)));
+    let (lo, hi) = if lo > hi { (0.0, 1.0) } else { (lo, hi) };
+    let title = format!("{title}  [{lo:.3} .. {hi:.3}]");
+    let step = |v: &[f64], i: usize| -> (f64, f64) {
+        let d = if v.len() > 1 {
+            (v[v.len() - 1] - v[0]) / (v.len() - 1) as f64
+        } else {
+            1.0
+        };
+        (v[i] - d / 2.0, v[i] + d / 2.0)
+    };
+    fn paint<DB: DrawingBackend>(
+        root: DrawingArea<DB, plotters::coord::Shift>,
+        title: &str,
+        axes: (&str, &str),
+        cells: &[((f64, f64), (f64, f64), f64)],
+        range: (f64, f64, f64, f64),
+        lohi: (f64, f64),
+    ) -> Result<(), PlotError>
+    where
+        DB::ErrorType: 'static,
+    {
+        let e = |x: &dyn std::fmt::Display| PlotError::Draw(x.to_string());
+        root.fill(&WHITE).map_err(|x| e(&x))?;
+        let mut chart = ChartBuilder::on(&root)
+            .caption(title, ("sans-serif", 18))
+            .margin(10)
+            .x_label_area_size(40)
+            .y_label_area_size(60)
+            .build_cartesian_2d(range.0..range.1, range.2..range.3)
+            .map_err(|x| e(&x))?;
+        chart
+            .configure_mesh()
+            .x_desc(axes.0)
+            .y_desc(axes.1)
+            .disable_mesh()
+            .draw()
+            .map_err(|x| e(&x))?;
+        let (lo, hi) = lohi;
+        chart
+            .draw_series(cells.iter().map(|&((x0, x1), (y0, y1), v)| {
+                let t = if hi > lo && v.is_finite() {
+                    ((v - lo) / (hi - lo)).clamp(0.0, 1.0)
+                } else {
+                    0.5
+                };
+                let c = RGBColor(
+                    (255.0 * t) as u8,
+                    (80.0 * (1.0 - (2.0 * t - 1.0).abs())) as u8,
+                    (255.0 * (1.0 - t)) as u8,
+                );
+                Rectangle::new([(x0, y0), (x1, y1)], c.filled())
+            }))
+            .map_err(|x| e(&x))?;
+        root.present().map_err(|x| e(&x))?;
+        Ok(())
+    }
+    let mut cells = Vec::new();
+    for (j, row) in values.iter().enumerate() {
+        for (i, v) in row.iter().enumerate() {
+            cells.push((step(xs, i), step(ys, j), *v));
+        }
+    }
+    let range = (
+        step(xs, 0).0,
+        step(xs, xs.len() - 1).1,
+        step(ys, 0).0,
+        step(ys, ys.len() - 1).1,
+    );
+    let mut svg = String::new();
+    {
+        let root = SVGBackend::with_string(&mut svg, (640, 520)).into_drawing_area();
+        paint(root, &title, axes, &cells, range, (lo, hi))?;
+    }
+    let svg_path = dir.join(format!("{stem}.svg"));
+    crate::io::write_atomic(&svg_path, svg.as_bytes()).map_err(|source| PlotError::Io {
+        path: svg_path.display().to_string(),
+        source,
+    })?;
+    // The bitmap backend writes to a path; draw to a temporary name and rename over the target.
+    let tmp = dir.join(format!(".{stem}.{}.tmp.png", std::process::id()));
+    {
+        let root = BitMapBackend::new(&tmp, (640, 520)).into_drawing_area();
+        paint(root, &title, axes, &cells, range, (lo, hi))?;
+    }
+    let png_path = dir.join(format!("{stem}.png"));
+    std::fs::rename(&tmp, &png_path).map_err(|source| PlotError::Io {
+        path: png_path.display().to_string(),
+        source,
+    })
+}

@@ -361,3 +361,107 @@ pub fn bench(args: BenchArgs) -> CliResult {
     }
     Ok(())
 }
+
+/// Arguments of `csp sweep`.
+#[derive(Args)]
+#[command(
+    after_help = "Example:\n  csp sweep runs/csp-s0 --grid force_mag=1:20:20,length=0.05:1.0:20 --out sweep\n\n\
+At each grid point the task is made, z is inferred from experience the agent collects in it (as \
+the evaluation protocol does), and the generated policy is compiled. The coefficients of the \
+formula's linear terms (one per observation input) and its constant are written to sweep.csv, and \
+one heatmap per coefficient (PNG and SVG) against the two parameters: the paper's Figure 5."
+)]
+pub struct SweepArgs {
+    /// A CSP run folder.
+    run: PathBuf,
+    /// Two axes, `NAME=LO:HI:COUNT,NAME=LO:HI:COUNT` (task parameter names: `csp envs`).
+    #[arg(long)]
+    grid: String,
+    /// Mask choice, as in `csp export` (default: the deterministic 0.5 threshold).
+    #[arg(long, default_value = "threshold")]
+    mask: String,
+    /// Seed of the context collection.
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// Output folder.
+    #[arg(long, value_name = "DIR")]
+    out: PathBuf,
+}
+
+/// Runs `csp sweep`.
+pub fn sweep(args: SweepArgs) -> CliResult {
+    let axes: Vec<&str> = args.grid.split(',').collect();
+    let parse = |s: &str| {
+        csp_host::export::SweepAxis::parse(s).ok_or_else(|| {
+            format!("--grid axis `{s}`: expected NAME=LO:HI:COUNT with LO <= HI and COUNT >= 1")
+        })
+    };
+    if axes.len() != 2 {
+        return Err(format!("--grid takes two axes, got {}", axes.len()).into());
+    }
+    let (x, y) = (parse(axes[0])?, parse(axes[1])?);
+    let choice = parse_choice(&args.mask)?;
+    let points = csp_host::export::sweep(&args.run, &x, &y, choice, args.seed)?;
+    std::fs::create_dir_all(&args.out)?;
+    let run_cfg = csp_host::config::RunConfig::from_toml(&std::fs::read_to_string(
+        args.run.join(csp_host::train::CONFIG_FILE),
+    )?)?;
+    let inputs = csp_host::envs::input_names(&run_cfg.env);
+    let n = points.first().map_or(0, |p| p.coefs.len());
+    let name = |i: usize| {
+        inputs
+            .get(i)
+            .map_or_else(|| format!("s{i}"), |s| s.to_string())
+    };
+    let mut csv = format!("{},{}", x.name, y.name);
+    for i in 0..n {
+        csv.push_str(&format!(",c_{}", name(i)));
+    }
+    csv.push_str(",constant,nonlinear,paths\n");
+    for p in &points {
+        csv.push_str(&format!("{},{}", p.at.0, p.at.1));
+        for c in &p.coefs {
+            csv.push_str(&format!(",{c}"));
+        }
+        csv.push_str(&format!(",{},{},{}\n", p.constant, p.nonlinear, p.paths));
+    }
+    write_atomic(&args.out.join("sweep.csv"), csv.as_bytes())?;
+    let grid = |f: &dyn Fn(&csp_host::export::SweepPoint) -> f64| -> Vec<Vec<f64>> {
+        points
+            .chunks(x.values.len())
+            .map(|row| row.iter().map(f).collect())
+            .collect()
+    };
+    for i in 0..n {
+        let values = grid(&|p| f64::from(p.coefs[i]));
+        if values.iter().flatten().all(|v| *v == 0.0) {
+            continue;
+        }
+        csp_host::plot::write_heatmap(
+            &args.out,
+            &format!("coef_{}", name(i)),
+            &format!("coefficient of {}", name(i)),
+            (&x.name, &y.name),
+            &x.values,
+            &y.values,
+            &values,
+        )?;
+    }
+    csp_host::plot::write_heatmap(
+        &args.out,
+        "constant",
+        "constant term",
+        (&x.name, &y.name),
+        &x.values,
+        &y.values,
+        &grid(&|p| f64::from(p.constant)),
+    )?;
+    let nonlinear = points.iter().filter(|p| p.nonlinear).count();
+    println!(
+        "{} grid points; {} with operator nodes beyond the linear terms; wrote {}/sweep.csv and heatmaps",
+        points.len(),
+        nonlinear,
+        args.out.display()
+    );
+    Ok(())
+}

@@ -38,6 +38,9 @@ enum Command {
     Compare(bank::CompareArgs),
     /// The paper's Table 1: FLOPs and wall time per step for 5000 robots, CSP vs PEARL vs Hyper.
     Bench(bank::BenchArgs),
+    /// Sweep a CSP run over a grid of two task parameters and map the formula's coefficients
+    /// (the paper's Figure 5).
+    Sweep(bank::SweepArgs),
 }
 
 /// Parses the command line, runs the subcommand and turns an error into a readable message and a
@@ -54,6 +57,7 @@ pub fn run() -> ExitCode {
         Command::Codegen(args) => bank::codegen_cmd(args),
         Command::Compare(args) => bank::compare(args),
         Command::Bench(args) => bank::bench(args),
+        Command::Sweep(args) => bank::sweep(args),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,
