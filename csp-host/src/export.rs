@@ -459,7 +459,7 @@ impl SweepAxis {
         let lo: f64 = it.next()?.parse().ok()?;
         let hi: f64 = it.next()?.parse().ok()?;
         let count: usize = it.next()?.parse().ok()?;
-        if it.next().is_some() || count == 0 || !(lo <= hi) {
+        if it.next().is_some() || count == 0 || lo.is_nan() || hi.is_nan() || lo > hi {
             return None;
         }
         let values = (0..count)

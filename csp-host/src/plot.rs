@@ -129,6 +129,9 @@ pub fn write_curve(
     })
 }
 
+/// One heatmap cell: x range, y range, value.
+type Cell = ((f64, f64), (f64, f64), f64);
+
 /// A heatmap of `values[j][i]` over the grid `xs[i]` x `ys[j]`, written as `<stem>.svg` and
 /// `<stem>.png` into `dir` (blue = low, red = high; the colour bar's ends are printed in the title).
 pub fn write_heatmap(
@@ -156,7 +159,7 @@ pub fn write_heatmap(
         root: DrawingArea<DB, plotters::coord::Shift>,
         title: &str,
         axes: (&str, &str),
-        cells: &[((f64, f64), (f64, f64), f64)],
+        cells: &[Cell],
         range: (f64, f64, f64, f64),
         lohi: (f64, f64),
     ) -> Result<(), PlotError>
