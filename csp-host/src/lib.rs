@@ -4,6 +4,7 @@
 //! encoder -> policies -> training and evaluation.
 
 pub mod bank;
+pub mod cli;
 pub mod compare;
 pub mod config;
 pub mod envs;

@@ -9,9 +9,8 @@
 //! installs both; CI does). A barely trained bank is dense (about 500 paths per policy), so the
 //! firmware links with `--features mps2-full` (QEMU mps2-an386 with its whole memory).
 //!
-//! `csp` is built with the workspace's cargo (`$CARGO`) in this test's own profile (`cargo test`:
-//! dev, whose dependencies this test's build has already compiled; `cargo test --release`:
-//! release), and found through cargo's JSON messages.
+//! The CLI runs as this crate's `csp-e2e` binary, which is `csp_host::cli::run` exactly as the
+//! `csp` binary is; cargo builds it with this test's own features and profile.
 
 use csp_core::plants::cartpole::CartPoleState;
 use std::path::{Path, PathBuf};
@@ -70,27 +69,10 @@ fn run(what: &str, cmd: &mut Command) -> Output {
     out
 }
 
-/// Builds `csp` in this test's profile and returns its path.
+/// The `csp` CLI as this crate's `csp-e2e` binary (the same `csp_host::cli::run`), which cargo
+/// builds with this test and its features: no second build of the host crates.
 fn build_csp() -> PathBuf {
-    let mut cmd = Command::new(cargo());
-    cmd.current_dir(root()).args([
-        "build",
-        "-p",
-        "csp-host",
-        "--bin",
-        "csp",
-        "--message-format=json-render-diagnostics",
-    ]);
-    if !cfg!(debug_assertions) {
-        cmd.arg("--release");
-    }
-    let out = run("cargo build -p csp-host --bin csp", &mut cmd);
-    String::from_utf8_lossy(&out.stdout)
-        .lines()
-        .filter_map(|l| serde_json::from_str::<serde_json::Value>(l).ok())
-        .filter(|m| m["reason"] == "compiler-artifact" && m["target"]["name"] == "csp")
-        .find_map(|m| m["executable"].as_str().map(PathBuf::from))
-        .expect("cargo reported the csp executable")
+    PathBuf::from(env!("CARGO_BIN_EXE_csp-e2e"))
 }
 
 /// Runs `f` on a thread with a large stack (a boxed 430 KB bank is built on the stack first).

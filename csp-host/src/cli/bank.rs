@@ -2,11 +2,11 @@
 //! a bank to what a person reads or a toolchain compiles.
 
 use super::CliResult;
+use crate::bank::{Lang, codegen, describe, read_bank, selected_path_table, write_bank};
+use crate::envs::env_spec;
+use crate::export::{MaskChoice, TaskSet, export_run};
+use crate::io::write_atomic;
 use clap::{Args, ValueEnum};
-use csp_host::bank::{Lang, codegen, describe, read_bank, selected_path_table, write_bank};
-use csp_host::envs::env_spec;
-use csp_host::export::{MaskChoice, TaskSet, export_run};
-use csp_host::io::write_atomic;
 use std::path::PathBuf;
 
 const EXPORT_EXAMPLES: &str = "\
@@ -169,7 +169,7 @@ fn names_of(env: Option<&str>) -> Result<Names, Box<dyn std::error::Error>> {
     };
     let spec = env_spec(id)?;
     Ok((
-        csp_host::envs::input_names(id),
+        crate::envs::input_names(id),
         spec.params.iter().map(|p| p.name.to_string()).collect(),
     ))
 }
@@ -277,8 +277,7 @@ pub fn compare(args: CompareArgs) -> CliResult {
         refs.push((label.to_string(), value));
     }
     std::fs::create_dir_all(&args.out)?;
-    let summaries =
-        csp_host::compare::compare(&args.runs, &refs, &args.title, &args.out, &args.stem)?;
+    let summaries = crate::compare::compare(&args.runs, &refs, &args.title, &args.out, &args.stem)?;
     for s in &summaries {
         println!(
             "{:<8} seeds {:?}: final test return {:.1} ± {:.1} (per seed {:?}), {:.0} s per run",
@@ -334,28 +333,28 @@ pub fn bench(args: BenchArgs) -> CliResult {
             env_spec(e)?;
             vec![e.clone()]
         }
-        None => csp_host::envs::env_specs()
+        None => crate::envs::env_specs()
             .iter()
             .map(|s| s.id.to_string())
             .collect(),
     };
     let mut rows = Vec::new();
     for e in &envs {
-        rows.push(csp_host::table1::bench_env(
+        rows.push(crate::table1::bench_env(
             e,
             banks.get(e).map(|b| b.as_ref()),
             args.robots.max(1),
             args.reps.max(1),
         )?);
     }
-    let md = csp_host::table1::markdown(&rows, args.robots);
+    let md = crate::table1::markdown(&rows, args.robots);
     print!("{md}");
     if let Some(dir) = args.out {
         std::fs::create_dir_all(&dir)?;
         write_atomic(&dir.join("table1.md"), md.as_bytes())?;
         write_atomic(
             &dir.join("table1.csv"),
-            csp_host::table1::csv(&rows).as_bytes(),
+            crate::table1::csv(&rows).as_bytes(),
         )?;
         println!("wrote {}/table1.{{md,csv}}", dir.display());
     }
@@ -392,7 +391,7 @@ pub struct SweepArgs {
 pub fn sweep(args: SweepArgs) -> CliResult {
     let axes: Vec<&str> = args.grid.split(',').collect();
     let parse = |s: &str| {
-        csp_host::export::SweepAxis::parse(s).ok_or_else(|| {
+        crate::export::SweepAxis::parse(s).ok_or_else(|| {
             format!("--grid axis `{s}`: expected NAME=LO:HI:COUNT with LO <= HI and COUNT >= 1")
         })
     };
@@ -401,12 +400,12 @@ pub fn sweep(args: SweepArgs) -> CliResult {
     }
     let (x, y) = (parse(axes[0])?, parse(axes[1])?);
     let choice = parse_choice(&args.mask)?;
-    let points = csp_host::export::sweep(&args.run, &x, &y, choice, args.seed)?;
+    let points = crate::export::sweep(&args.run, &x, &y, choice, args.seed)?;
     std::fs::create_dir_all(&args.out)?;
-    let run_cfg = csp_host::config::RunConfig::from_toml(&std::fs::read_to_string(
-        args.run.join(csp_host::train::CONFIG_FILE),
+    let run_cfg = crate::config::RunConfig::from_toml(&std::fs::read_to_string(
+        args.run.join(crate::train::CONFIG_FILE),
     )?)?;
-    let inputs = csp_host::envs::input_names(&run_cfg.env);
+    let inputs = crate::envs::input_names(&run_cfg.env);
     let n = points.first().map_or(0, |p| p.coefs.len());
     let name = |i: usize| {
         inputs
@@ -426,7 +425,7 @@ pub fn sweep(args: SweepArgs) -> CliResult {
         csv.push_str(&format!(",{},{},{}\n", p.constant, p.nonlinear, p.paths));
     }
     write_atomic(&args.out.join("sweep.csv"), csv.as_bytes())?;
-    let grid = |f: &dyn Fn(&csp_host::export::SweepPoint) -> f64| -> Vec<Vec<f64>> {
+    let grid = |f: &dyn Fn(&crate::export::SweepPoint) -> f64| -> Vec<Vec<f64>> {
         points
             .chunks(x.values.len())
             .map(|row| row.iter().map(f).collect())
@@ -437,7 +436,7 @@ pub fn sweep(args: SweepArgs) -> CliResult {
         if values.iter().flatten().all(|v| *v == 0.0) {
             continue;
         }
-        csp_host::plot::write_heatmap(
+        crate::plot::write_heatmap(
             &args.out,
             &format!("coef_{}", name(i)),
             &format!("coefficient of {}", name(i)),
@@ -447,7 +446,7 @@ pub fn sweep(args: SweepArgs) -> CliResult {
             &values,
         )?;
     }
-    csp_host::plot::write_heatmap(
+    crate::plot::write_heatmap(
         &args.out,
         "constant",
         "constant term",

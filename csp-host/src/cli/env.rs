@@ -2,8 +2,8 @@
 //! for debugging and for comparison with Gymnasium).
 
 use super::CliResult;
+use crate::envs::{self, EnvSpec, MetaEnv};
 use clap::{Args, Subcommand};
-use csp_host::envs::{self, EnvSpec, MetaEnv};
 use std::fmt::Write as _;
 use std::io::Read as _;
 use std::path::PathBuf;

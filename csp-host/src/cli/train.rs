@@ -1,9 +1,9 @@
 //! `csp train` and `csp eval`.
 
 use super::CliResult;
+use crate::eval::evaluate_run;
+use crate::train::{Progress, TrainOptions, Trainer, start};
 use clap::Args;
-use csp_host::eval::evaluate_run;
-use csp_host::train::{Progress, TrainOptions, Trainer, start};
 use indicatif::{ProgressBar, ProgressStyle};
 use std::path::PathBuf;
 
