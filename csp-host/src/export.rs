@@ -207,32 +207,7 @@ pub fn export_run(
         let task_def = trainer.env.tasks()[task].clone();
         let policy = trainer.policy.as_mut();
         // Collect context as the protocol does, with the agent itself.
-        let mut belief = Belief::prior(t.latent_dim);
-        let z = belief.sample(&mut rng);
-        policy.set_rollout_z(&z, &mut rng);
-        let mut context = Batch::default();
-        for _ in 0..t.num_exp_traj_eval {
-            let path = rollout(
-                trainer.env.as_mut(),
-                policy,
-                t.max_path_length,
-                true,
-                &mut rng,
-            )
-            .map_err(TrainError::from)?;
-            for tr in &path.transitions {
-                context.rows += 1;
-                context.obs.extend_from_slice(&tr.obs);
-                context.actions.extend_from_slice(&tr.action);
-                context.rewards.push(tr.reward);
-                context.next_obs.extend_from_slice(&tr.next_obs);
-                context.terminals.push(if tr.terminal { 1.0 } else { 0.0 });
-            }
-            let z = belief.sample(&mut rng);
-            policy.set_rollout_z(&z, &mut rng);
-        }
-        belief = encoder.belief(&context.context_rows(t.use_next_obs_in_context));
-        let z = belief.sample(&mut rng);
+        let (z, context) = posterior_sample(trainer.env.as_mut(), policy, &encoder, &t, &mut rng)?;
         // The full agent on the posterior z.
         let mut agent = 0.0;
         for _ in 0..episodes {
@@ -327,6 +302,28 @@ pub fn export_run(
             mostly_selected,
         },
     ))
+}
+
+/// Collects context on the env's current task as the evaluation protocol does (trajectories with
+/// deterministic actions, z resampled from the prior after each, `num_exp_traj_eval` of them),
+/// infers the posterior from the whole online context and samples z from it.
+fn posterior_sample(
+    env: &mut dyn MetaEnv,
+    policy: &mut dyn crate::policies::Policy,
+    encoder: &crate::pearl::encoder::ContextEncoder,
+    t: &crate::config::TrainConfig,
+    rng: &mut Rng,
+) -> Result<(Vec<f32>, Batch), ExportError> {
+    let prior = Belief::prior(t.latent_dim);
+    policy.set_rollout_z(&prior.sample(rng), rng);
+    let mut context = Batch::default();
+    for _ in 0..t.num_exp_traj_eval {
+        let path = rollout(env, policy, t.max_path_length, true, rng).map_err(TrainError::from)?;
+        path.transitions.iter().for_each(|tr| context.push(tr));
+        policy.set_rollout_z(&prior.sample(rng), rng);
+    }
+    let posterior = encoder.belief(&context.context_rows(t.use_next_obs_in_context));
+    Ok((posterior.sample(rng), context))
 }
 
 /// Mean over `states` of `min(Q1, Q2)(s, tanh(mean(s)), z)` for a mask.
@@ -526,30 +523,8 @@ pub fn sweep(
             let task = spec.task_from_json(&serde_json::Value::Object(obj))?;
             trainer.env.set_task_params(&task)?;
             let policy = trainer.policy.as_mut();
-            let mut belief = Belief::prior(t.latent_dim);
-            policy.set_rollout_z(&belief.sample(&mut rng), &mut rng);
-            let mut context = Batch::default();
-            for _ in 0..t.num_exp_traj_eval {
-                let path = rollout(
-                    trainer.env.as_mut(),
-                    policy,
-                    t.max_path_length,
-                    true,
-                    &mut rng,
-                )
-                .map_err(TrainError::from)?;
-                for tr in &path.transitions {
-                    context.rows += 1;
-                    context.obs.extend_from_slice(&tr.obs);
-                    context.actions.extend_from_slice(&tr.action);
-                    context.rewards.push(tr.reward);
-                    context.next_obs.extend_from_slice(&tr.next_obs);
-                    context.terminals.push(if tr.terminal { 1.0 } else { 0.0 });
-                }
-                policy.set_rollout_z(&belief.sample(&mut rng), &mut rng);
-            }
-            belief = encoder.belief(&context.context_rows(t.use_next_obs_in_context));
-            let z = belief.sample(&mut rng);
+            let (z, context) =
+                posterior_sample(trainer.env.as_mut(), policy, &encoder, &t, &mut rng)?;
             let csp = policy
                 .as_csp()
                 .ok_or_else(|| ExportError::NotCsp(trainer.cfg.policy.clone()))?;

@@ -54,6 +54,16 @@ pub struct Batch {
 }
 
 impl Batch {
+    /// Appends one transition.
+    pub fn push(&mut self, t: &Transition) {
+        self.rows += 1;
+        self.obs.extend_from_slice(&t.obs);
+        self.actions.extend_from_slice(&t.action);
+        self.rewards.push(t.reward);
+        self.next_obs.extend_from_slice(&t.next_obs);
+        self.terminals.push(if t.terminal { 1.0 } else { 0.0 });
+    }
+
     /// Appends another batch (same dimensions).
     pub fn extend(&mut self, other: &Batch) {
         self.rows += other.rows;

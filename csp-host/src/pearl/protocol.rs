@@ -90,14 +90,7 @@ pub fn evaluate_task(
             steps += path.len();
             trajs += 1;
             returns.push(path.ret);
-            for t in &path.transitions {
-                context.rows += 1;
-                context.obs.extend_from_slice(&t.obs);
-                context.actions.extend_from_slice(&t.action);
-                context.rewards.push(t.reward);
-                context.next_obs.extend_from_slice(&t.next_obs);
-                context.terminals.push(if t.terminal { 1.0 } else { 0.0 });
-            }
+            path.transitions.iter().for_each(|t| context.push(t));
             let z = belief.sample(rng);
             policy.set_rollout_z(&z, rng);
             if let Some(enc) = encoder.filter(|_| trajs >= cfg.num_exp_traj_eval) {

@@ -15,10 +15,7 @@ use crate::nn::rng::{Rng, normals};
 use crate::nn::{Device, Param, Parameters, Tensor, activation, tensor3};
 use rand::Rng as _;
 
-/// Clamp of the log standard deviation.
-pub const LOG_STD_MIN: f32 = -20.0;
-/// Clamp of the log standard deviation.
-pub const LOG_STD_MAX: f32 = 2.0;
+pub use super::{LOG_STD_MAX, LOG_STD_MIN};
 
 /// Sizes of [`HyperPolicy`].
 #[derive(Clone, Debug, PartialEq)]
@@ -313,12 +310,8 @@ impl Policy for HyperPolicy {
         if deterministic {
             return mean.iter().map(|m| m.tanh()).collect();
         }
-        let eps = normals(rng, mean.len());
-        mean.iter()
-            .zip(&log_std)
-            .zip(&eps)
-            .map(|((m, ls), e)| (m + ls.exp() * e).tanh())
-            .collect()
+        // log_std is already clamped; clamping again changes nothing.
+        super::sample_tanh_gaussian(&mean, &log_std, rng)
     }
 }
 

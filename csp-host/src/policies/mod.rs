@@ -143,6 +143,22 @@ pub trait Policy: Parameters + Send {
     }
 }
 
+/// Lower clamp of a policy's log standard deviation (rlkit's).
+pub const LOG_STD_MIN: f32 = -20.0;
+/// Upper clamp of a policy's log standard deviation (rlkit's).
+pub const LOG_STD_MAX: f32 = 2.0;
+
+/// A rollout action of a tanh-Gaussian policy: `tanh(mean + exp(clamp(log_std)) * eps)` per
+/// dimension, with `eps` standard normal from `rng` (one draw per dimension, in order).
+pub fn sample_tanh_gaussian(mean: &[f32], log_std: &[f32], rng: &mut Rng) -> Vec<f32> {
+    let eps = crate::nn::rng::normals(rng, mean.len());
+    mean.iter()
+        .zip(log_std)
+        .zip(&eps)
+        .map(|((m, ls), e)| (m + ls.clamp(LOG_STD_MIN, LOG_STD_MAX).exp() * e).tanh())
+        .collect()
+}
+
 /// The log-density of a tanh-squashed diagonal Gaussian at pre-tanh `u`, summed over the last
 /// axis: `sum[log N(u; mean, std) - log(1 - tanh(u)^2 + 1e-6)]`, shape `[.., .., 1]`.
 pub fn tanh_gaussian_log_prob(

@@ -10,10 +10,7 @@ use super::{Policy, PolicyOutput, tanh_gaussian_log_prob};
 use crate::nn::rng::{Rng, normals};
 use crate::nn::{Device, Mlp, MlpInit, Param, Parameters, Tensor, tensor3};
 
-/// Clamp of the log standard deviation.
-pub const LOG_STD_MIN: f32 = -20.0;
-/// Clamp of the log standard deviation.
-pub const LOG_STD_MAX: f32 = 2.0;
+pub use super::{LOG_STD_MAX, LOG_STD_MIN};
 
 /// Sizes and regularisers of [`PearlMlpPolicy`].
 #[derive(Clone, Debug, PartialEq)]
@@ -168,10 +165,7 @@ impl Policy for PearlMlpPolicy {
         if deterministic {
             return out[..a].iter().map(|m| m.tanh()).collect();
         }
-        let eps = normals(rng, a);
-        (0..a)
-            .map(|i| (out[i] + out[a + i].clamp(LOG_STD_MIN, LOG_STD_MAX).exp() * eps[i]).tanh())
-            .collect()
+        super::sample_tanh_gaussian(&out[..a], &out[a..2 * a], rng)
     }
 }
 

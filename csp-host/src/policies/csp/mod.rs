@@ -29,10 +29,7 @@ use csp_core::dense::{NetworkParams, evaluate};
 use ensemble::Ensemble;
 use rand::Rng as _;
 
-/// Clamp of the log standard deviation.
-pub const LOG_STD_MIN: f32 = -20.0;
-/// Clamp of the log standard deviation.
-pub const LOG_STD_MAX: f32 = 2.0;
+pub use super::{LOG_STD_MAX, LOG_STD_MIN};
 /// The authors' epsilon inside the gumbel-sigmoid logs.
 const GUMBEL_EPS: f32 = 1e-20;
 
@@ -563,13 +560,7 @@ impl Policy for CspPolicy {
         let mut x = obs.to_vec();
         x.extend_from_slice(&self.rollout_z);
         let log_std = self.std_net.forward_row(0, &x);
-        let eps = normals(rng, means.len());
-        means
-            .iter()
-            .zip(&log_std)
-            .zip(&eps)
-            .map(|((m, ls), e)| (m + ls.clamp(LOG_STD_MIN, LOG_STD_MAX).exp() * e).tanh())
-            .collect()
+        super::sample_tanh_gaussian(&means, &log_std, rng)
     }
 
     fn as_csp(&self) -> Option<&CspPolicy> {
