@@ -156,16 +156,6 @@ impl MetaEnv for CartPoleFlOod {
         NUM_TRAIN_TASKS
     }
 
-    fn set_task(&mut self, index: usize) -> Result<(), EnvError> {
-        let task = self.tasks.get(index).ok_or(EnvError::TaskIndex {
-            index,
-            count: self.tasks.len(),
-        })?;
-        self.params = params_of(task)?;
-        self.task = task.clone();
-        Ok(())
-    }
-
     fn set_task_params(&mut self, task: &Task) -> Result<(), EnvError> {
         self.params = params_of(task)?;
         self.task = task.clone();

@@ -110,7 +110,17 @@ pub trait MetaEnv: Send {
     /// Number of training tasks at the front of `tasks()`.
     fn num_train_tasks(&self) -> usize;
     /// Switches to task `index` of `tasks()`.
-    fn set_task(&mut self, index: usize) -> Result<(), EnvError>;
+    fn set_task(&mut self, index: usize) -> Result<(), EnvError> {
+        let task = self
+            .tasks()
+            .get(index)
+            .cloned()
+            .ok_or(EnvError::TaskIndex {
+                index,
+                count: self.tasks().len(),
+            })?;
+        self.set_task_params(&task)
+    }
     /// Switches to an arbitrary task given by its parameters (used by sweeps and `env rollout`).
     fn set_task_params(&mut self, task: &Task) -> Result<(), EnvError>;
     /// Starts an episode with the env's own initial-state distribution, seeded.
