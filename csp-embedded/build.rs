@@ -129,7 +129,8 @@ fn decode_and_generate(blob: Vec<u8>) -> (String, Option<(usize, usize)>) {
                 Err(_) => {
                     generated.push_str(
                         "/// The bank did not decode: no generated policies.\n\
-                         pub fn csp_act(_: u32, _: &[f32; 4], _: &mut [f32; 1]) -> bool { false }\n",
+                         #[derive(Clone, Copy, Debug, PartialEq, Eq)] pub enum CspActError { UnknownContext }\n\
+                         pub fn csp_act(_: u32, _: &[f32; 4], _: &mut [f32; 1]) -> Result<(), CspActError> { Err(CspActError::UnknownContext) }\n",
                     );
                     (generated, None)
                 }

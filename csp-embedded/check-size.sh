@@ -2,7 +2,8 @@
 # Measures the inference firmware (the `csp-embedded` binary, release, default mps2-an386 layout)
 # and checks it against size-budget.toml:
 #   flash = .vector_table + .text + .rodata + .data
-#   RAM   = .data + .bss + .uninit + peak stack (stack painting, read from a run under QEMU)
+#   RAM   = .data + .bss + .uninit + peak stack (stack painting, read from runs under QEMU with the
+#           default bank and with the largest bank the firmware accepts, banks/capacity.bin)
 # Section sizes come from the ELF section headers (readelf, from binutils).
 set -euo pipefail
 cd "$(dirname "$0")"
@@ -36,8 +37,18 @@ uninit=$(section "$elf" .uninit)
 
 run=$(cargo run --release --bin csp-embedded 2>/dev/null) || {
   echo "check-size: the firmware failed under QEMU:"; echo "$run"; exit 1; }
-stack=$(sed -nE 's/.*stack_peak=([0-9]+).*/\1/p' <<<"$run")
-if [ -z "$stack" ]; then echo "check-size: no stack_peak in: $run"; exit 1; fi
+stack_default=$(sed -nE 's/.*stack_peak=([0-9]+).*/\1/p' <<<"$run")
+if [ -z "$stack_default" ]; then echo "check-size: no stack_peak in: $run"; exit 1; fi
+# The largest bank the firmware accepts (banks/capacity.bin: every policy slot used, the pools
+# full; `make-firmware-bank --capacity` remakes it). Same bank type, so same sections; the stack
+# is what may grow with a fuller bank.
+cap_run=$(CSP_BANK=banks/capacity.bin cargo run --release --bin csp-embedded 2>/dev/null) || {
+  echo "check-size: the firmware failed under QEMU with banks/capacity.bin:"; echo "$cap_run"; exit 1; }
+stack_capacity=$(sed -nE 's/.*stack_peak=([0-9]+).*/\1/p' <<<"$cap_run")
+if [ -z "$stack_capacity" ]; then echo "check-size: no stack_peak in: $cap_run"; exit 1; fi
+stack=$(( stack_default > stack_capacity ? stack_default : stack_capacity ))
+# Rebuild with the default bank, so the binary left behind is the one measured above.
+cargo build --release --bin csp-embedded 2>/dev/null
 
 flash=$((vt + text + rodata + data))
 ram=$((data + bss + uninit + stack))
@@ -47,6 +58,7 @@ rb=$(budget ram budget_bytes); rt=$(budget ram target_bytes)
 echo "inference firmware ($elf):"
 echo "  flash: $flash bytes = .vector_table $vt + .text $text + .rodata $rodata + .data $data (budget $fb, target < $ft)"
 echo "  RAM:   $ram bytes = .data $data + .bss $bss + .uninit $uninit + peak stack $stack (budget $rb, target < $rt)"
+echo "         peak stack: default bank $stack_default bytes, largest accepted bank (banks/capacity.bin) $stack_capacity bytes"
 
 fail=0
 if [ "$flash" -gt "$fb" ]; then echo "check-size: flash $flash > budget $fb"; fail=1; fi

@@ -394,12 +394,21 @@ impl<'a, const P: usize, const N: usize> PolicyRef<'a, P, N> {
 
     /// The deployed action: `map(tanh(expression))` per action dimension.
     ///
-    /// A NaN or infinite observation is an error and leaves `out` untouched.
+    /// Every action it returns is finite and inside its box. A NaN or infinite observation is
+    /// [`EvalError::NonFiniteObservation`]. A finite observation so large that the formula
+    /// overflows into NaN (`inf - inf`, `sin(inf)`; only for inputs far beyond any physical
+    /// range, around 1e36 and up) is [`EvalError::NonFiniteAction`]. On any error `out` is left
+    /// untouched, so a caller can hold its last action.
     pub fn act(&self, obs: &[f32], out: &mut [f32]) -> Result<(), EvalError> {
         self.check(obs, out)?;
-        for (o, p) in out.iter_mut().zip(self.programs()) {
-            *o = p.map.apply(libm::tanhf(self.bank.eval_program(p, obs)));
+        let mut actions = [0.0f32; MAX_ACTIONS];
+        for (d, (a, p)) in actions.iter_mut().zip(self.programs()).enumerate() {
+            *a = p.map.apply(libm::tanhf(self.bank.eval_program(p, obs)));
+            if a.is_nan() {
+                return Err(EvalError::NonFiniteAction { dim: d as u16 });
+            }
         }
+        out.copy_from_slice(&actions[..out.len()]);
         Ok(())
     }
 

@@ -6,7 +6,7 @@
 //! |---|---|
 //! | 0..4 | magic `CSPB` |
 //! | 4..6 | format version ([`FORMAT_VERSION`]) |
-//! | 6..8 | reserved, 0 |
+//! | 6..8 | reserved, must be 0 |
 //! | 8..12 | payload length in bytes |
 //! | 12..16 | CRC-32 (IEEE) of the payload |
 //! | 16.. | payload: postcard records |
@@ -51,7 +51,7 @@ pub enum BlobError {
     Checksum,
     /// A record could not be decoded (bad varint, unknown operator, wrong type).
     Malformed,
-    /// The architecture or sizes are not valid.
+    /// The frame's reserved bytes are not zero, or the architecture or sizes are not valid.
     InvalidHeader,
     /// A record points outside its pool or at a later value.
     IndexOutOfRange,
@@ -375,6 +375,45 @@ impl<const P: usize, const N: usize> PolicyBank<P, N> {
     }
 }
 
+/// Two banks: one serving, one to decode an update into. A corrupt, truncated, oversized or
+/// incompatible update is rejected with its error and the last good bank goes on serving; a good
+/// update takes over at once. Costs twice a bank's memory; decoding in place into a single bank
+/// ([`PolicyBank::decode_into`]) leaves it empty when the blob is bad.
+pub struct ServingBank<const P: usize, const N: usize> {
+    banks: [PolicyBank<P, N>; 2],
+    active: usize,
+}
+
+impl<const P: usize, const N: usize> ServingBank<P, N> {
+    /// Two empty banks: nothing serves until the first good [`ServingBank::update`].
+    pub const fn new() -> Self {
+        Self {
+            banks: [PolicyBank::empty(), PolicyBank::empty()],
+            active: 0,
+        }
+    }
+
+    /// Decodes `blob` into the spare bank and, when it is good, makes it the serving one. On
+    /// error the serving bank is unchanged.
+    pub fn update(&mut self, blob: &[u8]) -> Result<(), BlobError> {
+        let spare = 1 - self.active;
+        self.banks[spare].decode_into(blob)?;
+        self.active = spare;
+        Ok(())
+    }
+
+    /// The serving bank (empty before the first good update).
+    pub fn bank(&self) -> &PolicyBank<P, N> {
+        &self.banks[self.active]
+    }
+}
+
+impl<const P: usize, const N: usize> Default for ServingBank<P, N> {
+    fn default() -> Self {
+        Self::new()
+    }
+}
+
 /// Checks the frame (length, magic, version, checksum) and returns the payload.
 pub fn check_frame(bytes: &[u8]) -> Result<&[u8], BlobError> {
     if bytes.len() < FRAME_LEN {
@@ -390,6 +429,11 @@ pub fn check_frame(bytes: &[u8]) -> Result<&[u8], BlobError> {
     let version = u16::from_le_bytes([bytes[4], bytes[5]]);
     if version != FORMAT_VERSION {
         return Err(BlobError::UnsupportedVersion { found: version });
+    }
+    // Reserved bytes must be zero, so that a future version can give them a meaning that this
+    // one would otherwise silently ignore (and so that every single-bit error is caught).
+    if bytes[6..8] != [0, 0] {
+        return Err(BlobError::InvalidHeader);
     }
     let len = u32::from_le_bytes([bytes[8], bytes[9], bytes[10], bytes[11]]) as usize;
     let crc = u32::from_le_bytes([bytes[12], bytes[13], bytes[14], bytes[15]]);

@@ -9,7 +9,10 @@
 //!
 //! Output: one function per context and action dimension (`csp_ctx{id}_a{d}`, the pre-squash
 //! expression), one per context (`csp_ctx{id}`, the deployed actions) and a dispatcher
-//! `csp_act(context_id, obs, out)` that reports an unknown context (`false` / `0`).
+//! `csp_act(context_id, obs, out)` with the checks of csp-core's `act`: an unknown context, a
+//! non-finite observation and an action that overflowed into NaN are errors (`Err(CspActError)`
+//! in Rust, a non-zero `CSP_*` code in C) that leave `out` as it was. The per-context functions
+//! have no checks.
 
 use crate::bank::{ActionMap, CONST_SRC, PolicyBank, Program, Unit};
 use crate::ops::Op;
@@ -242,24 +245,38 @@ pub fn write<W: Write, const P: usize, const N: usize>(
         Lang::Rust => {
             writeln!(
                 g.w,
-                "/// Acts with the policy of `context`; `false` for an unknown context.\npub fn csp_act(context: u32, obs: &[f32; {n}], out: &mut [f32; {a}]) -> bool {{\n    match context {{"
+                "/// Why [`csp_act`] gave no action (`out` is then left as it was).\n#[derive(Clone, Copy, Debug, PartialEq, Eq)]\npub enum CspActError {{\n    /// No policy for this context id.\n    UnknownContext,\n    /// An observation value is NaN or infinite.\n    NonFiniteObservation,\n    /// The formula overflowed into NaN (a finite but huge observation).\n    NonFiniteAction,\n}}\n"
+            )?;
+            writeln!(
+                g.w,
+                "/// Acts with the policy of `context`, with the checks of csp-core's `act`: every action it\n/// writes is finite and inside its box.\npub fn csp_act(context: u32, obs: &[f32; {n}], out: &mut [f32; {a}]) -> Result<(), CspActError> {{\n    if !obs.iter().all(|v| v.is_finite()) {{\n        return Err(CspActError::NonFiniteObservation);\n    }}\n    let mut act = [0.0f32; {a}];\n    match context {{"
             )?;
             for p in bank.iter() {
                 let id = p.context().id;
-                writeln!(g.w, "        {id} => csp_ctx{id}(obs, out),")?;
+                writeln!(g.w, "        {id} => csp_ctx{id}(obs, &mut act),")?;
             }
-            writeln!(g.w, "        _ => return false,\n    }}\n    true\n}}")
+            writeln!(
+                g.w,
+                "        _ => return Err(CspActError::UnknownContext),\n    }}\n    if act.iter().any(|v| v.is_nan()) {{\n        return Err(CspActError::NonFiniteAction);\n    }}\n    *out = act;\n    Ok(())\n}}"
+            )
         }
         Lang::C => {
             writeln!(
                 g.w,
-                "/* Acts with the policy of `context`; returns 0 for an unknown context. */\nint csp_act(uint32_t context, const float obs[{n}], float out[{a}]) {{\n    switch (context) {{"
+                "/* What csp_act returns. On anything but CSP_OK, out is left as it was. */\n#define CSP_OK 0\n#define CSP_UNKNOWN_CONTEXT 1\n#define CSP_NONFINITE_OBSERVATION 2\n#define CSP_NONFINITE_ACTION 3\n"
+            )?;
+            writeln!(
+                g.w,
+                "/* Acts with the policy of `context`, with the checks of csp-core's act: every action it\n * writes is finite and inside its box. */\nint csp_act(uint32_t context, const float obs[{n}], float out[{a}]) {{\n    float act[{a}];\n    for (int i = 0; i < {n}; i++) if (!isfinite(obs[i])) return CSP_NONFINITE_OBSERVATION;\n    switch (context) {{"
             )?;
             for p in bank.iter() {
                 let id = p.context().id;
-                writeln!(g.w, "    case {id}u: csp_ctx{id}(obs, out); return 1;")?;
+                writeln!(g.w, "    case {id}u: csp_ctx{id}(obs, act); break;")?;
             }
-            writeln!(g.w, "    default: return 0;\n    }}\n}}")
+            writeln!(
+                g.w,
+                "    default: return CSP_UNKNOWN_CONTEXT;\n    }}\n    for (int i = 0; i < {a}; i++) if (isnan(act[i])) return CSP_NONFINITE_ACTION;\n    for (int i = 0; i < {a}; i++) out[i] = act[i];\n    return CSP_OK;\n}}"
+            )
         }
     }
 }

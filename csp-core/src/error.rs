@@ -17,6 +17,11 @@ pub enum EvalError {
     OutputLength,
     /// No policy with that index or context id exists.
     NoSuchPolicy,
+    /// The formula overflowed into NaN for this (finite but huge) observation.
+    NonFiniteAction {
+        /// The action dimension.
+        dim: u16,
+    },
 }
 
 impl core::fmt::Display for EvalError {
@@ -29,6 +34,12 @@ impl core::fmt::Display for EvalError {
             EvalError::ParamLength => write!(f, "parameter slices do not fit the architecture"),
             EvalError::OutputLength => write!(f, "output slice has the wrong length"),
             EvalError::NoSuchPolicy => write!(f, "no policy with that index or context"),
+            EvalError::NonFiniteAction { dim } => {
+                write!(
+                    f,
+                    "action {dim} is not finite (the observation is out of range)"
+                )
+            }
         }
     }
 }

@@ -55,6 +55,6 @@ pub mod plants;
 
 pub use arch::{Arch, ArchKind};
 pub use bank::{ActionMap, Context, PolicyBank, PolicyRef};
-pub use blob::BlobError;
+pub use blob::{BlobError, ServingBank};
 pub use compile::CompileError;
 pub use error::{CapacityError, EvalError};

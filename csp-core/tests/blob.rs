@@ -160,3 +160,65 @@ fn failed_decode_leaves_the_bank_empty_and_a_second_bank_serving() {
     serving.decode_into(&bytes).unwrap();
     assert_eq!(serving.len(), 4);
 }
+
+#[test]
+fn serving_bank_keeps_the_last_good_bank_through_bad_updates() {
+    use csp_core::blob::ServingBank;
+    let good = {
+        let bank = sample_bank();
+        let mut buf = vec![0u8; bank.encoded_len_bound()];
+        let n = bank.encode(&mut buf).unwrap();
+        buf.truncate(n);
+        buf
+    };
+    let obs = [0.3f32, -0.2, 0.1, 0.05];
+    let mut serving = Box::new(ServingBank::<8, 2048>::new());
+    assert!(
+        serving.bank().is_empty(),
+        "nothing serves before the first update"
+    );
+    serving.update(&good).unwrap();
+    let reference = |s: &ServingBank<8, 2048>| {
+        let mut out = [0.0f32; 2];
+        s.bank().select(101).unwrap().act(&obs, &mut out).unwrap();
+        out.map(f32::to_bits)
+    };
+    let want = reference(&serving);
+    let mut longer = good.clone();
+    longer.extend_from_slice(&[0; 9]);
+    let mut flipped = good.clone();
+    flipped[40] ^= 0x10;
+    let mut future = good.clone();
+    future[4..6].copy_from_slice(&(FORMAT_VERSION + 1).to_le_bytes());
+    for (bad, err) in [
+        (&good[..good.len() - 3], BlobError::Truncated),
+        (&longer[..], BlobError::TrailingBytes),
+        (&flipped[..], BlobError::Checksum),
+        (
+            &future[..],
+            BlobError::UnsupportedVersion {
+                found: FORMAT_VERSION + 1,
+            },
+        ),
+        (&b"not a bank at all"[..], BlobError::BadMagic),
+    ] {
+        assert_eq!(serving.update(bad), Err(err));
+        assert_eq!(reference(&serving), want, "the last good bank still serves");
+    }
+    // A good update takes over (the same bank again: same actions, now from the other slot).
+    serving.update(&good).unwrap();
+    assert_eq!(reference(&serving), want);
+}
+
+#[test]
+fn every_single_bit_error_is_rejected() {
+    let bank = sample_bank();
+    let mut buf = vec![0u8; bank.encoded_len_bound()];
+    let n = bank.encode(&mut buf).unwrap();
+    let good = &buf[..n];
+    for bit in 0..n * 8 {
+        let mut b = good.to_vec();
+        b[bit / 8] ^= 1 << (bit % 8);
+        assert!(Bank::decode(&b).is_err(), "flip of bit {bit} accepted");
+    }
+}

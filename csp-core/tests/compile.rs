@@ -284,3 +284,43 @@ fn valid_edges_agree_with_the_path_count_and_the_compiled_terms() {
         }
     }
 }
+
+#[test]
+fn hostile_observations_give_errors_and_leave_the_action_untouched() {
+    use csp_core::EvalError;
+    let arch = Arch::new(ArchKind::Arranged0, 4).unwrap();
+    let net = cartpole_net(&arch, 2.0, 2.0, 0.0);
+    let mut bank = PolicyBank::<4, 64>::new(arch, 1).unwrap();
+    bank.push_compiled(&arch, ctx(1), &[net.params()], &[ActionMap::UNIT])
+        .unwrap();
+    let p = bank.select(1).unwrap();
+    let mut a = [0.5f32];
+    for (i, bad) in [f32::NAN, f32::INFINITY, f32::NEG_INFINITY]
+        .into_iter()
+        .enumerate()
+    {
+        let mut obs = [0.0f32; 4];
+        obs[i] = bad;
+        assert_eq!(
+            p.act(&obs, &mut a),
+            Err(EvalError::NonFiniteObservation { index: i as u16 })
+        );
+    }
+    // 2*3e38 overflows to +inf: tanh saturates, the action is the box's edge.
+    p.act(&[0.0, 0.0, 3e38, 0.0], &mut a).unwrap();
+    assert_eq!(a, [1.0]);
+    p.act(&[0.0, 0.0, -3e38, 1.0], &mut a).unwrap();
+    assert_eq!(a, [-1.0]);
+    // inf + (-inf) is NaN inside the formula: an error, never a NaN action.
+    a = [0.5];
+    assert_eq!(
+        p.act(&[0.0, 0.0, 3e38, -3e38], &mut a),
+        Err(EvalError::NonFiniteAction { dim: 0 })
+    );
+    assert_eq!(a, [0.5], "out untouched on an error");
+    assert_eq!(p.act(&[0.0; 3], &mut a), Err(EvalError::ObservationLength));
+    assert_eq!(
+        p.act(&[0.0; 4], &mut [0.0; 2]),
+        Err(EvalError::OutputLength)
+    );
+}

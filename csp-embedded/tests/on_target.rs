@@ -19,7 +19,7 @@ use csp_core::dense::{NetworkParams, evaluate};
 use csp_core::plants::cartpole::CartPoleState;
 use csp_core::{BlobError, CapacityError, EvalError, PolicyBank};
 use csp_embedded::golden::{DenseGolden, GOLDEN, PolicyGolden};
-use csp_embedded::{BANK_BLOB, BANK_LEN, Bank, MAX_POLICIES, app, empty_bank, floor, host};
+use csp_embedded::{BANK_BLOB, BANK_LEN, Bank, MAX_POLICIES, POOL, app, empty_bank, floor, host};
 use panic_semihosting as _;
 
 csp_embedded::fault_handler!();
@@ -238,7 +238,8 @@ fn generated_code_matches_golden() -> TestResult {
         for (k, o) in pg.observations.iter().enumerate() {
             let mut out = [0.0f32];
             ensure!(
-                csp_embedded::generated::csp_act(pg.context_id, black_box(&obs_of(o)), &mut out),
+                csp_embedded::generated::csp_act(pg.context_id, black_box(&obs_of(o)), &mut out)
+                    .is_ok(),
                 "generated dispatcher knows the context",
                 k,
                 pg.context_id,
@@ -255,7 +256,8 @@ fn generated_code_matches_golden() -> TestResult {
     }
     let mut out = [0.0f32];
     ensure!(
-        !csp_embedded::generated::csp_act(u32::MAX, &[0.0; 4], &mut out),
+        csp_embedded::generated::csp_act(u32::MAX, &[0.0; 4], &mut out)
+            == Err(csp_embedded::generated::CspActError::UnknownContext),
         "generated dispatcher rejects an unknown context"
     );
     Ok(Outcome::Pass)
@@ -532,6 +534,149 @@ fn failed_decode_leaves_bank_empty_then_recovers() -> TestResult {
     Ok(Outcome::Pass)
 }
 
+/// The serving bank of the update test: two banks, one serving and one to decode into.
+type Serving = csp_core::ServingBank<MAX_POLICIES, POOL>;
+
+/// Bits of the serving bank's actions for every context on a few observations, to compare.
+fn serving_fingerprint(s: &Serving) -> Result<u32, Fail> {
+    let mut h = 0x811C_9DC5u32;
+    for p in s.bank().iter() {
+        for o in [[0.0f32, 0.0, 0.03, 0.0], [0.1, -0.2, -0.05, 0.3]] {
+            let mut a = [0.0f32];
+            p.act(&o, &mut a)
+                .map_err(|_| fail("serving bank failed to act", p.context().id as u64, 0, 0))?;
+            h = (h ^ a[0].to_bits()).wrapping_mul(0x0100_0193);
+        }
+        h = (h ^ p.context().id).wrapping_mul(0x0100_0193);
+    }
+    Ok(h)
+}
+
+fn bad_updates_keep_the_last_good_bank_serving() -> TestResult {
+    // Statics, not stack values: two banks and a blob buffer are several KB.
+    static mut SERVING: Serving = Serving::new();
+    // SAFETY: single-threaded test binary; this is the only reference to the static.
+    let serving = unsafe { &mut *core::ptr::addr_of_mut!(SERVING) };
+    ensure!(
+        serving.update(BANK_BLOB).is_ok(),
+        "the embedded bank does not load"
+    );
+    let want = serving_fingerprint(serving)?;
+    let n = serving.bank().len();
+    let mut rejected = 0u32;
+    let mut check = |serving: &mut Serving, bytes: &[u8], want_err: Option<BlobError>| {
+        let r = serving.update(bytes);
+        match (r, want_err) {
+            (Ok(()), _) => return Err(fail("bad update accepted", bytes.len() as u64, 0, 0)),
+            (Err(e), Some(w)) if e != w => {
+                return Err(fail(
+                    "bad update gave the wrong error",
+                    bytes.len() as u64,
+                    0,
+                    0,
+                ));
+            }
+            _ => {}
+        }
+        rejected += 1;
+        ensure!(
+            serving.bank().len() == n,
+            "serving bank changed size",
+            n,
+            0,
+            0
+        );
+        let got = serving_fingerprint(serving)?;
+        ensure!(
+            got == want,
+            "serving bank's actions changed",
+            got,
+            want,
+            bytes.len()
+        );
+        Ok(())
+    };
+    let mut c = Copy::new()?;
+    let len = c.len;
+    // Every truncation.
+    for l in 0..len {
+        check(serving, &c.bytes()[..l], Some(BlobError::Truncated))?;
+    }
+    // Every single-bit flip (CRC-32 catches them all: the frame's fields or the checksum).
+    for bit in 0..len * 8 {
+        c.buf[bit / 8] ^= 1 << (bit % 8);
+        check(serving, c.bytes(), None)?;
+        c.buf[bit / 8] ^= 1 << (bit % 8);
+    }
+    // Oversized: a byte past the declared payload, and a frame declaring far more than it holds.
+    c.len = len + 1;
+    check(serving, c.bytes(), Some(BlobError::TrailingBytes))?;
+    c.len = len;
+    let declared = u32::MAX;
+    c.buf[8..12].copy_from_slice(&declared.to_le_bytes());
+    check(serving, c.bytes(), Some(BlobError::Truncated))?;
+    let mut c = Copy::new()?;
+    // A payload change behind a valid checksum: the record decoder rejects it.
+    c.buf[FRAME_LEN] = 0x7F;
+    c.fix_crc();
+    check(serving, c.bytes(), Some(BlobError::Malformed))?;
+    ensure!(
+        rejected as usize == len + len * 8 + 3,
+        "not every update was tried",
+        rejected,
+        0,
+        0
+    );
+    // A good update still takes over.
+    ensure!(
+        serving.update(BANK_BLOB).is_ok(),
+        "good update rejected after bad ones"
+    );
+    ensure!(
+        serving_fingerprint(serving)? == want,
+        "reloaded bank acts differently"
+    );
+    hprintln!(
+        "  {} bad updates rejected, the last good bank served throughout",
+        rejected
+    );
+    Ok(Outcome::Pass)
+}
+
+fn huge_observations_give_a_bounded_action_or_an_error() -> TestResult {
+    let bank = bank()?;
+    let mut cases = 0u32;
+    for p in bank.iter() {
+        for v in [3e38f32, -3e38, 1e30, -1e30, 1e20, f32::MAX, f32::MIN] {
+            for slot in 0..4 {
+                let mut o = [0.01f32, -0.02, 0.03, 0.0];
+                o[slot] = v;
+                o[(slot + 1) % 4] = -v;
+                let mut a = [7.0f32];
+                match p.act(&o, &mut a) {
+                    Ok(()) => {
+                        let m = p.program(0).ok_or(fail("no program", 0, 0, 0))?.map;
+                        ensure!(
+                            a[0].is_finite() && a[0] >= m.low && a[0] <= m.high,
+                            "action outside its box",
+                            a[0].to_bits(),
+                            slot,
+                            0
+                        );
+                    }
+                    Err(EvalError::NonFiniteAction { .. }) => {
+                        ensure!(a[0] == 7.0, "output touched on error")
+                    }
+                    Err(_) => return Err(fail("unexpected error on a huge observation", 0, 0, 0)),
+                }
+                cases += 1;
+            }
+        }
+    }
+    ensure!(cases > 0, "no policy checked");
+    Ok(Outcome::Pass)
+}
+
 fn closed_loop_matches_host_trajectory() -> TestResult {
     let bank = bank()?;
     let g = golden_or_skip!();
@@ -695,6 +840,14 @@ const TESTS: &[Test] = &[
     (
         "failed_decode_leaves_bank_empty_then_recovers",
         failed_decode_leaves_bank_empty_then_recovers,
+    ),
+    (
+        "bad_updates_keep_the_last_good_bank_serving",
+        bad_updates_keep_the_last_good_bank_serving,
+    ),
+    (
+        "huge_observations_give_a_bounded_action_or_an_error",
+        huge_observations_give_a_bounded_action_or_an_error,
     ),
     (
         "closed_loop_matches_host_trajectory",

@@ -649,6 +649,25 @@ impl Trainer {
         Self::from_checkpoint(ck, &path)
     }
 
+    /// Continues the run in `dir` after a stop or a crash: from `checkpoint.bin` when there is
+    /// one, otherwise (killed before its first checkpoint) from the start with the run's
+    /// `config.toml`. Temporary files a killed writer left behind are deleted first, and
+    /// `metrics.csv` is rewritten to the checkpoint's rows, so every file agrees with the state
+    /// the run continues from.
+    pub fn resume(dir: &Path) -> Result<Self, TrainError> {
+        crate::io::remove_stale_temporaries(dir).map_err(io_err(dir))?;
+        let trainer = if dir.join(CHECKPOINT_FILE).exists() {
+            Self::load(dir)?
+        } else {
+            let path = dir.join(CONFIG_FILE);
+            let text = std::fs::read_to_string(&path).map_err(io_err(&path))?;
+            Self::new(RunConfig::from_toml(&text)?)?
+        };
+        let path = dir.join(METRICS_FILE);
+        crate::io::write_atomic(&path, trainer.metrics_csv().as_bytes()).map_err(io_err(&path))?;
+        Ok(trainer)
+    }
+
     fn save(&self, dir: &Path, wall: f64) -> Result<(), TrainError> {
         let path = dir.join(CHECKPOINT_FILE);
         let bytes =
@@ -768,6 +787,11 @@ impl Trainer {
             if last {
                 break;
             }
+        }
+        if done_here == 0 {
+            // Resumed after the end (a kill between the final checkpoint and the plots): the
+            // outputs are rewritten from the checkpoint so they match it.
+            self.write_outputs(dir)?;
         }
         Ok(())
     }

@@ -588,6 +588,61 @@ pub fn generate() -> Result<Fixtures, String> {
     Ok(Fixtures { blob, golden })
 }
 
+/// The largest bank the default firmware accepts, for its stack budget
+/// (`csp-embedded/banks/capacity.bin`, `make-firmware-bank --capacity`): [`Bank`]'s 8 policies,
+/// random arch-0 CartPole networks compiled greedily so that the pools fill up (each policy as
+/// dense as still fits), with the contexts of [`TASKS`] and more. Its policies are not meant to
+/// balance anything; they make evaluation as deep as the capacity allows.
+pub fn capacity_bank() -> Result<Vec<u8>, String> {
+    let arch = arch();
+    let mut bank = Bank::new(arch, 1).map_err(|e| e.to_string())?;
+    let mut rng = SplitMix(0xCA9A_C17E);
+    let mut id = 100;
+    while bank.len() < 8 {
+        let t = &TASKS[bank.len() % TASKS.len()];
+        let mut pushed = false;
+        // From dense to sparse: the densest network that still fits the pools.
+        for density in [
+            0.6f32, 0.4, 0.3, 0.2, 0.15, 0.1, 0.07, 0.05, 0.03, 0.02, 0.01, 0.0,
+        ] {
+            let w: Vec<f32> = (0..arch.num_weights())
+                .map(|_| rng.uniform(0.0, 1.0) as f32 * 3.0 - 1.5)
+                .collect();
+            let m: Vec<bool> = (0..arch.num_weights())
+                .map(|_| (rng.uniform(0.0, 1.0) as f32) < density)
+                .collect();
+            let b: Vec<f32> = (0..arch.num_biases())
+                .map(|_| rng.uniform(0.0, 1.0) as f32 * 2.0 - 1.0)
+                .collect();
+            let net = Net { w, m, b };
+            let mut ctx = Context {
+                id,
+                values: Default::default(),
+            };
+            for v in [t.force_mag, t.length] {
+                ctx.values.push(v).map_err(|_| "context values")?;
+            }
+            // A capacity error leaves the bank unchanged: try a sparser network.
+            if bank
+                .push_compiled(&arch, ctx, &[net.params()], &[ActionMap::UNIT])
+                .is_ok()
+            {
+                pushed = true;
+                break;
+            }
+        }
+        if !pushed {
+            return Err("even an empty policy does not fit".into());
+        }
+        id += 1;
+    }
+    let mut blob = vec![0u8; bank.encoded_len_bound()];
+    let len = bank.encode(&mut blob).map_err(|e| e.to_string())?;
+    blob.truncate(len);
+    Bank::decode(&blob).map_err(|e| format!("decode: {e}"))?;
+    Ok(blob)
+}
+
 /// One policy of a bank and how long it kept the pole up in a host episode.
 #[derive(Clone, Debug, PartialEq)]
 pub struct PolicySummary {

@@ -38,11 +38,11 @@ fn generated_rust_is_bit_identical_to_csp_core() {
         let id = 10 + i % 5;
         let obs: [f32; 5] = core::array::from_fn(|_| splitmix_unit(&mut state) * 6.0 - 3.0);
         let mut got = [0.0f32; 2];
-        let known = generated::csp_act(id, &obs, &mut got);
+        let result = generated::csp_act(id, &obs, &mut got);
         match bank.select(id) {
-            Err(_) => assert!(!known, "context {id} is not in the bank"),
+            Err(_) => assert_eq!(result, Err(generated::CspActError::UnknownContext)),
             Ok(p) => {
-                assert!(known);
+                assert_eq!(result, Ok(()));
                 let mut want = [0.0f32; 2];
                 p.act(&obs, &mut want).unwrap();
                 assert_eq!(
@@ -55,4 +55,55 @@ fn generated_rust_is_bit_identical_to_csp_core() {
         }
     }
     assert_eq!(checked, 4000);
+}
+
+#[test]
+fn generated_rust_checks_hostile_observations_like_csp_core() {
+    use csp_core::EvalError;
+    use generated::CspActError;
+    let bank = random_bank(ArchKind::Arranged0, 5, 2, 4, 0.04, 1);
+    let hostile = [
+        f32::NAN,
+        f32::INFINITY,
+        f32::NEG_INFINITY,
+        3e38,
+        -3e38,
+        1e20,
+        f32::MIN_POSITIVE,
+    ];
+    let mut cases = 0;
+    for p in bank.iter() {
+        let id = p.context().id;
+        for (k, &h) in hostile.iter().enumerate() {
+            for slot in 0..5 {
+                let mut obs = [0.25f32; 5];
+                obs[slot] = h;
+                obs[(slot + k) % 5] = h;
+                let mut got = [7.0f32; 2];
+                let mut want = [7.0f32; 2];
+                let g = generated::csp_act(id, &obs, &mut got);
+                let c = p.act(&obs, &mut want);
+                match c {
+                    Ok(()) => {
+                        assert_eq!(g, Ok(()));
+                        assert!(want.iter().all(|a| a.is_finite()), "{want:?}");
+                    }
+                    Err(EvalError::NonFiniteObservation { .. }) => {
+                        assert_eq!(g, Err(CspActError::NonFiniteObservation))
+                    }
+                    Err(EvalError::NonFiniteAction { .. }) => {
+                        assert_eq!(g, Err(CspActError::NonFiniteAction))
+                    }
+                    Err(e) => panic!("unexpected {e:?}"),
+                }
+                // Same bits either way, and `out` untouched on an error.
+                assert_eq!(got.map(f32::to_bits), want.map(f32::to_bits));
+                if c.is_err() {
+                    assert_eq!(got, [7.0; 2]);
+                }
+                cases += 1;
+            }
+        }
+    }
+    assert_eq!(cases, 4 * 7 * 5);
 }

@@ -12,24 +12,13 @@
 //! The CLI runs as this crate's `csp-e2e` binary, which is `csp_host::cli::run` exactly as the
 //! `csp` binary is; cargo builds it with this test's own features and profile.
 
+mod common;
+
+use common::TINY;
 use csp_core::plants::cartpole::CartPoleState;
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 use std::time::Instant;
-
-/// Training options that make a run of a few seconds (two iterations, small networks).
-const TINY: &[&str] = &[
-    "num_iterations=2",
-    "num_train_steps_per_itr=20",
-    "num_initial_steps=200",
-    "num_steps_prior=100",
-    "num_extra_rl_steps_posterior=100",
-    "num_steps_per_eval=200",
-    "q_hidden=32,32",
-    "encoder_hidden=32,32",
-    "csp_context_hidden=16",
-    "csp_std_hidden=16",
-];
 
 /// The inference app's start state (`csp_embedded::app::START`).
 const APP_START: CartPoleState = [0.0, 0.0, 0.03, 0.0];

@@ -172,3 +172,26 @@ fn trained_bank_fixture_is_current() {
     let ids: Vec<u32> = g.policies.iter().map(|p| p.id).collect();
     assert_eq!(ids, (40..50).collect::<Vec<u32>>());
 }
+
+#[test]
+fn capacity_bank_is_current_and_fills_the_firmware_bank() {
+    let path = embedded().join("banks/capacity.bin");
+    let blob = std::fs::read(&path).expect("banks/capacity.bin is committed");
+    assert!(
+        blob == bank::capacity_bank().unwrap(),
+        "banks/capacity.bin is out of date: cargo run -p csp-tests --bin make-firmware-bank -- --capacity csp-embedded/banks/capacity.bin"
+    );
+    let b = bank::Bank::decode(&blob).expect("the default firmware bank type accepts it");
+    assert_eq!(b.len(), 8, "every policy slot used");
+    let (programs, nodes, units, terms) = b.pool_usage();
+    let fullest = programs.max(nodes).max(units).max(terms);
+    assert!(
+        fullest >= 60,
+        "a pool is (nearly) full: {:?}",
+        b.pool_usage()
+    );
+    assert!(
+        csp_core::PolicyBank::<7, 64>::decode(&blob).is_err(),
+        "it needs all 8 policy slots"
+    );
+}

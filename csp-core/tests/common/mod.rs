@@ -68,3 +68,4 @@ pub fn random_net(arch: &Arch, rng: &mut Rng, density: f32, scale: f32) -> Owned
     }
     net
 }
+pub mod blob_check;

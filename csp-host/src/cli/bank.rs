@@ -178,6 +178,16 @@ fn names_of(env: Option<&str>) -> Result<Names, Box<dyn std::error::Error>> {
 pub fn show(args: ShowArgs) -> CliResult {
     let bank = read_bank(&args.bank)?;
     let (inputs, params) = names_of(args.env.as_deref())?;
+    if let Some(env) = &args.env
+        && inputs.len() != bank.n_obs()
+    {
+        return Err(format!(
+            "--env {env}: the env has {} observation values, the bank's policies read {}",
+            inputs.len(),
+            bank.n_obs()
+        )
+        .into());
+    }
     print!("{}", describe(&bank, inputs, &params));
     let table = selected_path_table(&bank);
     let a = bank.n_actions();
@@ -320,6 +330,13 @@ pub struct BenchArgs {
 
 /// Runs `csp bench`.
 pub fn bench(args: BenchArgs) -> CliResult {
+    if args.robots == 0 || args.reps == 0 {
+        return Err(format!(
+            "--robots {} --reps {}: both must be at least 1",
+            args.robots, args.reps
+        )
+        .into());
+    }
     let mut banks = std::collections::HashMap::new();
     for b in &args.banks {
         let (env, file) = b
@@ -343,7 +360,7 @@ pub fn bench(args: BenchArgs) -> CliResult {
         rows.push(crate::table1::bench_env(
             e,
             banks.get(e).map(|b| b.as_ref()),
-            args.robots.max(1),
+            args.robots,
             args.reps.max(1),
         )?);
     }
@@ -396,7 +413,12 @@ pub fn sweep(args: SweepArgs) -> CliResult {
         })
     };
     if axes.len() != 2 {
-        return Err(format!("--grid takes two axes, got {}", axes.len()).into());
+        return Err(format!(
+            "--grid `{}`: expected two axes, NAME=LO:HI:COUNT,NAME=LO:HI:COUNT, got {}",
+            args.grid,
+            axes.len()
+        )
+        .into());
     }
     let (x, y) = (parse(axes[0])?, parse(axes[1])?);
     let choice = parse_choice(&args.mask)?;

@@ -9,6 +9,7 @@ use std::path::PathBuf;
 
 const TRAIN_EXAMPLES: &str = "\
 Examples:
+  csp train --env cartpole-fl-ood --policy csp --preset quick --seed 0 --out runs/csp-s0
   csp train --env cartpole-fl-ood --policy pearl --preset quick --seed 0 --out runs/pearl-s0
   csp train --env cartpole-fl-ood --policy lqr --seed 0 --out runs/lqr-s0
   csp train --env cartpole-fl-ood --policy pearl --out runs/tiny \\
@@ -17,8 +18,10 @@ Examples:
 
 Files written into --out: config.toml (resolved configuration), metrics.csv (one row per
 iteration: iteration, env steps, wall seconds, test return, train return, each loss term),
-curve.png and curve.svg (test return against env steps), checkpoint.bin (everything a resumed run
-needs to continue to the same result).";
+formulas.tsv (csp: the formula of a test task at each evaluation), curve.png and curve.svg (test
+return against env steps), checkpoint.bin (everything a resumed run needs to continue to the same
+result). Every file is written atomically (temporary file, then rename): a killed run loses at most
+the iterations since its last checkpoint, and `--resume` continues it.";
 
 /// Arguments of `csp train`.
 #[derive(Args)]
@@ -27,8 +30,10 @@ pub struct TrainArgs {
     /// Environment id (`csp envs` lists them).
     #[arg(long, value_name = "ID", required_unless_present = "resume")]
     env: Option<String>,
-    /// Policy: `pearl` (tanh-Gaussian MLP, meta-trained) or `lqr` (the oracle controller of
-    /// cartpole-fl-ood, evaluated with the same protocol, not trained).
+    /// Policy: `csp` (the paper's contextual symbolic policy), `pearl` (tanh-Gaussian MLP on
+    /// [s, z]), `hyper` (a hypernetwork of z generating a small policy network), all
+    /// meta-trained with PEARL + SAC; or `lqr` (the oracle controller of cartpole-fl-ood, which
+    /// knows each task's parameters, evaluated with the same protocol, not trained).
     #[arg(long, default_value = "pearl")]
     policy: String,
     /// Preset: `quick` (the project's own values, for a 2-core laptop) or `paper` (the authors').
@@ -47,7 +52,9 @@ pub struct TrainArgs {
     /// Overwrite an existing run folder.
     #[arg(long)]
     force: bool,
-    /// Continue the run in DIR from its checkpoint (the other options are taken from it).
+    /// Continue the run in DIR from its checkpoint (the other options are taken from it). Safe
+    /// after a crash or a kill: a run killed before its first checkpoint starts over from its
+    /// config.toml, and temporary files of an interrupted write are deleted.
     #[arg(long, value_name = "DIR", conflicts_with_all = ["env", "out", "set", "force"])]
     resume: Option<PathBuf>,
     /// Stop after this many iterations of this invocation (a checkpoint is written), for
@@ -75,7 +82,7 @@ pub struct EvalArgs {
 /// Runs `csp train`.
 pub fn train(args: TrainArgs) -> CliResult {
     let (mut trainer, dir) = match &args.resume {
-        Some(dir) => (Trainer::load(dir)?, dir.clone()),
+        Some(dir) => (Trainer::resume(dir)?, dir.clone()),
         None => {
             let opts = TrainOptions {
                 env: args.env.clone().expect("clap requires --env"),

@@ -112,6 +112,13 @@ pub trait Policy: Parameters + Send {
 
     /// Rollout path: the action for `obs` under the current rollout latent. `deterministic`
     /// gives `tanh(mean)`; otherwise a sample, with noise from `rng`.
+    ///
+    /// Hostile observations never panic. Huge finite values give a finite action in `[-1, 1]`
+    /// (the networks saturate through tanh) or, where they overflow, NaN; NaN or infinite values
+    /// give NaN for the neural policies (IEEE propagation) and 0 for CSP, whose formula rejects
+    /// them. Every env rejects a NaN action (`EnvError::NonFiniteAction`), so training or
+    /// evaluation stops with that error rather than learning from garbage. The deployed,
+    /// compiled policies return errors instead (`csp_core::EvalError`).
     fn act(&mut self, obs: &[f32], deterministic: bool, rng: &mut Rng) -> Vec<f32>;
 
     /// Extra state beyond the parameters that a checkpoint must keep (none by default).

@@ -12,7 +12,11 @@
 //! cargo run -p csp-tests --bin make-firmware-bank -- --search # print coefficients per context
 //! cargo run -p csp-tests --bin make-firmware-bank -- --out DIR
 //! cargo run -p csp-tests --bin make-firmware-bank -- --golden-for BANK.bin [--out FILE.golden.rs]
+//! cargo run -p csp-tests --bin make-firmware-bank -- --capacity csp-embedded/banks/capacity.bin
 //! ```
+//!
+//! `--capacity FILE` writes the largest bank the default firmware accepts (its 8 policies with
+//! the pools filled; `csp_tests::capacity_bank`), which `check-size.sh` runs for the peak stack.
 //!
 //! `--golden-for` writes `--out` (default: the bank's path with `.bin` replaced by `.golden.rs`,
 //! where the firmware's build script looks for it) and prints one line per context with the
@@ -23,7 +27,8 @@ use std::path::PathBuf;
 use std::process::ExitCode;
 
 const USAGE: &str = "usage: make-firmware-bank [--check] [--search] [--out DIR]\n       \
-                     make-firmware-bank --golden-for BANK.bin [--out FILE.golden.rs]";
+                     make-firmware-bank --golden-for BANK.bin [--out FILE.golden.rs]\n       \
+                     make-firmware-bank --capacity FILE.bin";
 
 fn main() -> ExitCode {
     let mut out: Option<PathBuf> = None;
@@ -33,6 +38,25 @@ fn main() -> ExitCode {
     while let Some(a) = args.next() {
         match a.as_str() {
             "--check" => check = true,
+            "--capacity" => {
+                let Some(p) = args.next() else {
+                    eprintln!("--capacity needs a path\n{USAGE}");
+                    return ExitCode::from(2);
+                };
+                return match bank::capacity_bank().and_then(|b| {
+                    std::fs::write(&p, &b).map_err(|e| format!("{p}: {e}"))?;
+                    Ok(b.len())
+                }) {
+                    Ok(n) => {
+                        println!("wrote {p}: {n} bytes");
+                        ExitCode::SUCCESS
+                    }
+                    Err(e) => {
+                        eprintln!("make-firmware-bank: {e}");
+                        ExitCode::FAILURE
+                    }
+                };
+            }
             "--search" => search = true,
             "--out" | "--golden-for" => match args.next() {
                 Some(p) if a == "--out" => out = Some(PathBuf::from(p)),

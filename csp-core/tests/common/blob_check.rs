@@ -1,0 +1,137 @@
+//! The property the blob fuzzer checks, shared by the libFuzzer target (`fuzz/`) and the
+//! regression test over its corpus (`tests/fuzz_regressions.rs`), so both check the same thing.
+//!
+//! For any bytes: decoding never panics; a failed decode leaves the bank empty; whatever decodes
+//! re-encodes to a blob that decodes again, re-encodes to the same bytes and acts bit-identically;
+//! every policy that decoded evaluates on ordinary and hostile observations without a panic,
+//! returning a finite action inside its box or one of the documented errors; its formula, cost,
+//! path count and generated code can be produced.
+
+use csp_core::EvalError;
+use csp_core::bank::PolicyBank;
+use csp_core::codegen::{self, Lang};
+use std::fmt::Write as _;
+
+/// The fuzzed bank's capacity: larger than any firmware's, so capacity errors stay rare and the
+/// decoder's deeper checks get exercised.
+pub type FuzzBank = PolicyBank<16, 1024>;
+
+/// Observation values derived from the input bytes, plus hostile ones.
+fn observations(data: &[u8], n: usize) -> Vec<Vec<f32>> {
+    let mut seed = data.iter().fold(0x9E37_79B9_7F4A_7C15u64, |h, &b| {
+        (h ^ b as u64).wrapping_mul(0x100_0000_01B3)
+    });
+    let mut next = || {
+        seed ^= seed << 13;
+        seed ^= seed >> 7;
+        seed ^= seed << 17;
+        ((seed >> 40) as f32 / (1u64 << 24) as f32) * 20.0 - 10.0
+    };
+    let mut out = vec![vec![0.0; n]];
+    for _ in 0..3 {
+        out.push((0..n).map(|_| next()).collect());
+    }
+    for hostile in [
+        3e38f32,
+        -3e38,
+        1e20,
+        f32::NAN,
+        f32::INFINITY,
+        f32::NEG_INFINITY,
+    ] {
+        let mut o: Vec<f32> = (0..n).map(|_| next()).collect();
+        if let Some(v) = o.first_mut() {
+            *v = hostile;
+        }
+        if let Some(v) = o.last_mut() {
+            *v = -hostile;
+        }
+        out.push(o);
+    }
+    out
+}
+
+/// Checks one input; panics (a fuzzer finding) when a property fails.
+pub fn check(data: &[u8]) {
+    let mut bank = Box::new(FuzzBank::empty());
+    if bank.decode_into(data).is_err() {
+        assert!(bank.is_empty(), "a failed decode left policies behind");
+        return;
+    }
+    let mut first = vec![0u8; bank.encoded_len_bound()];
+    let n = bank.encode(&mut first).expect("a decoded bank encodes");
+    let mut again = Box::new(FuzzBank::empty());
+    again
+        .decode_into(&first[..n])
+        .expect("a re-encoded bank decodes");
+    let mut second = vec![0u8; again.encoded_len_bound()];
+    let m = again.encode(&mut second).expect("it encodes again");
+    assert_eq!(&first[..n], &second[..m], "encoding is not idempotent");
+
+    let names: Vec<String> = (0..bank.n_obs()).map(|i| format!("s{i}")).collect();
+    let names: Vec<&str> = names.iter().map(String::as_str).collect();
+    for (p, q) in bank.iter().zip(again.iter()) {
+        assert_eq!(p.context().id, q.context().id);
+        let selected = bank
+            .select(p.context().id)
+            .expect("a decoded context is selectable");
+        for obs in observations(data, bank.n_obs()) {
+            let mut a = vec![0.0f32; bank.n_actions()];
+            let mut b = vec![0.0f32; bank.n_actions()];
+            let ra = p.act(&obs, &mut a);
+            let rb = q.act(&obs, &mut b);
+            assert_eq!(ra, rb, "re-decoded bank disagrees");
+            let mut c = vec![0.0f32; bank.n_actions()];
+            assert_eq!(selected.act(&obs, &mut c), ra);
+            match ra {
+                Ok(()) => {
+                    for (d, (x, y)) in a.iter().zip(&b).enumerate() {
+                        assert_eq!(x.to_bits(), y.to_bits(), "action {d} bits differ");
+                        let map = p.program(d).expect("program of each dimension").map;
+                        assert!(
+                            x.is_finite() && *x >= map.low && *x <= map.high,
+                            "action {x} outside [{}, {}]",
+                            map.low,
+                            map.high
+                        );
+                    }
+                }
+                Err(EvalError::NonFiniteObservation { .. }) => {
+                    assert!(obs.iter().any(|v| !v.is_finite()))
+                }
+                Err(EvalError::NonFiniteAction { .. }) => {
+                    assert!(obs.iter().all(|v| v.is_finite()))
+                }
+                Err(e) => panic!("unexpected evaluation error {e:?}"),
+            }
+            let mut e = vec![0.0f32; bank.n_actions()];
+            let _ = p.expressions(&obs, &mut e);
+        }
+        let mut text = String::new();
+        for d in 0..bank.n_actions() {
+            let expr = p
+                .expression(d, &names)
+                .expect("expression of each dimension");
+            write!(text, "{expr}").expect("formatting into a String");
+            let cost = p.cost(d).expect("cost of each dimension");
+            let _ = cost.flops();
+            let _ = p.selected_paths(d);
+        }
+    }
+    let mut code = String::new();
+    codegen::write(&*bank, Lang::Rust, &mut code).expect("codegen into a String");
+    codegen::write(&*bank, Lang::C, &mut code).expect("codegen into a String");
+}
+
+/// Wraps `payload` in a valid frame (magic, version, length, checksum) and checks it: the fuzzer
+/// then spends its time in the record decoder and the validator instead of the checksum.
+pub fn check_payload(payload: &[u8]) {
+    let mut blob = Vec::with_capacity(csp_core::blob::FRAME_LEN + payload.len());
+    blob.extend_from_slice(&csp_core::blob::MAGIC);
+    blob.extend_from_slice(&csp_core::blob::FORMAT_VERSION.to_le_bytes());
+    blob.extend_from_slice(&[0, 0]);
+    blob.extend_from_slice(&(payload.len() as u32).to_le_bytes());
+    blob.extend_from_slice(&csp_core::blob::crc32(payload).to_le_bytes());
+    blob.extend_from_slice(payload);
+    check(&blob);
+}

@@ -1,0 +1,68 @@
+//! Hostile numbers into every policy kind the trainer has (PEARL's MLP, Hyper, the CSP agent),
+//! untrained, in both rollout modes: NaN, +-inf and huge observations never panic, give actions
+//! of the right length that are finite in [-1, 1] or NaN (the documented contract of
+//! `Policy::act`), and the env rejects every NaN action with an error. The compiled CSP policies
+//! (csp-core, the generated code, the firmware) have their own tests: they return errors.
+
+use csp_host::config::{RunConfig, TrainConfig};
+use csp_host::envs::{EnvError, make_env};
+use csp_host::nn::rng::seeded;
+use csp_host::train::build_policy;
+
+#[test]
+fn hostile_observations_never_panic_and_nan_actions_are_rejected_by_the_env() {
+    let env_id = "cartpole-fl-ood";
+    let hostile = [
+        f32::NAN,
+        f32::INFINITY,
+        f32::NEG_INFINITY,
+        3e38,
+        -3e38,
+        1e30,
+        1e10,
+    ];
+    let mut nan_actions = 0;
+    for policy in ["pearl", "hyper", "csp"] {
+        let train = TrainConfig::resolve(env_id, "quick", &[]).unwrap();
+        let cfg = RunConfig {
+            env: env_id.into(),
+            policy: policy.into(),
+            preset: "quick".into(),
+            seed: 0,
+            overrides: vec![],
+            train,
+        };
+        let mut env = make_env(env_id, 0).unwrap();
+        let (n, a) = (env.obs_dim(), env.action_dim());
+        let mut rng = seeded(1, 1);
+        let device = csp_host::nn::infer_device();
+        let mut p = build_policy(&cfg, n, a, &mut rng, &device).unwrap();
+        p.set_rollout_z(&[0.1, -0.2, 0.3, 0.0, 0.5], &mut rng);
+        for &h in &hostile {
+            for slot in 0..n {
+                let mut obs = vec![0.01f32; n];
+                obs[slot] = h;
+                for deterministic in [true, false] {
+                    let act = p.act(&obs, deterministic, &mut rng);
+                    assert_eq!(act.len(), a, "{policy}");
+                    for v in &act {
+                        assert!(
+                            v.is_nan() || (-1.0..=1.0).contains(v),
+                            "{policy}: obs {obs:?} gave {v}"
+                        );
+                    }
+                    if act.iter().any(|v| v.is_nan()) {
+                        nan_actions += 1;
+                        env.set_task(0).unwrap();
+                        env.reset(0);
+                        assert!(
+                            matches!(env.step(&act), Err(EnvError::NonFiniteAction { .. })),
+                            "{policy}: the env accepted a NaN action"
+                        );
+                    }
+                }
+            }
+        }
+    }
+    assert!(nan_actions > 0, "the NaN path was exercised");
+}

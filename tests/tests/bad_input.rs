@@ -1,0 +1,553 @@
+//! The bad-input table: every subcommand of `csp` with wrong arguments, missing files, files of
+//! the wrong kind (a checkpoint where a bank is expected, a bank from a future format version,
+//! a truncated checkpoint), unknown config keys and out-of-range values. Each case must fail
+//! with the expected exit code (2 for a usage error clap catches, 1 for everything the command
+//! itself rejects) and a message that names the problem; and no run folder or bank that existed
+//! before is changed by any failed command.
+
+mod common;
+
+use common::{csp, run_ok, scratch, train_tiny};
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+
+/// Every file under `dir` with its bytes, to prove a failed command changed nothing.
+fn snapshot(dir: &Path) -> BTreeMap<PathBuf, Vec<u8>> {
+    let mut out = BTreeMap::new();
+    let mut stack = vec![dir.to_path_buf()];
+    while let Some(d) = stack.pop() {
+        for e in std::fs::read_dir(&d).unwrap() {
+            let p = e.unwrap().path();
+            if p.is_dir() {
+                stack.push(p);
+            } else {
+                out.insert(p.clone(), std::fs::read(&p).unwrap());
+            }
+        }
+    }
+    out
+}
+
+/// One row of the table: the arguments, the exit code, and what the message must contain.
+struct Case {
+    args: Vec<String>,
+    code: i32,
+    needles: Vec<&'static str>,
+}
+
+fn case(args: &[&str], code: i32, needles: &[&'static str]) -> Case {
+    Case {
+        args: args.iter().map(|s| s.to_string()).collect(),
+        code,
+        needles: needles.to_vec(),
+    }
+}
+
+#[test]
+fn every_subcommand_rejects_bad_input_by_name_and_changes_nothing() {
+    let d = scratch("bad-input");
+    let keep = d.join("keep");
+    let (csp_run, pearl_run) = (keep.join("csp-run"), keep.join("pearl-run"));
+    train_tiny("csp", 0, &csp_run);
+    train_tiny("pearl", 0, &pearl_run);
+    let bank = keep.join("bank.bin");
+    run_ok(
+        "csp export",
+        csp()
+            .arg("export")
+            .arg(&csp_run)
+            .args(["--episodes", "1", "--out"])
+            .arg(&bank),
+    );
+    let generated = keep.join("policy.c");
+    run_ok(
+        "csp codegen",
+        csp()
+            .arg("codegen")
+            .arg(&bank)
+            .args(["--lang", "c", "--out"])
+            .arg(&generated),
+    );
+
+    // Hostile files, outside the protected folder.
+    let bad = d.join("bad");
+    std::fs::create_dir_all(&bad).unwrap();
+    let good_bank = std::fs::read(&bank).unwrap();
+    let mut future = good_bank.clone();
+    future[4..6].copy_from_slice(&2u16.to_le_bytes());
+    std::fs::write(bad.join("future.bin"), &future).unwrap();
+    std::fs::write(bad.join("short.bin"), &good_bank[..good_bank.len() / 2]).unwrap();
+    let mut flipped = good_bank.clone();
+    flipped[good_bank.len() - 2] ^= 0x04;
+    std::fs::write(bad.join("flipped.bin"), &flipped).unwrap();
+    std::fs::write(bad.join("empty.bin"), b"").unwrap();
+    let ck = std::fs::read(csp_run.join("checkpoint.bin")).unwrap();
+    let cut_run = bad.join("cut-run");
+    std::fs::create_dir_all(&cut_run).unwrap();
+    std::fs::copy(csp_run.join("config.toml"), cut_run.join("config.toml")).unwrap();
+    std::fs::write(cut_run.join("checkpoint.bin"), &ck[..ck.len() / 3]).unwrap();
+    let bad_config_run = bad.join("bad-config-run");
+    std::fs::create_dir_all(&bad_config_run).unwrap();
+    let cfg = std::fs::read_to_string(csp_run.join("config.toml")).unwrap();
+    std::fs::write(
+        bad_config_run.join("config.toml"),
+        cfg.replacen("meta_batch", "meta_bacth", 1),
+    )
+    .unwrap();
+    std::fs::write(bad.join("actions.json"), "[[0.5], [0.1, 0.2]]").unwrap();
+    std::fs::write(bad.join("not-json.json"), "[[0.5], oops").unwrap();
+    std::fs::write(bad.join("good-actions.json"), "[[0.5], [-0.5]]").unwrap();
+    let empty_dir = bad.join("empty-dir");
+    std::fs::create_dir_all(&empty_dir).unwrap();
+
+    let p = |p: &Path| p.display().to_string();
+    let (csp_s, pearl_s, bank_s) = (p(&csp_run), p(&pearl_run), p(&bank));
+    let ck_s = p(&csp_run.join("checkpoint.bin"));
+    let bad_s = |n: &str| p(&bad.join(n));
+    let missing = p(&bad.join("missing.bin"));
+    let cut_s = p(&cut_run);
+    let bad_cfg_s = p(&bad_config_run);
+    let empty_s = p(&empty_dir);
+    let out_c = bad_s("out.c");
+    let out_dir = bad_s("out-dir");
+    let cp = "cartpole-fl-ood";
+    let state = "[0.0, 0.0, 0.02, 0.0]";
+    let task = r#"{"force_mag": 10.0, "length": 0.5}"#;
+    let acts = bad_s("good-actions.json");
+
+    let cases = vec![
+        // The top level.
+        case(
+            &["frobnicate"],
+            2,
+            &["unrecognized subcommand", "frobnicate"],
+        ),
+        case(&[], 2, &["Usage"]),
+        // envs
+        case(&["envs", "--bogus"], 2, &["--bogus"]),
+        // env rollout
+        case(
+            &[
+                "env",
+                "rollout",
+                "--env",
+                "cartpole",
+                "--task",
+                task,
+                "--state",
+                state,
+                "--actions",
+                &acts,
+            ],
+            1,
+            &["cartpole", "cartpole-fl-ood", "pendulum-params"],
+        ),
+        case(
+            &[
+                "env",
+                "rollout",
+                "--env",
+                cp,
+                "--task",
+                r#"{"forcemag": 3.0}"#,
+                "--state",
+                state,
+                "--actions",
+                &acts,
+            ],
+            1,
+            &["forcemag", "force_mag"],
+        ),
+        case(
+            &[
+                "env",
+                "rollout",
+                "--env",
+                cp,
+                "--task",
+                r#"{"force_mag": -3.0}"#,
+                "--state",
+                state,
+                "--actions",
+                &acts,
+            ],
+            1,
+            &["force_mag"],
+        ),
+        case(
+            &[
+                "env",
+                "rollout",
+                "--env",
+                cp,
+                "--task",
+                "{not json",
+                "--state",
+                state,
+                "--actions",
+                &acts,
+            ],
+            1,
+            &["--task"],
+        ),
+        case(
+            &[
+                "env",
+                "rollout",
+                "--env",
+                cp,
+                "--task",
+                task,
+                "--state",
+                "[0.0, 1.0]",
+                "--actions",
+                &acts,
+            ],
+            1,
+            &["state", "4"],
+        ),
+        case(
+            &[
+                "env",
+                "rollout",
+                "--env",
+                cp,
+                "--task",
+                task,
+                "--state",
+                state,
+                "--actions",
+                &missing,
+            ],
+            1,
+            &["missing.bin"],
+        ),
+        case(
+            &[
+                "env",
+                "rollout",
+                "--env",
+                cp,
+                "--task",
+                task,
+                "--state",
+                state,
+                "--actions",
+                &bad_s("not-json.json"),
+            ],
+            1,
+            &["not-json.json"],
+        ),
+        case(
+            &[
+                "env",
+                "rollout",
+                "--env",
+                cp,
+                "--task",
+                task,
+                "--state",
+                state,
+                "--actions",
+                &bad_s("actions.json"),
+            ],
+            1,
+            &["action", "1"],
+        ),
+        // train
+        case(
+            &[
+                "train",
+                "--env",
+                cp,
+                "--out",
+                &out_dir,
+                "--set",
+                "metabatch=2",
+            ],
+            1,
+            &["metabatch", "meta_batch"],
+        ),
+        case(
+            &[
+                "train",
+                "--env",
+                cp,
+                "--out",
+                &out_dir,
+                "--set",
+                "soft_target_tau=0",
+            ],
+            1,
+            &["soft_target_tau"],
+        ),
+        case(
+            &[
+                "train",
+                "--env",
+                cp,
+                "--out",
+                &out_dir,
+                "--set",
+                "meta_batch=two",
+            ],
+            1,
+            &["meta_batch", "two"],
+        ),
+        case(
+            &["train", "--env", cp, "--out", &out_dir, "--set", "novalue"],
+            1,
+            &["novalue", "KEY=VALUE"],
+        ),
+        case(
+            &[
+                "train",
+                "--env",
+                cp,
+                "--out",
+                &out_dir,
+                "--set",
+                "csp_arch=arch9",
+            ],
+            1,
+            &["csp_arch", "arch9"],
+        ),
+        case(
+            &["train", "--env", "nope", "--out", &out_dir],
+            1,
+            &["nope", "cartpole-fl-ood"],
+        ),
+        case(
+            &["train", "--env", cp, "--policy", "mlp", "--out", &out_dir],
+            1,
+            &["mlp", "valid policies:", "csp"],
+        ),
+        case(
+            &["train", "--env", cp, "--preset", "fast", "--out", &out_dir],
+            1,
+            &["fast", "quick", "paper"],
+        ),
+        case(&["train", "--env", cp], 2, &["--out"]),
+        case(
+            &["train", "--env", cp, "--policy", "csp", "--out", &csp_s],
+            1,
+            &["already exists", "--force"],
+        ),
+        case(
+            &["train", "--resume", &empty_s],
+            1,
+            &["empty-dir", "config.toml"],
+        ),
+        case(&["train", "--resume", &missing], 1, &["missing.bin"]),
+        case(&["train", "--resume", &cut_s], 1, &["checkpoint"]),
+        case(&["train", "--resume", &bad_cfg_s], 1, &["meta_bacth"]),
+        case(
+            &["train", "--resume", &csp_s, "--set", "meta_batch=2"],
+            2,
+            &["--set", "--resume"],
+        ),
+        // eval
+        case(&["eval", &missing], 1, &["missing.bin"]),
+        case(&["eval", &cut_s], 1, &["checkpoint"]),
+        case(&["eval", &empty_s], 1, &["empty-dir"]),
+        // export
+        case(
+            &["export", &pearl_s, "--out", &bad_s("x.bin")],
+            1,
+            &["pearl", "csp"],
+        ),
+        case(
+            &["export", &missing, "--out", &bad_s("x.bin")],
+            1,
+            &["missing.bin"],
+        ),
+        case(
+            &["export", &csp_s, "--out", &bank_s, "--mask", "best-of-0"],
+            1,
+            &["best-of-0"],
+        ),
+        case(
+            &["export", &csp_s, "--out", &bank_s, "--mask", "sometimes"],
+            1,
+            &["sometimes", "bernoulli", "threshold"],
+        ),
+        case(
+            &["export", &csp_s, "--out", &bank_s, "--tasks", "some"],
+            2,
+            &["some", "test", "train"],
+        ),
+        case(&["export", &cut_s, "--out", &bank_s], 1, &["checkpoint"]),
+        // show
+        case(&["show", &missing], 1, &["missing.bin"]),
+        case(&["show", &ck_s], 1, &["not a CSP policy bank"]),
+        case(
+            &["show", &bad_s("future.bin")],
+            1,
+            &["unsupported bank format version 2"],
+        ),
+        case(&["show", &bad_s("short.bin")], 1, &["truncated"]),
+        case(&["show", &bad_s("flipped.bin")], 1, &["checksum"]),
+        case(&["show", &bad_s("empty.bin")], 1, &["truncated"]),
+        case(
+            &["show", &bank_s, "--env", "nope"],
+            1,
+            &["nope", "cartpole-fl-ood"],
+        ),
+        case(
+            &["show", &bank_s, "--env", "pendulum-params"],
+            1,
+            &["pendulum-params", "observation"],
+        ),
+        // codegen
+        case(
+            &["codegen", &bank_s, "--lang", "go", "--out", &out_c],
+            2,
+            &["go", "rust", "c"],
+        ),
+        case(
+            &["codegen", &ck_s, "--lang", "c", "--out", &out_c],
+            1,
+            &["not a CSP policy bank"],
+        ),
+        case(
+            &[
+                "codegen",
+                &bad_s("future.bin"),
+                "--lang",
+                "rust",
+                "--out",
+                &p(&generated),
+            ],
+            1,
+            &["version 2"],
+        ),
+        // compare
+        case(
+            &["compare", "--out", &out_dir, &missing],
+            1,
+            &["missing.bin"],
+        ),
+        case(&["compare", "--out", &out_dir, &empty_s], 1, &["empty-dir"]),
+        case(
+            &["compare", "--out", &out_dir, &csp_s, "--reference", "LQR"],
+            1,
+            &["LQR", "LABEL=VALUE"],
+        ),
+        case(&["compare", "--out", &out_dir], 2, &["RUNS"]),
+        // bench
+        case(
+            &["bench", "--env", "nope", "--out", &out_dir],
+            1,
+            &["nope", "cartpole-fl-ood"],
+        ),
+        case(
+            &[
+                "bench",
+                "--bank",
+                &format!("{cp}={}", bad_s("flipped.bin")),
+                "--out",
+                &out_dir,
+            ],
+            1,
+            &["flipped.bin", "checksum"],
+        ),
+        case(
+            &["bench", "--bank", &bank_s, "--out", &out_dir],
+            1,
+            &["ENV=FILE"],
+        ),
+        case(
+            &["bench", "--robots", "0", "--out", &out_dir],
+            1,
+            &["robots"],
+        ),
+        // sweep
+        case(
+            &[
+                "sweep",
+                &csp_s,
+                "--grid",
+                "force_mag=1:20",
+                "--out",
+                &out_dir,
+            ],
+            1,
+            &["force_mag=1:20", "LO:HI:COUNT"],
+        ),
+        case(
+            &[
+                "sweep",
+                &csp_s,
+                "--grid",
+                "forcemag=1:20:3,length=0.1:1:3",
+                "--out",
+                &out_dir,
+            ],
+            1,
+            &["forcemag", "force_mag"],
+        ),
+        case(
+            &[
+                "sweep",
+                &csp_s,
+                "--grid",
+                "force_mag=1:20:3",
+                "--out",
+                &out_dir,
+            ],
+            1,
+            &["two"],
+        ),
+        case(
+            &[
+                "sweep",
+                &pearl_s,
+                "--grid",
+                "force_mag=1:20:3,length=0.1:1:3",
+                "--out",
+                &out_dir,
+            ],
+            1,
+            &["pearl", "csp"],
+        ),
+    ];
+
+    let before = snapshot(&keep);
+    let mut failures = Vec::new();
+    for c in &cases {
+        let o = csp().args(&c.args).output().unwrap();
+        let err = String::from_utf8_lossy(&o.stderr);
+        let code = o.status.code();
+        let missing_needles: Vec<_> = c.needles.iter().filter(|n| !err.contains(**n)).collect();
+        let readable = c.code != 1 || (err.starts_with("error: ") && !err.contains("panicked"));
+        if code != Some(c.code) || !missing_needles.is_empty() || !readable {
+            failures.push(format!(
+                "csp {}\n  exit {code:?} (want {}), message lacks {missing_needles:?}:\n  {}",
+                c.args.join(" "),
+                c.code,
+                err.trim()
+            ));
+        }
+    }
+    assert!(
+        failures.is_empty(),
+        "{} of {} cases failed:\n{}",
+        failures.len(),
+        cases.len(),
+        failures.join("\n")
+    );
+    assert!(
+        snapshot(&keep) == before,
+        "a failed command changed a protected file"
+    );
+    assert!(
+        !bad.join("out.c").exists(),
+        "a failed codegen wrote its output"
+    );
+    assert!(
+        !bad.join("x.bin").exists(),
+        "a failed export wrote its output"
+    );
+    eprintln!("{} bad-input cases, all rejected by name", cases.len());
+    let _ = std::fs::remove_dir_all(d);
+}

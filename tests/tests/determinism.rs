@@ -1,0 +1,80 @@
+//! Determinism: the same command with the same seed gives byte-identical results on the same
+//! machine: config, metrics (all but the wall-clock column), formulas, networks, the exported
+//! bank, the export report and the sweep table. What may differ across machines is in the
+//! README ("Determinism").
+
+mod common;
+
+use common::{csp, metrics_without_wall, run_ok, scratch, train_tiny};
+use std::path::Path;
+
+fn export(run: &Path, out: &Path) {
+    let mut c = csp();
+    c.arg("export")
+        .arg(run)
+        .args(["--tasks", "test", "--episodes", "1"]);
+    c.arg("--out").arg(out.join("bank.bin"));
+    c.arg("--csv").arg(out.join("export.csv"));
+    run_ok("csp export", &mut c);
+}
+
+fn sweep(run: &Path, out: &Path) {
+    let mut c = csp();
+    c.arg("sweep").arg(run);
+    c.args(["--grid", "force_mag=2:18:2,length=0.2:0.9:2", "--out"])
+        .arg(out);
+    run_ok("csp sweep", &mut c);
+}
+
+fn bytes(p: &Path) -> Vec<u8> {
+    std::fs::read(p).unwrap_or_else(|e| panic!("{}: {e}", p.display()))
+}
+
+#[test]
+fn same_seed_same_bytes() {
+    let d = scratch("determinism");
+    let (a, b) = (d.join("a"), d.join("b"));
+    train_tiny("csp", 4, &a);
+    train_tiny("csp", 4, &b);
+    assert_eq!(bytes(&a.join("config.toml")), bytes(&b.join("config.toml")));
+    assert_eq!(metrics_without_wall(&a), metrics_without_wall(&b));
+    assert_eq!(
+        bytes(&a.join("formulas.tsv")),
+        bytes(&b.join("formulas.tsv"))
+    );
+    let ta = csp_host::train::Trainer::load(&a).unwrap();
+    let tb = csp_host::train::Trainer::load(&b).unwrap();
+    assert_eq!(ta.policy.snapshot(), tb.policy.snapshot(), "same networks");
+    assert_eq!(
+        ta.sac.as_ref().unwrap().state(),
+        tb.sac.as_ref().unwrap().state(),
+        "same critics and encoder"
+    );
+
+    for run in [&a, &b] {
+        export(run, &run.join("export"));
+        sweep(run, &run.join("sweep"));
+    }
+    let bank = bytes(&a.join("export/bank.bin"));
+    assert_eq!(
+        bank,
+        bytes(&b.join("export/bank.bin")),
+        "same exported bank"
+    );
+    assert_eq!(
+        bytes(&a.join("export/export.csv")),
+        bytes(&b.join("export/export.csv"))
+    );
+    assert_eq!(
+        bytes(&a.join("sweep/sweep.csv")),
+        bytes(&b.join("sweep/sweep.csv"))
+    );
+    // Exporting the same run again gives the same bytes too.
+    export(&a, &d.join("again"));
+    assert_eq!(bank, bytes(&d.join("again/bank.bin")));
+    // A different seed gives a different run (the comparison above is not vacuous).
+    let c = d.join("c");
+    train_tiny("csp", 5, &c);
+    assert_ne!(metrics_without_wall(&a), metrics_without_wall(&c));
+    let _ = std::fs::remove_dir_all(d);
+}
