@@ -1,7 +1,8 @@
 //! Build script of the firmware: picks the memory layout (by cargo feature) and embeds the policy
 //! bank and its golden vectors (by file path, from the environment).
 //!
-//! - `CSP_BANK=path`: the policy-bank blob to embed (default `banks/default.bin`); a relative path
+//! - `CSP_BANK=path`: the policy-bank blob to embed (default `banks/trained-cartpole.bin`,
+//!   an exported, trained bank; `banks/handmade.bin` is the hand-made one); a relative path
 //!   is taken from this crate's directory.
 //! - `CSP_GOLDEN=path`: the golden vectors of that bank for the on-target tests (default: the bank
 //!   path with `.bin` replaced by `.golden.rs`; without one the golden tests are skipped).
@@ -10,7 +11,7 @@
 //! or incompatible file gives a reported error and a non-zero exit, not a failed build.
 //!
 //! The firmware's bank capacity (`csp_embedded::Bank`) is sized here for the embedded bank: at
-//! least `PolicyBank<8, 64>` (the default bank's), more when a bank that decodes needs more (a
+//! least `PolicyBank<8, 64>` (the hand-made bank's), more when a bank that decodes needs more (a
 //! trained, barely pruned bank needs thousands of pool entries). Whether that fits the chosen
 //! layout's RAM is checked when the crate compiles (`csp_embedded::Bank`'s docs); a bank that does
 //! not fit the capped part needs `--features mps2-full`.
@@ -48,7 +49,7 @@ fn main() {
     println!("cargo:rerun-if-env-changed=CSP_BANK");
     println!("cargo:rerun-if-env-changed=CSP_GOLDEN");
     let bank = resolve(&root, env::var_os("CSP_BANK").map(PathBuf::from))
-        .unwrap_or_else(|| root.join("banks/default.bin"));
+        .unwrap_or_else(|| root.join("banks/trained-cartpole.bin"));
     println!("cargo:rerun-if-changed={}", bank.display());
     let blob = fs::read(&bank).unwrap_or_else(|e| panic!("CSP_BANK {}: {e}", bank.display()));
     if blob.get(..4) != Some(b"CSPB") {
@@ -95,7 +96,7 @@ fn main() {
          /// RAM of that layout, in bytes.\n\
          pub const RAM_BYTES: usize = {};\n\
          /// Whether the golden vectors require every policy to keep the pole up for the whole\n\
-         /// episode (`must_balance: true`: the hand-made default bank).\n\
+         /// episode (`must_balance: true`: the hand-made bank (`banks/handmade.bin`)).\n\
          pub const MUST_BALANCE: bool = {};\n",
         policies.max(8),
         pool.max(64),

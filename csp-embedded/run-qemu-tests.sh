@@ -36,9 +36,9 @@ bad=target/bad-banks
 mkdir -p "$bad"
 python_free_patch() { # copy $1 to $2 and overwrite byte at offset $3 with the octal escape $4
   cp "$1" "$2"; printf "$4" | dd of="$2" bs=1 seek="$3" conv=notrunc status=none; }
-python_free_patch banks/default.bin "$bad/checksum.bin" 40 '\377'
-python_free_patch banks/default.bin "$bad/version.bin" 4 '\002'
-head -c 100 banks/default.bin > "$bad/truncated.bin"
+python_free_patch banks/handmade.bin "$bad/checksum.bin" 40 '\377'
+python_free_patch banks/handmade.bin "$bad/version.bin" 4 '\002'
+head -c 100 banks/handmade.bin > "$bad/truncated.bin"
 for b in checksum version truncated; do
   set +e
   out=$(CSP_BANK="$bad/$b.bin" cargo run -q --release 2>/dev/null)
@@ -54,17 +54,18 @@ echo "== inference firmware on mps2-an386 and on netduinoplus2 (STM32F405)"
 cargo run -q --release
 CARGO_TARGET_THUMBV7EM_NONE_EABIHF_RUNNER="$NETDUINO" cargo run -q --release --features stm32f405
 
-echo "== on-target tests on mps2-an386 (dev and release profiles)"
+echo "== on-target tests on mps2-an386 (dev and release), default bank: the trained, exported one"
 cargo test
 cargo test --release
 echo "== on-target tests on netduinoplus2 (STM32F405 layout)"
 CARGO_TARGET_THUMBV7EM_NONE_EABIHF_RUNNER="$NETDUINO" cargo test --release --features stm32f405
-echo "== on-target tests with the trained, exported CartPole bank (banks/trained-cartpole.bin)"
-CSP_BANK=banks/trained-cartpole.bin cargo test --release
-CSP_BANK=banks/trained-cartpole.bin cargo run --release
+echo "== on-target tests with the hand-made bank (banks/handmade.bin: dense networks, coefficients, must balance)"
+CSP_BANK=banks/handmade.bin cargo test --release
+CSP_BANK=banks/handmade.bin cargo run --release
 
 echo "== cost report (instructions per action; timings are reported, never asserted)"
-cargo run -q --profile bench-report --features mps2-full --bin report
+# The report compares against the hand-made bank's dense network and hand-written floor.
+CSP_BANK=banks/handmade.bin cargo run -q --profile bench-report --features mps2-full --bin report
 
 echo "== size check"
 ./check-size.sh

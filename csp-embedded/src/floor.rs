@@ -4,7 +4,7 @@
 //! additions in the same order, the same `libm::tanhf`; the unit box map is the identity), so its
 //! action is bit-identical; the on-target tests check that.
 //!
-//! Only the hand-made policies of the default bank have such coefficients ([`HAS_COEFS`]); for
+//! Only the hand-made policies of the hand-made bank (`banks/handmade.bin`) have such coefficients ([`HAS_COEFS`]); for
 //! another bank the constants are 0 and the floor test skips.
 
 use crate::golden::GOLDEN;

@@ -1,5 +1,5 @@
 //! Golden vectors of the embedded bank, computed by csp-core on the host (x86) by
-//! `cargo run -p csp-tests --bin make-firmware-bank` (the default bank) or
+//! `cargo run -p csp-tests --bin make-firmware-bank` (the hand-made bank) or
 //! `make-firmware-bank --golden-for BANK.bin` (any CartPole bank, for example an exported one),
 //! and included at build time (`CSP_GOLDEN`, default: the bank's path with `.golden.rs`). Every
 //! float is stored as its raw bits.
@@ -11,7 +11,7 @@ pub struct Golden {
     /// Steps of each closed-loop episode at most (the episode ends earlier at a terminal state).
     pub steps: usize,
     /// Whether every policy must keep the pole up for all `steps` steps, from its golden start
-    /// and from the application's start (`app::START`). True for the hand-made default bank; false
+    /// and from the application's start (`app::START`). True for the hand-made bank (`banks/handmade.bin`); false
     /// for a trained bank, whose policies may let the pole fall: the device must then fall at the
     /// same step as the host, bit for bit on the way.
     pub must_balance: bool,
@@ -35,7 +35,7 @@ pub struct PolicyGolden {
     /// Context values `(force_mag, length, ...)` as `f32` bits.
     pub context_values: &'static [u32],
     /// `(c1, c2, b)` of `tanh(c1*theta + c2*theta_dot + b)` as `f32` bits: only for the hand-made
-    /// policies of the default bank (`None` for an exported bank; the floor test then skips).
+    /// policies of the hand-made bank (`None` for an exported bank; the floor test then skips).
     pub coefs: Option<[u32; 3]>,
     /// The network the policy was compiled from: only for the hand-made policies (`None` for an
     /// exported bank; the dense test then skips).

@@ -46,7 +46,7 @@ mod config {
 pub use config::{BANK_LEN, LAYOUT, MAX_POLICIES, MUST_BALANCE, POOL, RAM_BYTES};
 
 /// The firmware's policy bank: [`MAX_POLICIES`] policies sharing pools of [`POOL`] entries. For
-/// the default bank that is `PolicyBank<8, 64>` (about 3.7 KB of RAM); the build script raises
+/// the hand-made bank that is `PolicyBank<8, 64>` (about 3.7 KB of RAM); the build script raises
 /// both for an embedded bank that needs more. A blob that needs more than this is rejected with
 /// `BlobError::Capacity`.
 ///
@@ -60,7 +60,7 @@ const _: () = assert!(
     "the embedded bank does not fit this memory layout's RAM when decoded: build with `--features mps2-full` (QEMU mps2-an386, whole memory) or embed a smaller bank"
 );
 
-/// The policy-bank blob embedded at build time (`CSP_BANK`, default `banks/default.bin`).
+/// The policy-bank blob embedded at build time (`CSP_BANK`, default `banks/trained-cartpole.bin`).
 pub static BANK_BLOB: &[u8] = include_bytes!(concat!(env!("OUT_DIR"), "/bank.bin"));
 
 /// The file the blob was read from at build time.

@@ -10,7 +10,7 @@
 //! Exit status: 0 when the bank decoded and every context ran to its end (the full episode or
 //! the step the pole fell). A trained policy letting the pole fall early is a result, not an
 //! error, so it still exits 0 -- except for a bank whose golden vectors say `must_balance: true`
-//! (the hand-made default bank, [`csp_embedded::MUST_BALANCE`]), where a fall exits with
+//! (the hand-made bank (`banks/handmade.bin`), [`csp_embedded::MUST_BALANCE`]), where a fall exits with
 //! [`host::EXIT_FAILED`].
 //!
 //! A corrupt or incompatible bank is reported (`bank rejected: <reason>`) and ends the program

@@ -4,7 +4,7 @@
 //!
 //! The golden vectors were computed by csp-core on the host (x86); here the device recomputes
 //! them and compares bit for bit (`f32::to_bits`, `f64::to_bits`). They come with any bank: the
-//! hand-made default bank (with its dense networks and coefficients, and `must_balance: true`) or
+//! hand-made bank (`banks/handmade.bin`) (with its dense networks and coefficients, and `must_balance: true`) or
 //! an exported one (`make-firmware-bank --golden-for`: no dense networks, so the dense and floor
 //! tests skip; `must_balance: false`, so the closed-loop tests check the trajectory up to the step
 //! the pole fell and report how long it stayed up).
@@ -771,7 +771,7 @@ fn closed_loop_matches_host_trajectory() -> TestResult {
 
 fn app_start_closed_loop_every_context() -> TestResult {
     // The application's own start (`app::START`): every context must balance for a bank whose
-    // golden vectors say so (the hand-made default bank); otherwise the steps are reported.
+    // golden vectors say so (the hand-made bank (`banks/handmade.bin`)); otherwise the steps are reported.
     let bank = bank()?;
     ensure!(
         bank.len() >= 3,

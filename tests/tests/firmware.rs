@@ -17,17 +17,17 @@ fn embedded() -> PathBuf {
 fn committed_fixtures_are_up_to_date() {
     let fx = bank::generate().expect("the generator runs");
     let dir = embedded().join("banks");
-    let blob = std::fs::read(dir.join("default.bin")).expect("banks/default.bin is committed");
+    let blob = std::fs::read(dir.join("handmade.bin")).expect("banks/handmade.bin is committed");
     let golden =
-        std::fs::read_to_string(dir.join("default.golden.rs")).expect("golden file is committed");
+        std::fs::read_to_string(dir.join("handmade.golden.rs")).expect("golden file is committed");
     let hint = "stale firmware fixtures: run `cargo run -p csp-tests --bin make-firmware-bank`";
-    assert!(blob == fx.blob, "{hint} (default.bin)");
-    assert!(golden == fx.golden, "{hint} (default.golden.rs)");
+    assert!(blob == fx.blob, "{hint} (handmade.bin)");
+    assert!(golden == fx.golden, "{hint} (handmade.golden.rs)");
 }
 
 #[test]
 fn committed_bank_has_three_cartpole_contexts() {
-    let blob = std::fs::read(embedded().join("banks/default.bin")).expect("committed bank");
+    let blob = std::fs::read(embedded().join("banks/handmade.bin")).expect("committed bank");
     let bank = bank::Bank::decode(&blob).expect("the committed bank decodes");
     assert!(bank.len() >= 3);
     assert_eq!(bank.n_obs(), 4);
@@ -48,7 +48,7 @@ fn committed_bank_has_three_cartpole_contexts() {
 
 #[test]
 fn every_policy_balances_its_context_on_the_host() {
-    let blob = std::fs::read(embedded().join("banks/default.bin")).expect("committed bank");
+    let blob = std::fs::read(embedded().join("banks/handmade.bin")).expect("committed bank");
     let bank = bank::Bank::decode(&blob).expect("the committed bank decodes");
     for (i, p) in bank.iter().enumerate() {
         let params = bank::plant(&p.context().values);
@@ -62,7 +62,7 @@ fn every_policy_balances_its_context_on_the_host() {
     }
 }
 
-/// A golden file without what only the hand-made default bank carries (header comments, the
+/// A golden file without what only the hand-made bank (`banks/handmade.bin`) carries (header comments, the
 /// coefficients, the dense networks and the `must_balance` flag).
 fn portable_part(golden: &str) -> String {
     let mut out = String::new();
@@ -95,8 +95,8 @@ fn golden_for_the_default_bank_gives_the_default_vectors() {
     // `make-firmware-bank --golden-for` on the committed bank computes the very vectors of the
     // committed golden file; it leaves out the dense networks and coefficients and does not
     // require balancing.
-    let blob = std::fs::read(embedded().join("banks/default.bin")).expect("committed bank");
-    let g = bank::golden_for(&blob, "default.bin").expect("golden vectors of the default bank");
+    let blob = std::fs::read(embedded().join("banks/handmade.bin")).expect("committed bank");
+    let g = bank::golden_for(&blob, "handmade.bin").expect("golden vectors of the default bank");
     let fx = bank::generate().expect("the generator runs");
     assert!(g.golden.contains("must_balance: false,"));
     assert!(!g.golden.contains("dense: Some"));
@@ -175,23 +175,22 @@ fn trained_bank_fixture_is_current() {
 
 #[test]
 fn capacity_bank_is_current_and_fills_the_firmware_bank() {
-    let path = embedded().join("banks/capacity.bin");
-    let blob = std::fs::read(&path).expect("banks/capacity.bin is committed");
+    let dir = embedded().join("banks");
+    let default = std::fs::read(dir.join("trained-cartpole.bin")).expect("committed trained bank");
+    let (p, n) = bank::firmware_capacity(&default).unwrap();
+    let blob = std::fs::read(dir.join("capacity.bin")).expect("banks/capacity.bin is committed");
     assert!(
-        blob == bank::capacity_bank().unwrap(),
+        blob == bank::capacity_bank(p, n).unwrap(),
         "banks/capacity.bin is out of date: cargo run -p csp-tests --bin make-firmware-bank -- --capacity csp-embedded/banks/capacity.bin"
     );
-    let b = bank::Bank::decode(&blob).expect("the default firmware bank type accepts it");
-    assert_eq!(b.len(), 8, "every policy slot used");
-    let (programs, nodes, units, terms) = b.pool_usage();
-    let fullest = programs.max(nodes).max(units).max(terms);
+    // The firmware built with it keeps the default bank's capacity, and it uses all of it.
+    assert_eq!(bank::firmware_capacity(&blob).unwrap(), (p, n));
+    let b = csp_tests::AnyBank::decode(&blob).expect("it decodes");
+    assert_eq!(b.len(), p, "every policy slot used");
+    let (a, bb, c, d) = b.pool_usage();
     assert!(
-        fullest >= 60,
-        "a pool is (nearly) full: {:?}",
+        a.max(bb).max(c).max(d) * 100 >= n * 90,
+        "a pool is (nearly) full: {:?} of {n}",
         b.pool_usage()
-    );
-    assert!(
-        csp_core::PolicyBank::<7, 64>::decode(&blob).is_err(),
-        "it needs all 8 policy slots"
     );
 }

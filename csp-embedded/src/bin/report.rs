@@ -202,7 +202,7 @@ fn main() -> ! {
     };
     let Some(dense) = &pg.dense else {
         hprintln!(
-            "report: the golden vectors have no dense network (only the hand-made default bank has one)"
+            "report: the golden vectors have no dense network (only the hand-made bank (`banks/handmade.bin`) has one)"
         );
         host::exit(host::EXIT_FAILED)
     };

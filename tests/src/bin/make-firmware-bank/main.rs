@@ -1,7 +1,7 @@
 //! Makes the golden vectors of the firmware crate (`csp-embedded`).
 //!
-//! Without `--golden-for` it remakes the committed fixtures: `csp-embedded/banks/default.bin` (a
-//! policy bank of CartPole policies made in code) and `csp-embedded/banks/default.golden.rs` (the
+//! Without `--golden-for` it remakes the committed fixtures: `csp-embedded/banks/handmade.bin` (a
+//! policy bank of CartPole policies made in code) and `csp-embedded/banks/handmade.golden.rs` (the
 //! observations, actions and 200-step closed-loop trajectories csp-core computes for it on the
 //! host). With `--golden-for BANK.bin` it writes the golden vectors of any CartPole-shaped bank
 //! file, for example one `csp export` made from a trained agent (see `csp_tests::golden_for`).
@@ -15,7 +15,8 @@
 //! cargo run -p csp-tests --bin make-firmware-bank -- --capacity csp-embedded/banks/capacity.bin
 //! ```
 //!
-//! `--capacity FILE` writes the largest bank the default firmware accepts (its 8 policies with
+//! `--capacity FILE` writes the largest bank the default firmware accepts (the capacity the build
+//! script gives the default bank, `banks/trained-cartpole.bin`, with every policy slot used and
 //! the pools filled; `csp_tests::capacity_bank`), which `check-size.sh` runs for the peak stack.
 //!
 //! `--golden-for` writes `--out` (default: the bank's path with `.bin` replaced by `.golden.rs`,
@@ -43,10 +44,19 @@ fn main() -> ExitCode {
                     eprintln!("--capacity needs a path\n{USAGE}");
                     return ExitCode::from(2);
                 };
-                return match bank::capacity_bank().and_then(|b| {
-                    std::fs::write(&p, &b).map_err(|e| format!("{p}: {e}"))?;
-                    Ok(b.len())
-                }) {
+                // Sized like the firmware's bank for its default bank (the trained one).
+                let default = concat!(
+                    env!("CARGO_MANIFEST_DIR"),
+                    "/../csp-embedded/banks/trained-cartpole.bin"
+                );
+                return match std::fs::read(default)
+                    .map_err(|e| format!("{default}: {e}"))
+                    .and_then(|blob| bank::firmware_capacity(&blob))
+                    .and_then(|(policies, pool)| bank::capacity_bank(policies, pool))
+                    .and_then(|b| {
+                        std::fs::write(&p, &b).map_err(|e| format!("{p}: {e}"))?;
+                        Ok(b.len())
+                    }) {
                     Ok(n) => {
                         println!("wrote {p}: {n} bytes");
                         ExitCode::SUCCESS
@@ -123,8 +133,8 @@ fn main() -> ExitCode {
         }
     };
     let files = [
-        ("default.bin", fx.blob),
-        ("default.golden.rs", fx.golden.into_bytes()),
+        ("handmade.bin", fx.blob),
+        ("handmade.golden.rs", fx.golden.into_bytes()),
     ];
     if check {
         let mut stale = false;
