@@ -4,6 +4,9 @@
 //! file of the run folder is whole (it parses completely); the temporary files of an interrupted
 //! write are deleted by the resume.
 
+mod common;
+
+use common::metrics_without_wall;
 use csp_host::config::RunConfig;
 use csp_host::train::Trainer;
 use std::path::{Path, PathBuf};
@@ -59,21 +62,6 @@ fn spawn(mut c: Command) -> Child {
         .stderr(Stdio::piped())
         .spawn()
         .expect("csp starts")
-}
-
-/// metrics.csv without the wall-clock column (the only one that depends on timing).
-fn metrics_without_wall(dir: &Path) -> Vec<String> {
-    let text = std::fs::read_to_string(dir.join("metrics.csv")).unwrap();
-    text.lines()
-        .map(|l| {
-            l.split(',')
-                .enumerate()
-                .filter(|(i, _)| *i != 2)
-                .map(|(_, v)| v)
-                .collect::<Vec<_>>()
-                .join(",")
-        })
-        .collect()
 }
 
 /// Asserts that every file of the run folder is whole; returns the stale temporaries seen.

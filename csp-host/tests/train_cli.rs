@@ -1,5 +1,8 @@
 //! `csp train` / `csp eval` through the real binary.
 
+mod common;
+
+use common::metrics_without_wall;
 use csp_host::envs::make_env;
 use csp_host::nn::rng::seeded;
 use csp_host::train::Trainer;
@@ -62,21 +65,6 @@ fn ok(o: &std::process::Output) {
         String::from_utf8_lossy(&o.stderr),
         String::from_utf8_lossy(&o.stdout)
     );
-}
-
-/// metrics.csv without the wall-clock column.
-fn metrics_without_wall(dir: &Path) -> Vec<String> {
-    let text = std::fs::read_to_string(dir.join("metrics.csv")).unwrap();
-    text.lines()
-        .map(|l| {
-            l.split(',')
-                .enumerate()
-                .filter(|(i, _)| *i != 2)
-                .map(|(_, v)| v)
-                .collect::<Vec<_>>()
-                .join(",")
-        })
-        .collect()
 }
 
 #[test]
