@@ -3,6 +3,7 @@
 #![no_main]
 
 #[path = "../../csp-core/tests/common/blob_check.rs"]
+#[allow(dead_code)] // each target uses one of its two entry points
 mod blob_check;
 
 libfuzzer_sys::fuzz_target!(|data: &[u8]| blob_check::check_payload(data));

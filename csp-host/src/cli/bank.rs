@@ -123,12 +123,20 @@ pub fn export(args: ExportArgs) -> CliResult {
     }
     println!();
     for (i, n) in names.iter().enumerate() {
-        let frac = if agent != 0.0 {
-            100.0 * report.exported_mean(i) / agent
+        let exported = report.exported_mean(i);
+        if agent > 0.0 {
+            let frac = 100.0 * exported / agent;
+            println!("{n}: {frac:.1}% of the full agent's return");
         } else {
-            f64::NAN
-        };
-        println!("{n}: {frac:.1}% of the full agent's return");
+            // Costs (negative returns, e.g. Pendulum): a ratio would read backwards.
+            let diff = exported - agent;
+            let how = if diff >= 0.0 { "better" } else { "worse" };
+            println!(
+                "{n}: {exported:.1} against the full agent's {agent:.1} ({:.1} {how}, {:.1}% of its magnitude)",
+                diff.abs(),
+                100.0 * diff.abs() / agent.abs().max(f64::MIN_POSITIVE)
+            );
+        }
     }
     println!(
         "selected paths per action dim {:.2}, mostly selected (>= 90% of tasks) {:.2}",

@@ -327,7 +327,12 @@ impl CspPolicy {
         let ze: Tensor<3> = z.reshape([1, t, l]).expand([a, t, l]);
         let w = self.constw.forward(ze.clone(), constant);
         let b = self.constb.forward(ze.clone(), constant);
-        let logits = self.score.forward(ze, constant);
+        // The L1 ablation never uses the selector's logits in a loss: computed with autodiff they
+        // would stay in the graph unconsumed and every later step would pay to sweep them (the
+        // iteration time grew from 23 s to 109 s in three iterations before this).
+        let logits = self
+            .score
+            .forward(ze, constant || self.cfg.selector == Selector::L1);
         (w, b, logits)
     }
 
