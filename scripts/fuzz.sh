@@ -21,9 +21,11 @@ command -v cargo-fuzz >/dev/null || cargo install cargo-fuzz --locked
 mkdir -p fuzz/corpus/blob fuzz/corpus/payload
 for b in csp-embedded/banks/*.bin fuzz/regressions/blob/* runs/*/bank.bin; do
   [ -f "$b" ] || continue
-  cp "$b" fuzz/corpus/blob/
+  # Named by their path: every run's bank is called bank.bin.
+  name=$(tr '/' '_' <<<"$b")
+  cp "$b" "fuzz/corpus/blob/$name"
   # The payload target's seeds: the same banks without their 16-byte frame.
-  tail -c +17 "$b" > "fuzz/corpus/payload/$(basename "$b").payload"
+  tail -c +17 "$b" > "fuzz/corpus/payload/$name.payload"
 done
 cp fuzz/regressions/payload/* fuzz/corpus/payload/ 2>/dev/null || true
 

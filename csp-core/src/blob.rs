@@ -59,6 +59,8 @@ pub enum BlobError {
     NonFinite,
     /// The bank's capacity is too small for the blob.
     Capacity(CapacityError),
+    /// Two policies share a context id (ids select policies, so they must be unique).
+    DuplicateContext,
     /// The output buffer is too small to encode into.
     BufferTooSmall,
 }
@@ -79,6 +81,7 @@ impl core::fmt::Display for BlobError {
             BlobError::IndexOutOfRange => write!(f, "bank record index out of range"),
             BlobError::NonFinite => write!(f, "bank holds a non-finite coefficient"),
             BlobError::Capacity(e) => write!(f, "{e}"),
+            BlobError::DuplicateContext => write!(f, "two policies share a context id"),
             BlobError::BufferTooSmall => write!(f, "output buffer too small"),
         }
     }
@@ -314,7 +317,13 @@ impl<const P: usize, const N: usize> PolicyBank<P, N> {
     fn validate(&self) -> Result<(), BlobError> {
         let n_act = self.n_actions();
         let n_obs = self.n_obs();
-        for p in &self.policies {
+        for (i, p) in self.policies.iter().enumerate() {
+            if self.policies[..i]
+                .iter()
+                .any(|q| q.context.id == p.context.id)
+            {
+                return Err(BlobError::DuplicateContext);
+            }
             let end = (p.first_program as usize).checked_add(n_act);
             if end.is_none_or(|e| e > self.programs.len()) {
                 return Err(BlobError::IndexOutOfRange);

@@ -31,6 +31,9 @@ pub enum CompileError {
     NonFinite,
     /// A capacity of the bank is too small; the bank is unchanged.
     Capacity(CapacityError),
+    /// The bank already holds a policy for this context id (ids select policies, so they must
+    /// be unique).
+    DuplicateContext,
 }
 
 impl From<CapacityError> for CompileError {
@@ -52,6 +55,9 @@ impl core::fmt::Display for CompileError {
             CompileError::ArchMismatch => write!(f, "architecture differs from the bank's"),
             CompileError::NonFinite => write!(f, "a coefficient is not finite"),
             CompileError::Capacity(e) => write!(f, "{e}"),
+            CompileError::DuplicateContext => {
+                write!(f, "the bank already has a policy for this context id")
+            }
         }
     }
 }
@@ -200,6 +206,9 @@ impl<const P: usize, const N: usize> PolicyBank<P, N> {
             .any(|m| !(m.low.is_finite() && m.high.is_finite() && m.low < m.high))
         {
             return Err(CompileError::NonFinite);
+        }
+        if self.policies.iter().any(|p| p.context.id == context.id) {
+            return Err(CompileError::DuplicateContext);
         }
         let before = self.lens();
         let result = self.push_compiled_inner(arch, context, nets, maps);

@@ -222,3 +222,42 @@ fn every_single_bit_error_is_rejected() {
         assert!(Bank::decode(&b).is_err(), "flip of bit {bit} accepted");
     }
 }
+
+#[test]
+fn duplicate_context_ids_are_rejected() {
+    // Found by the payload fuzzer (fuzz/regressions/payload/duplicate-context-id.bin): a bank
+    // with two policies for one context id decoded, and `select(id)` silently served the first.
+    let payload = std::fs::read(concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/../fuzz/regressions/payload/duplicate-context-id.bin"
+    ))
+    .unwrap();
+    let mut blob = csp_core::blob::MAGIC.to_vec();
+    blob.extend_from_slice(&FORMAT_VERSION.to_le_bytes());
+    blob.extend_from_slice(&[0, 0]);
+    blob.extend_from_slice(&(payload.len() as u32).to_le_bytes());
+    blob.extend_from_slice(&crc32(&payload).to_le_bytes());
+    blob.extend_from_slice(&payload);
+    assert_eq!(
+        PolicyBank::<16, 1024>::decode(&blob).map(|_| ()),
+        Err(BlobError::DuplicateContext)
+    );
+    // Building such a bank is refused too, and leaves the bank unchanged.
+    let mut bank = sample_bank();
+    let n = bank.len();
+    let arch = Arch::new(ArchKind::Arranged0, 4).unwrap();
+    let mut rng = Rng(9);
+    let a = random_net(&arch, &mut rng, 0.02, 1.0);
+    let b = random_net(&arch, &mut rng, 0.02, 1.0);
+    let r = bank.push_compiled(
+        &arch,
+        Context {
+            id: 100,
+            values: heapless::Vec::new(),
+        },
+        &[a.params(), b.params()],
+        &[ActionMap::UNIT, ActionMap::UNIT],
+    );
+    assert_eq!(r, Err(csp_core::CompileError::DuplicateContext));
+    assert_eq!(bank.len(), n);
+}

@@ -131,6 +131,7 @@ pub fn blob_error_text(e: csp_core::BlobError) -> &'static str {
         E::Capacity(C::Policies) => "bank has more policies than the firmware holds",
         E::Capacity(_) => "bank needs larger pools than the firmware holds",
         E::BufferTooSmall => "buffer too small",
+        E::DuplicateContext => "two policies share a context id",
         _ => "unknown bank error",
     }
 }
