@@ -34,14 +34,16 @@ pub fn write_atomic(path: &Path, bytes: &[u8]) -> std::io::Result<()> {
 }
 
 /// Deletes the temporary files [`write_atomic`] leaves in `dir` when its process is killed
-/// mid-write (`.NAME.PID.tmp`). Only for a folder no other process is writing to.
+/// mid-write (`.NAME.PID.tmp`), and those of the plot writer (`.STEM.PID.tmp.png`: its bitmap
+/// backend picks the format by extension). Only for a folder no other process is writing to.
 pub fn remove_stale_temporaries(dir: &Path) -> std::io::Result<usize> {
     let mut removed = 0;
     for entry in fs::read_dir(dir)? {
         let entry = entry?;
         let name = entry.file_name();
         let name = name.to_string_lossy();
-        if name.starts_with('.') && name.ends_with(".tmp") && entry.file_type()?.is_file() {
+        let temporary = name.ends_with(".tmp") || name.ends_with(".tmp.png");
+        if name.starts_with('.') && temporary && entry.file_type()?.is_file() {
             fs::remove_file(entry.path())?;
             removed += 1;
         }
@@ -67,6 +69,29 @@ mod tests {
             .filter(|e| e.file_name().to_string_lossy().ends_with(".tmp"))
             .collect();
         assert!(leftovers.is_empty());
+        fs::remove_dir_all(&dir).unwrap();
+    }
+
+    #[test]
+    fn stale_temporaries_of_every_writer_are_removed_and_nothing_else() {
+        let dir = std::env::temp_dir().join(format!("csp-io-stale-{}", std::process::id()));
+        fs::create_dir_all(&dir).unwrap();
+        for f in [
+            ".metrics.csv.123.tmp",
+            ".curve.123.tmp.png",
+            "metrics.csv",
+            "curve.png",
+            ".hidden",
+        ] {
+            fs::write(dir.join(f), b"x").unwrap();
+        }
+        assert_eq!(remove_stale_temporaries(&dir).unwrap(), 2);
+        let mut left: Vec<String> = fs::read_dir(&dir)
+            .unwrap()
+            .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+            .collect();
+        left.sort();
+        assert_eq!(left, [".hidden", "curve.png", "metrics.csv"]);
         fs::remove_dir_all(&dir).unwrap();
     }
 }

@@ -74,7 +74,7 @@ fn assert_files_whole(dir: &Path) -> usize {
         let e = e.unwrap();
         let name = e.file_name().to_string_lossy().into_owned();
         let path = e.path();
-        if name.starts_with('.') && name.ends_with(".tmp") {
+        if name.starts_with('.') && (name.ends_with(".tmp") || name.ends_with(".tmp.png")) {
             temporaries += 1;
             continue;
         }
@@ -209,7 +209,10 @@ fn sigkill_at_random_moments_then_resume_gives_the_uninterrupted_result() {
     let left: Vec<_> = std::fs::read_dir(&dir)
         .unwrap()
         .filter_map(|e| e.ok())
-        .filter(|e| e.file_name().to_string_lossy().ends_with(".tmp"))
+        .filter(|e| {
+            let n = e.file_name().to_string_lossy().into_owned();
+            n.ends_with(".tmp") || n.ends_with(".tmp.png")
+        })
         .collect();
     assert!(left.is_empty(), "temporaries left after the final resume");
     eprintln!(
