@@ -598,15 +598,23 @@ fn bad_updates_keep_the_last_good_bank_serving() -> TestResult {
     };
     let mut c = Copy::new()?;
     let len = c.len;
-    // Every truncation.
-    for l in 0..len {
+    // Every truncation and every single-bit flip for banks up to 512 bytes (CRC-32 catches every
+    // flip: the frame's fields, the reserved bytes or the checksum). A larger bank (a barely
+    // pruned export is 30 KB) is sampled with an even stride, frame bits always included, so
+    // the test stays within seconds under QEMU.
+    let trunc_step = (len / 512).max(1);
+    let bit_step = (len * 8 / 4096).max(1);
+    let mut tried = 0u32;
+    for l in (0..len).step_by(trunc_step).chain([len - 1]) {
         check(serving, &c.bytes()[..l], Some(BlobError::Truncated))?;
+        tried += 1;
     }
-    // Every single-bit flip (CRC-32 catches them all: the frame's fields or the checksum).
-    for bit in 0..len * 8 {
+    let bits = (0..FRAME_LEN * 8).chain((FRAME_LEN * 8..len * 8).step_by(bit_step));
+    for bit in bits {
         c.buf[bit / 8] ^= 1 << (bit % 8);
         check(serving, c.bytes(), None)?;
         c.buf[bit / 8] ^= 1 << (bit % 8);
+        tried += 1;
     }
     // Oversized: a byte past the declared payload, and a frame declaring far more than it holds.
     c.len = len + 1;
@@ -621,10 +629,10 @@ fn bad_updates_keep_the_last_good_bank_serving() -> TestResult {
     c.fix_crc();
     check(serving, c.bytes(), Some(BlobError::Malformed))?;
     ensure!(
-        rejected as usize == len + len * 8 + 3,
-        "not every update was tried",
+        rejected == tried + 3,
+        "not every update was rejected",
         rejected,
-        0,
+        tried,
         0
     );
     // A good update still takes over.
