@@ -12,14 +12,13 @@ pub fn write_atomic(path: &Path, bytes: &[u8]) -> std::io::Result<()> {
         Some(d) if !d.as_os_str().is_empty() => d,
         _ => Path::new("."),
     };
-    let name = path.file_name().ok_or_else(|| {
-        std::io::Error::new(std::io::ErrorKind::InvalidInput, "path has no file name")
-    })?;
-    let tmp = dir.join(format!(
-        ".{}.{}.tmp",
-        name.to_string_lossy(),
-        std::process::id()
-    ));
+    if path.file_name().is_none() {
+        return Err(std::io::Error::new(
+            std::io::ErrorKind::InvalidInput,
+            "path has no file name",
+        ));
+    }
+    let tmp = temporary_path(path, None);
     fs::create_dir_all(dir)?;
     let result = (|| {
         let mut f = fs::File::create(&tmp)?;
@@ -33,9 +32,21 @@ pub fn write_atomic(path: &Path, bytes: &[u8]) -> std::io::Result<()> {
     result
 }
 
+/// The temporary name under which `target` is written before the rename: `.NAME.PID.tmp` beside
+/// it, or `.NAME.PID.tmp.EXT` for a writer that picks its format by extension (the plot writer's
+/// PNG backend). [`remove_stale_temporaries`] recognises both.
+pub fn temporary_path(target: &Path, extension: Option<&str>) -> std::path::PathBuf {
+    let name = target
+        .file_name()
+        .map(|n| n.to_string_lossy().into_owned())
+        .unwrap_or_default();
+    let ext = extension.map(|e| format!(".{e}")).unwrap_or_default();
+    target.with_file_name(format!(".{name}.{}.tmp{ext}", std::process::id()))
+}
+
 /// Deletes the temporary files [`write_atomic`] leaves in `dir` when its process is killed
-/// mid-write (`.NAME.PID.tmp`), and those of the plot writer (`.STEM.PID.tmp.png`: its bitmap
-/// backend picks the format by extension). Only for a folder no other process is writing to.
+/// mid-write, and those of the plot writer ([`temporary_path`]). Only for a folder no other
+/// process is writing to.
 pub fn remove_stale_temporaries(dir: &Path) -> std::io::Result<usize> {
     let mut removed = 0;
     for entry in fs::read_dir(dir)? {
@@ -85,7 +96,10 @@ mod tests {
         ] {
             fs::write(dir.join(f), b"x").unwrap();
         }
-        assert_eq!(remove_stale_temporaries(&dir).unwrap(), 2);
+        // And the names the writers really use.
+        fs::write(temporary_path(&dir.join("config.toml"), None), b"x").unwrap();
+        fs::write(temporary_path(&dir.join("curve.png"), Some("png")), b"x").unwrap();
+        assert_eq!(remove_stale_temporaries(&dir).unwrap(), 4);
         let mut left: Vec<String> = fs::read_dir(&dir)
             .unwrap()
             .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())

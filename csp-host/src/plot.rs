@@ -117,12 +117,12 @@ pub fn write_curve(
         source,
     })?;
     // The bitmap backend writes to a path; draw to a temporary name and rename over the target.
-    let tmp = dir.join(format!(".{stem}.{}.tmp.png", std::process::id()));
+    let png_path = dir.join(format!("{stem}.png"));
+    let tmp = crate::io::temporary_path(&png_path, Some("png"));
     {
         let root = BitMapBackend::new(&tmp, (800, 500)).into_drawing_area();
         draw(root, title, series)?;
     }
-    let png_path = dir.join(format!("{stem}.png"));
     std::fs::rename(&tmp, &png_path).map_err(|source| PlotError::Io {
         path: png_path.display().to_string(),
         source,
@@ -224,12 +224,12 @@ pub fn write_heatmap(
         source,
     })?;
     // The bitmap backend writes to a path; draw to a temporary name and rename over the target.
-    let tmp = dir.join(format!(".{stem}.{}.tmp.png", std::process::id()));
+    let png_path = dir.join(format!("{stem}.png"));
+    let tmp = crate::io::temporary_path(&png_path, Some("png"));
     {
         let root = BitMapBackend::new(&tmp, (640, 520)).into_drawing_area();
         paint(root, &title, axes, &cells, range, (lo, hi))?;
     }
-    let png_path = dir.join(format!("{stem}.png"));
     std::fs::rename(&tmp, &png_path).map_err(|source| PlotError::Io {
         path: png_path.display().to_string(),
         source,
