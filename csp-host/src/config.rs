@@ -278,6 +278,56 @@ pub const PRESETS: &[(&str, &str, &str)] = &[
         "quick",
         include_str!("../presets/pendulum-params/quick.toml"),
     ),
+    (
+        "lunarlander-g",
+        "paper",
+        include_str!("../presets/lunarlander-g/paper.toml"),
+    ),
+    (
+        "lunarlander-g",
+        "quick",
+        include_str!("../presets/lunarlander-g/quick.toml"),
+    ),
+    (
+        "inverted-double-pendulum-params",
+        "paper",
+        include_str!("../presets/inverted-double-pendulum-params/paper.toml"),
+    ),
+    (
+        "inverted-double-pendulum-params",
+        "quick",
+        include_str!("../presets/inverted-double-pendulum-params/quick.toml"),
+    ),
+    (
+        "hopper-params",
+        "paper",
+        include_str!("../presets/hopper-params/paper.toml"),
+    ),
+    (
+        "hopper-params",
+        "quick",
+        include_str!("../presets/hopper-params/quick.toml"),
+    ),
+    (
+        "walker2d-params",
+        "paper",
+        include_str!("../presets/walker2d-params/paper.toml"),
+    ),
+    (
+        "walker2d-params",
+        "quick",
+        include_str!("../presets/walker2d-params/quick.toml"),
+    ),
+    (
+        "cheetah-vel-ood",
+        "paper",
+        include_str!("../presets/cheetah-vel-ood/paper.toml"),
+    ),
+    (
+        "cheetah-vel-ood",
+        "quick",
+        include_str!("../presets/cheetah-vel-ood/quick.toml"),
+    ),
 ];
 
 /// The TOML text of a preset.
@@ -575,6 +625,50 @@ mod tests {
         assert_eq!(c.q_hidden, vec![300, 300, 300]);
         assert_eq!(c.encoder_hidden, vec![200, 200, 200]);
         assert_eq!((c.reward_scale, c.alpha, c.kl_lambda), (5.0, 0.2, 0.1));
+    }
+
+    #[test]
+    fn every_env_has_both_presets() {
+        for spec in crate::envs::env_specs() {
+            for name in ["paper", "quick"] {
+                let c = TrainConfig::resolve(spec.id, name, &[])
+                    .unwrap_or_else(|e| panic!("{}/{name}: {e}", spec.id));
+                assert_eq!(c.max_path_length, spec.max_path_length, "{}/{name}", spec.id);
+            }
+        }
+    }
+
+    /// The per-env rows of csp-reference.md 5.3 (the authors' configs).
+    #[test]
+    fn paper_presets_follow_the_authors_table() {
+        // env, iterations, initial steps, prior, extra posterior, train steps, path length,
+        // evals, steps per eval, meta-batch, next obs in context
+        let rows = [
+            ("cartpole-fl-ood", 500, 2000, 400, 600, 4000, 200, 2, 600, 10, true),
+            ("lunarlander-g", 500, 4000, 2000, 3000, 8000, 1000, 2, 3000, 10, true),
+            ("inverted-double-pendulum-params", 500, 2000, 400, 600, 4000, 200, 2, 600, 10, true),
+            ("hopper-params", 500, 2000, 400, 600, 4000, 200, 2, 600, 10, true),
+            ("walker2d-params", 700, 2000, 400, 600, 4000, 200, 2, 600, 10, true),
+            ("cheetah-vel-ood", 500, 2000, 400, 600, 2000, 200, 1, 600, 16, false),
+        ];
+        for (env, its, init, prior, extra, train, path, evals, per_eval, mb, next) in rows {
+            let c = TrainConfig::resolve(env, "paper", &[]).unwrap();
+            let got = (
+                c.num_iterations,
+                c.num_initial_steps,
+                c.num_steps_prior,
+                c.num_extra_rl_steps_posterior,
+                c.num_train_steps_per_itr,
+                c.max_path_length,
+                c.num_evals,
+                c.num_steps_per_eval,
+                c.meta_batch,
+                c.use_next_obs_in_context,
+            );
+            let want = (its, init, prior, extra, train, path, evals, per_eval, mb, next);
+            assert_eq!(got, want, "{env}");
+            assert_eq!((c.reward_scale, c.batch_size), (5.0, 256), "{env}");
+        }
     }
 
     #[test]
