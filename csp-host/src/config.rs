@@ -633,7 +633,11 @@ mod tests {
             for name in ["paper", "quick"] {
                 let c = TrainConfig::resolve(spec.id, name, &[])
                     .unwrap_or_else(|e| panic!("{}/{name}: {e}", spec.id));
-                assert_eq!(c.max_path_length, spec.max_path_length, "{}/{name}", spec.id);
+                assert_eq!(
+                    c.max_path_length, spec.max_path_length,
+                    "{}/{name}",
+                    spec.id
+                );
             }
         }
     }
@@ -644,12 +648,84 @@ mod tests {
         // env, iterations, initial steps, prior, extra posterior, train steps, path length,
         // evals, steps per eval, meta-batch, next obs in context
         let rows = [
-            ("cartpole-fl-ood", 500, 2000, 400, 600, 4000, 200, 2, 600, 10, true),
-            ("lunarlander-g", 500, 4000, 2000, 3000, 8000, 1000, 2, 3000, 10, true),
-            ("inverted-double-pendulum-params", 500, 2000, 400, 600, 4000, 200, 2, 600, 10, true),
-            ("hopper-params", 500, 2000, 400, 600, 4000, 200, 2, 600, 10, true),
-            ("walker2d-params", 700, 2000, 400, 600, 4000, 200, 2, 600, 10, true),
-            ("cheetah-vel-ood", 500, 2000, 400, 600, 2000, 200, 1, 600, 16, false),
+            (
+                "cartpole-fl-ood",
+                500,
+                2000,
+                400,
+                600,
+                4000,
+                200,
+                2,
+                600,
+                10,
+                true,
+            ),
+            (
+                "lunarlander-g",
+                500,
+                4000,
+                2000,
+                3000,
+                8000,
+                1000,
+                2,
+                3000,
+                10,
+                true,
+            ),
+            (
+                "inverted-double-pendulum-params",
+                500,
+                2000,
+                400,
+                600,
+                4000,
+                200,
+                2,
+                600,
+                10,
+                true,
+            ),
+            (
+                "hopper-params",
+                500,
+                2000,
+                400,
+                600,
+                4000,
+                200,
+                2,
+                600,
+                10,
+                true,
+            ),
+            (
+                "walker2d-params",
+                700,
+                2000,
+                400,
+                600,
+                4000,
+                200,
+                2,
+                600,
+                10,
+                true,
+            ),
+            (
+                "cheetah-vel-ood",
+                500,
+                2000,
+                400,
+                600,
+                2000,
+                200,
+                1,
+                600,
+                16,
+                false,
+            ),
         ];
         for (env, its, init, prior, extra, train, path, evals, per_eval, mb, next) in rows {
             let c = TrainConfig::resolve(env, "paper", &[]).unwrap();
@@ -665,7 +741,9 @@ mod tests {
                 c.meta_batch,
                 c.use_next_obs_in_context,
             );
-            let want = (its, init, prior, extra, train, path, evals, per_eval, mb, next);
+            let want = (
+                its, init, prior, extra, train, path, evals, per_eval, mb, next,
+            );
             assert_eq!(got, want, "{env}");
             assert_eq!((c.reward_scale, c.batch_size), (5.0, 256), "{env}");
         }

@@ -341,3 +341,47 @@ fn help_has_an_example() {
         "{h}"
     );
 }
+
+#[test]
+fn random_baseline_matches_the_library_and_is_reproducible() {
+    let o = csp(&[
+        "env",
+        "random",
+        "--env",
+        "cartpole-fl-ood",
+        "--seed",
+        "4",
+        "--episodes",
+        "2",
+        "--json",
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let v: Value = serde_json::from_str(&stdout(&o)).unwrap();
+    let per_task: Vec<f64> = v["per_task"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|x| x.as_f64().unwrap())
+        .collect();
+    let mut env = envs::make_env("cartpole-fl-ood", 4).unwrap();
+    let test: Vec<usize> = (env.num_train_tasks()..env.tasks().len()).collect();
+    let expected = envs::random_policy_returns(env.as_mut(), &test, 2, 4).unwrap();
+    assert_eq!(per_task, expected);
+    let mean = expected.iter().sum::<f64>() / expected.len() as f64;
+    assert_eq!(v["mean"].as_f64().unwrap(), mean);
+    assert_eq!(v["tasks"], "test");
+
+    let text = stdout(&csp(&[
+        "env",
+        "random",
+        "--env",
+        "cartpole-fl-ood",
+        "--seed",
+        "4",
+        "--episodes",
+        "2",
+    ]));
+    assert!(text.contains("10 test tasks x 2 episodes"), "{text}");
+    let e = fails(&["env", "random", "--env", "nope"]);
+    assert!(e.contains("unknown environment `nope`"), "{e}");
+}

@@ -30,6 +30,45 @@ pub enum EnvCommand {
     /// --stop-on-done is given.
     #[command(after_help = ROLLOUT_EXAMPLES)]
     Rollout(RolloutArgs),
+    /// The return of a uniformly random policy: the floor that a trained policy must beat.
+    ///
+    /// Plays `--episodes` episodes on each task of the chosen split with actions drawn uniformly
+    /// from [-1, 1]^A and prints the mean and standard deviation over tasks (with --json, also one
+    /// mean per task). Compare with the `test_return` column of a run's metrics.csv.
+    #[command(after_help = "Examples:\n  csp env random --env cartpole-fl-ood\n  \
+        csp env random --env lunarlander-g --episodes 5 --tasks all --json")]
+    Random(RandomArgs),
+}
+
+/// Which tasks of an env's list.
+#[derive(Clone, Copy, Debug, clap::ValueEnum)]
+pub enum TaskSplit {
+    /// The training tasks (the front of the list).
+    Train,
+    /// The test tasks (the back of the list), as `test_return` in metrics.csv.
+    Test,
+    /// Every task.
+    All,
+}
+
+/// Arguments of `csp env random`.
+#[derive(Args)]
+pub struct RandomArgs {
+    /// Environment id (`csp envs` lists them).
+    #[arg(long, value_name = "ID")]
+    env: String,
+    /// Seed of the task list (use a run's seed to get its tasks) and of the episodes.
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// Episodes per task.
+    #[arg(long, default_value_t = 3, value_parser = clap::value_parser!(u32).range(1..))]
+    episodes: u32,
+    /// Which tasks to play.
+    #[arg(long, value_enum, default_value_t = TaskSplit::Test)]
+    tasks: TaskSplit,
+    /// Print JSON: {"env", "seed", "episodes", "tasks", "mean", "std", "per_task"}.
+    #[arg(long)]
+    json: bool,
 }
 
 const ROLLOUT_EXAMPLES: &str = "\
@@ -136,6 +175,7 @@ fn envs_table(specs: &[EnvSpec]) -> String {
 pub fn run(cmd: EnvCommand) -> CliResult {
     match cmd {
         EnvCommand::Rollout(args) => rollout(args),
+        EnvCommand::Random(args) => random(args),
     }
 }
 
@@ -206,6 +246,43 @@ fn rollout(args: RolloutArgs) -> CliResult {
     }
     let lines = play(env.as_mut(), &actions, args.stop_on_done)?;
     println!("[\n{}\n]", lines.join(",\n"));
+    Ok(())
+}
+
+fn random(args: RandomArgs) -> CliResult {
+    let spec = envs::env_spec(&args.env)?;
+    let mut env = envs::make_env(spec.id, args.seed)?;
+    let train = env.num_train_tasks();
+    let indices: Vec<usize> = match args.tasks {
+        TaskSplit::Train => (0..train).collect(),
+        TaskSplit::Test => (train..env.tasks().len()).collect(),
+        TaskSplit::All => (0..env.tasks().len()).collect(),
+    };
+    let per_task =
+        envs::random_policy_returns(env.as_mut(), &indices, args.episodes as usize, args.seed)?;
+    let n = per_task.len().max(1) as f64;
+    let mean = per_task.iter().sum::<f64>() / n;
+    let std = (per_task.iter().map(|r| (r - mean).powi(2)).sum::<f64>() / n).sqrt();
+    let split = format!("{:?}", args.tasks).to_lowercase();
+    if args.json {
+        let value = serde_json::json!({
+            "env": spec.id,
+            "seed": args.seed,
+            "episodes": args.episodes,
+            "tasks": split,
+            "mean": mean,
+            "std": std,
+            "per_task": per_task,
+        });
+        println!("{value}");
+    } else {
+        println!(
+            "{}: random policy, {} {split} tasks x {} episodes: return {mean:.1} +- {std:.1}",
+            spec.id,
+            indices.len(),
+            args.episodes
+        );
+    }
     Ok(())
 }
 

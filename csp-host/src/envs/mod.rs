@@ -198,6 +198,43 @@ pub fn parse_state<const N: usize>(
     Ok(out)
 }
 
+/// Returns of a policy that acts uniformly at random in `[-1, 1]^A`: `episodes` episodes on each
+/// task of `task_indices`, in that order, one mean per task.
+///
+/// This is the floor a learning check compares a trained policy against. Each episode runs to
+/// termination or `max_path_length()`; the env's initial states and the actions come from one
+/// ChaCha8 stream seeded with `seed`, so the numbers are reproducible.
+pub fn random_policy_returns(
+    env: &mut dyn MetaEnv,
+    task_indices: &[usize],
+    episodes: usize,
+    seed: u64,
+) -> Result<Vec<f64>, EnvError> {
+    use rand::{Rng, SeedableRng};
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+    let mut action = vec![0.0f32; env.action_dim()];
+    let mut means = Vec::with_capacity(task_indices.len());
+    for &task in task_indices {
+        env.set_task(task)?;
+        let mut total = 0.0;
+        for _ in 0..episodes {
+            env.reset(rng.random());
+            for _ in 0..env.max_path_length() {
+                for a in action.iter_mut() {
+                    *a = rng.random_range(-1.0..=1.0);
+                }
+                let step = env.step(&action)?;
+                total += step.reward;
+                if step.terminated || step.truncated {
+                    break;
+                }
+            }
+        }
+        means.push(total / episodes.max(1) as f64);
+    }
+    Ok(means)
+}
+
 /// Names of the observation values of env `id`, for printing formulas (`s0, s1, ...` where an
 /// env has none listed).
 pub fn input_names(id: &str) -> &'static [&'static str] {
@@ -211,6 +248,22 @@ pub fn input_names(id: &str) -> &'static [&'static str] {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn random_returns_are_reproducible_and_plausible() {
+        let mut env = make_env("cartpole-fl-ood", 0).unwrap();
+        let tasks: Vec<usize> = (40..50).collect();
+        let a = random_policy_returns(env.as_mut(), &tasks, 2, 5).unwrap();
+        let b = random_policy_returns(env.as_mut(), &tasks, 2, 5).unwrap();
+        assert_eq!(a, b);
+        // Random pushes drop the pole within tens of steps: well above 0, far below 200.
+        let mean = a.iter().sum::<f64>() / a.len() as f64;
+        assert!(mean > 5.0 && mean < 100.0, "{mean}");
+        assert!(matches!(
+            random_policy_returns(env.as_mut(), &[50], 1, 0),
+            Err(EnvError::TaskIndex { index: 50, .. })
+        ));
+    }
 
     #[test]
     fn action_checks() {
