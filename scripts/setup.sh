@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
 # Installs what the builds and tests need on a fresh Debian machine: the bare-metal Rust targets
-# and QEMU for the on-target tests. Idempotent: does nothing that is already done.
+# QEMU for the on-target tests, and cmake with a C++ compiler for Box2D. Idempotent: does nothing that is already done.
 set -euo pipefail
 
 targets=(thumbv6m-none-eabi thumbv7m-none-eabi thumbv7em-none-eabihf)
@@ -13,6 +13,9 @@ rustup component list --installed | grep -q '^rustfmt' || rustup component add r
 
 apt_pkgs=()
 command -v qemu-system-arm >/dev/null || apt_pkgs+=(qemu-system-arm)
+# Box2D (the wrapped2d crate of lunarlander-g) builds with cmake and a C++ compiler.
+command -v cmake >/dev/null || apt_pkgs+=(cmake)
+command -v c++ >/dev/null || apt_pkgs+=(g++)
 if [ ${#apt_pkgs[@]} -gt 0 ]; then
   SUDO=""
   [ "$(id -u)" -eq 0 ] || SUDO=sudo

@@ -132,6 +132,7 @@ pub trait MetaEnv: Send {
 }
 
 pub mod cartpole;
+pub mod lunarlander;
 pub mod pendulum;
 mod registry;
 
@@ -204,6 +205,16 @@ pub fn input_names(id: &str) -> &'static [&'static str] {
     match id {
         "cartpole-fl-ood" => &["x", "x_dot", "theta", "theta_dot"],
         "pendulum-params" => &["cos_th", "sin_th", "th_dot"],
+        "lunarlander-g" => &[
+            "x",
+            "y",
+            "vx",
+            "vy",
+            "angle",
+            "angular_vel",
+            "leg1_contact",
+            "leg2_contact",
+        ],
         _ => &[],
     }
 }

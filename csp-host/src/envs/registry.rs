@@ -1,7 +1,7 @@
 //! The table of environments: ids, sizes, task parameters with their sampling ranges, and a
 //! constructor for each. `csp envs` prints it; [`make_env`] builds from it.
 
-use super::{EnvError, MetaEnv, Task, cartpole, pendulum};
+use super::{EnvError, MetaEnv, Task, cartpole, lunarlander, pendulum};
 
 /// One physical parameter that varies across an env's tasks.
 ///
@@ -197,7 +197,7 @@ pub(crate) fn sample_tasks(
         .collect()
 }
 
-static SPECS: [EnvSpec; 2] = [cartpole::SPEC, pendulum::SPEC];
+static SPECS: [EnvSpec; 3] = [cartpole::SPEC, pendulum::SPEC, lunarlander::SPEC];
 
 /// All environments, in the order `csp envs` lists them.
 pub fn env_specs() -> &'static [EnvSpec] {
