@@ -6,7 +6,8 @@
 # pins. A stamp file records the requirements it was built from, so an unchanged setup returns
 # without touching the network.
 #
-# Usage: bash tools/setup-python.sh        (then: .cache/venv/bin/python tools/record_traces.py)
+# Usage: bash tools/setup-python.sh        (then: .cache/venv/bin/python tools/record_traces.py
+#        or tools/record_box2d_traces.py)
 set -euo pipefail
 
 root="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"

@@ -350,6 +350,11 @@ impl LunarSim {
             let mut rjd = b2::RevoluteJointDef::new(lander, leg);
             rjd.local_anchor_a = v2(0.0, 0.0);
             rjd.local_anchor_b = v2(i * LEG_AWAY / SCALE, LEG_DOWN / SCALE);
+            // pybox2d's joint definitions built with `bodyA` and `bodyB` set the reference angle
+            // to `bodyB.angle - bodyA.angle` (checked in the recorder's Python: the joint angle
+            // after reset is the legs' relative angle plus 0.05), so the limits are relative to
+            // the legs' initial tilt.
+            rjd.reference_angle = leg_def.angle - lander_def.angle;
             rjd.enable_motor = true;
             rjd.enable_limit = true;
             rjd.max_motor_torque = LEG_SPRING_TORQUE as f32;
