@@ -16,7 +16,7 @@
 //! [`OBS_TOLERANCE`] = 1e-5, rewards within [`REWARD_TOLERANCE`] = 1e-3, and `terminated`,
 //! `truncated` and both leg-contact flags identical on every step.
 
-use csp_host::envs::{MetaEnv, env_spec, make_env};
+use csp_host::envs::{env_spec, make_env};
 use std::path::PathBuf;
 
 fn fixtures() -> Vec<(String, serde_json::Value)> {
@@ -72,7 +72,7 @@ fn replay(trace: &serde_json::Value) -> Drift {
         first_past: [None; 3],
         flags_mismatch: None,
     };
-    let mut note = |step: usize, rust: &[f32], gym: &[f64], drift: &mut Drift| {
+    let note = |step: usize, rust: &[f32], gym: &[f64], drift: &mut Drift| {
         let d = rust
             .iter()
             .zip(gym)
