@@ -1,6 +1,7 @@
 #!/usr/bin/env bash
-# Installs what the builds and tests need on a fresh Debian machine: the bare-metal Rust targets
-# QEMU for the on-target tests, and cmake with a C++ compiler for Box2D. Idempotent: does nothing that is already done.
+# Installs what the builds and tests need on a fresh Debian machine: the bare-metal Rust targets,
+# QEMU for the on-target tests, and cmake with a C++ compiler for Box2D (lunarlander-g).
+# Idempotent: does nothing that is already done.
 set -euo pipefail
 
 targets=(thumbv6m-none-eabi thumbv7m-none-eabi thumbv7em-none-eabihf)
