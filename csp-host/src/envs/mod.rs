@@ -54,6 +54,16 @@ pub enum EnvError {
     /// `step` was called before `reset`.
     #[error("step called before reset")]
     NotReset,
+    /// A MuJoCo env was asked for in a build without the `mujoco` cargo feature.
+    #[error(
+        "environment `{id}` needs MuJoCo, which this build leaves out: run \
+         `bash scripts/setup-mujoco.sh`, then rebuild with `--features mujoco` (e.g. \
+         `cargo build --release -p csp-host --features mujoco`)"
+    )]
+    NeedsMujoco {
+        /// The id asked for.
+        id: String,
+    },
 }
 
 /// One task: named physical parameters, in the order the env documents them.
@@ -132,10 +142,14 @@ pub trait MetaEnv: Send {
 }
 
 pub mod cartpole;
+#[cfg(feature = "mujoco")]
+pub mod mujoco;
 pub mod pendulum;
 mod registry;
 
-pub use registry::{EnvSpec, ParamSpec, env_spec, env_specs, make_env};
+pub use registry::{
+    EnvSpec, MUJOCO_ENV_IDS, ParamSpec, env_spec, env_specs, make_env, unavailable_env_ids,
+};
 
 /// Checks that `action` has `expected` values and that all of them are finite.
 ///
@@ -204,6 +218,60 @@ pub fn input_names(id: &str) -> &'static [&'static str] {
     match id {
         "cartpole-fl-ood" => &["x", "x_dot", "theta", "theta_dot"],
         "pendulum-params" => &["cos_th", "sin_th", "th_dot"],
+        "inverted-double-pendulum-params" => &[
+            "x", "sin_q1", "sin_q2", "cos_q1", "cos_q2", "x_dot", "q1_dot", "q2_dot", "f_c",
+        ],
+        "hopper-params" => &[
+            "z",
+            "angle",
+            "thigh",
+            "leg",
+            "foot",
+            "x_dot",
+            "z_dot",
+            "angle_dot",
+            "thigh_dot",
+            "leg_dot",
+            "foot_dot",
+        ],
+        "walker2d-params" => &[
+            "z",
+            "angle",
+            "thigh",
+            "leg",
+            "foot",
+            "thigh_l",
+            "leg_l",
+            "foot_l",
+            "x_dot",
+            "z_dot",
+            "angle_dot",
+            "thigh_dot",
+            "leg_dot",
+            "foot_dot",
+            "thigh_l_dot",
+            "leg_l_dot",
+            "foot_l_dot",
+        ],
+        "cheetah-vel-ood" => &[
+            "z",
+            "angle",
+            "bthigh",
+            "bshin",
+            "bfoot",
+            "fthigh",
+            "fshin",
+            "ffoot",
+            "x_dot",
+            "z_dot",
+            "angle_dot",
+            "bthigh_dot",
+            "bshin_dot",
+            "bfoot_dot",
+            "fthigh_dot",
+            "fshin_dot",
+            "ffoot_dot",
+        ],
         _ => &[],
     }
 }

@@ -197,7 +197,34 @@ pub(crate) fn sample_tasks(
         .collect()
 }
 
+#[cfg(not(feature = "mujoco"))]
 static SPECS: [EnvSpec; 2] = [cartpole::SPEC, pendulum::SPEC];
+#[cfg(feature = "mujoco")]
+static SPECS: [EnvSpec; 6] = [
+    cartpole::SPEC,
+    pendulum::SPEC,
+    super::mujoco::INVERTED_DOUBLE_PENDULUM_SPEC,
+    super::mujoco::HOPPER_SPEC,
+    super::mujoco::WALKER2D_SPEC,
+    super::mujoco::CHEETAH_VEL_SPEC,
+];
+
+/// The ids of the MuJoCo envs, which exist only in builds with the cargo feature `mujoco`.
+pub const MUJOCO_ENV_IDS: [&str; 4] = [
+    "inverted-double-pendulum-params",
+    "hopper-params",
+    "walker2d-params",
+    "cheetah-vel-ood",
+];
+
+/// The MuJoCo env ids that this build lacks (all of them without the `mujoco` feature).
+pub fn unavailable_env_ids() -> &'static [&'static str] {
+    if cfg!(feature = "mujoco") {
+        &[]
+    } else {
+        &MUJOCO_ENV_IDS
+    }
+}
 
 /// All environments, in the order `csp envs` lists them.
 pub fn env_specs() -> &'static [EnvSpec] {
@@ -205,7 +232,13 @@ pub fn env_specs() -> &'static [EnvSpec] {
 }
 
 /// The spec of environment `id`.
+///
+/// A MuJoCo env id in a build without the `mujoco` feature is [`EnvError::NeedsMujoco`], which
+/// says how to get it.
 pub fn env_spec(id: &str) -> Result<&'static EnvSpec, EnvError> {
+    if unavailable_env_ids().contains(&id) {
+        return Err(EnvError::NeedsMujoco { id: id.to_string() });
+    }
     env_specs()
         .iter()
         .find(|s| s.id == id)
@@ -243,6 +276,27 @@ mod tests {
             );
             for task in env.tasks() {
                 spec.param_values(task).unwrap();
+            }
+        }
+    }
+
+    #[test]
+    fn mujoco_ids_are_specs_exactly_with_the_feature() {
+        for id in MUJOCO_ENV_IDS {
+            match make_env(id, 0) {
+                Ok(env) => {
+                    assert!(cfg!(feature = "mujoco"));
+                    assert_eq!(env.id(), id);
+                }
+                Err(e) => {
+                    assert!(!cfg!(feature = "mujoco"), "{e}");
+                    let text = e.to_string();
+                    assert!(
+                        text.contains("--features mujoco")
+                            && text.contains("bash scripts/setup-mujoco.sh"),
+                        "{text}"
+                    );
+                }
             }
         }
     }
