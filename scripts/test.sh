@@ -26,5 +26,11 @@ fi
 echo "== host tests"
 cargo test --workspace
 
+echo "== MuJoCo envs (feature mujoco): unit tests and Gymnasium parity"
+bash scripts/setup-mujoco.sh
+cargo clippy -p csp-host --all-targets --features mujoco -- -D warnings
+cargo test -p csp-host --features mujoco --lib envs
+cargo test -p csp-host --features mujoco --test mujoco_parity --test cli_env
+
 echo "== firmware under QEMU"
 bash csp-embedded/run-qemu-tests.sh

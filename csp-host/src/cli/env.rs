@@ -10,7 +10,11 @@ use std::path::PathBuf;
 
 /// Arguments of `csp envs`.
 #[derive(Args)]
-#[command(after_help = "Examples:\n  csp envs\n  csp envs --json")]
+#[command(
+    after_help = "Examples:\n  csp envs\n  csp envs --json\n\nThe MuJoCo envs \
+                        (inverted-double-pendulum-params, hopper-params, walker2d-params, \
+                        cheetah-vel-ood) are listed only in builds with `--features mujoco`."
+)]
 pub struct EnvsArgs {
     /// Print the table as JSON: one object per environment with its sizes, episode length, task
     /// counts and, per task parameter, the default and the train and test intervals ([lo, hi)).
@@ -39,6 +43,9 @@ Examples:
       --state '[0.01, 0, 0.02, 0]' --actions acts.json
   csp env rollout --env pendulum-params --task '{\"g\": 9.81}' --state '[3.14, 0]' --actions acts.json
   csp env rollout --env pendulum-params --task-index 42 --seed 1 --actions - < acts.json
+  echo '[[0.1, -0.2, 0.3], [0, 0, 0]]' > hop.json     # MuJoCo envs: build with --features mujoco
+  csp env rollout --env hopper-params --task '{\"body_mass.torso\": 1.0}' \\
+      --state '{\"qpos\": [0, 1.25, 0, 0, 0, 0], \"qvel\": [0, 0, 0, 0, 0, 0]}' --actions hop.json
 
 Output of the first example (one object per action; the f32 observations are written exactly, as
 the f64 numbers they convert to, so Python reads the same values Gymnasium returns):
@@ -64,9 +71,12 @@ pub struct RolloutArgs {
     /// Seed of the task list (for --task-index) and of the initial state (without --state).
     #[arg(long, default_value_t = 0)]
     seed: u64,
-    /// Initial physical state as a JSON array: [x, x_dot, theta, theta_dot] for CartPole,
-    /// [theta, theta_dot] for Pendulum (`csp envs` shows each env's). Without it the env resets
-    /// from its own initial-state distribution with --seed.
+    /// Initial physical state as JSON: an array [x, x_dot, theta, theta_dot] for CartPole,
+    /// [theta, theta_dot] for Pendulum; for the MuJoCo envs an object
+    /// {"qpos": [nq numbers], "qvel": [nv numbers]} of MuJoCo's generalized positions and
+    /// velocities, set exactly and followed by mj_forward, as Gymnasium's set_state (`csp envs`
+    /// shows each env's). Without it the env resets from its own initial-state distribution with
+    /// --seed.
     #[arg(long, value_name = "JSON")]
     state: Option<String>,
     /// JSON file with the actions: an array with one entry per step, each an array of A numbers
@@ -84,6 +94,14 @@ pub fn envs(args: EnvsArgs) -> CliResult {
         println!("{}", serde_json::to_string_pretty(envs::env_specs())?);
     } else {
         print!("{}", envs_table(envs::env_specs()));
+        let missing = envs::unavailable_env_ids();
+        if !missing.is_empty() {
+            println!(
+                "not in this build: {} (MuJoCo; run `bash scripts/setup-mujoco.sh`, then build \
+                 with `--features mujoco`)",
+                missing.join(", ")
+            );
+        }
     }
     Ok(())
 }

@@ -282,14 +282,18 @@ mod tests {
 
     #[test]
     fn mujoco_ids_are_specs_exactly_with_the_feature() {
+        let with_feature = cfg!(feature = "mujoco");
+        assert_eq!(unavailable_env_ids().is_empty(), with_feature);
         for id in MUJOCO_ENV_IDS {
+            assert_eq!(env_specs().iter().any(|s| s.id == id), with_feature);
             match make_env(id, 0) {
                 Ok(env) => {
-                    assert!(cfg!(feature = "mujoco"));
+                    assert!(with_feature);
                     assert_eq!(env.id(), id);
                 }
                 Err(e) => {
-                    assert!(!cfg!(feature = "mujoco"), "{e}");
+                    assert!(!with_feature, "{e}");
+                    assert!(matches!(e, EnvError::NeedsMujoco { .. }));
                     let text = e.to_string();
                     assert!(
                         text.contains("--features mujoco")
