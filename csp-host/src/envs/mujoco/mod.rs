@@ -500,21 +500,34 @@ impl MetaEnv for MujocoEnv {
             self.goal_velocity = values[0];
         } else {
             let mut model = self.base.clone();
-            for (target, &k) in self.targets.iter().zip(&values) {
+            let params = self.kind.spec().params;
+            for ((target, &k), p) in self.targets.iter().zip(&values).zip(params) {
+                let base = if matches!(target, Target::Damping(_)) {
+                    1.3f64
+                } else {
+                    1.5
+                };
+                let m = base.powf(k);
+                if !(m.is_finite() && m > 0.0) {
+                    return Err(EnvError::Invalid {
+                        what: "task",
+                        why: format!(
+                            "parameter `{}` = {k} gives the multiplier {base}^{k} = {m}, which \
+                             is not a finite positive number",
+                            p.name
+                        ),
+                    });
+                }
                 match *target {
-                    Target::Mass(b) => {
-                        model.body_mass_mut()[b] = self.base.body_mass()[b] * 1.5f64.powf(k)
-                    }
+                    Target::Mass(b) => model.body_mass_mut()[b] = self.base.body_mass()[b] * m,
                     Target::Inertia(b, c) => {
-                        model.body_inertia_mut()[b][c] =
-                            self.base.body_inertia()[b][c] * 1.5f64.powf(k)
+                        model.body_inertia_mut()[b][c] = self.base.body_inertia()[b][c] * m
                     }
                     Target::Damping(d) => {
-                        model.dof_damping_mut()[d] = self.base.dof_damping()[d] * 1.3f64.powf(k)
+                        model.dof_damping_mut()[d] = self.base.dof_damping()[d] * m
                     }
                     Target::Friction(g, c) => {
-                        model.geom_friction_mut()[g][c] =
-                            self.base.geom_friction()[g][c] * 1.5f64.powf(k)
+                        model.geom_friction_mut()[g][c] = self.base.geom_friction()[g][c] * m
                     }
                 }
             }

@@ -319,6 +319,14 @@ fn errors() {
             .unwrap_err()
             .to_string();
         assert!(e.contains("unknown parameter"), "{e}");
+        if kind != Kind::HalfCheetah {
+            let name = kind.spec().params[0].name;
+            for k in [1e4, -1e4] {
+                let task = kind.spec().task_from_json(&json!({ name: k })).unwrap();
+                let e = env.set_task_params(&task).unwrap_err().to_string();
+                assert!(e.contains("not a finite positive number"), "{e}");
+            }
+        }
     }
 }
 
@@ -329,4 +337,36 @@ fn control_cost_is_numpys_float32() {
     let ctrl: Vec<f64> = a.iter().map(|&x| f64::from(x)).collect();
     let s = a[0] * a[0] + a[1] * a[1] + a[2] * a[2];
     assert_eq!(control_cost_f32(1e-3, &ctrl), f64::from(1e-3f32 * s));
+}
+
+/// Env steps per second, for the record (run in release:
+/// `cargo test --release -p csp-host --features mujoco --lib steps_per_second -- --ignored
+/// --nocapture`). Random actions, a reset with a fresh seed whenever an episode ends.
+#[test]
+#[ignore = "timing; run in release"]
+fn steps_per_second() {
+    for kind in Kind::ALL {
+        let mut env = MujocoEnv::new(kind, 0);
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(1);
+        let dim = kind.spec().action_dim;
+        let mut seed = 0;
+        env.reset(seed);
+        let n = 20_000;
+        let start = std::time::Instant::now();
+        for _ in 0..n {
+            let a: Vec<f32> = (0..dim).map(|_| rng.random_range(-1.0..1.0)).collect();
+            let s = env.step(&a).unwrap();
+            if s.terminated || s.truncated {
+                seed += 1;
+                env.reset(seed);
+            }
+        }
+        let secs = start.elapsed().as_secs_f64();
+        println!(
+            "{}: {:.0} env steps/s ({} MuJoCo steps each)",
+            kind.spec().id,
+            n as f64 / secs,
+            kind.frame_skip()
+        );
+    }
 }
