@@ -326,8 +326,8 @@ impl std::fmt::Debug for MujocoEnv {
     }
 }
 
-/// The task list of `kind` for `seed` (train tasks first), drawn with
-/// [`registry::sample_tasks`] from the spec's parameter ranges.
+/// The task list of `kind` for `seed` (train tasks first): each parameter of the spec drawn in
+/// order from `ChaCha8Rng::seed_from_u64(seed)`, as every env of the registry does.
 pub fn sample_tasks(kind: Kind, seed: u64) -> Vec<Task> {
     let spec = kind.spec();
     registry::sample_tasks(seed, spec.params, spec.num_train_tasks, spec.num_test_tasks)
