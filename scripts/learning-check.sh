@@ -4,6 +4,7 @@
 #
 # Usage: bash scripts/learning-check.sh ENV [SEED]   (e.g. hopper-params 0)
 #        LEARN_SET="key=value ..."                    extra `--set` options for `csp train`
+#        CSP_BIN=path/to/csp                          use this binary instead of building one
 #
 # Writes runs/learn-ENV-sSEED (the run), runs/learn-ENV-sSEED/random.json (the baseline) and
 # appends one row to docs/results/learning-check.csv:
@@ -20,13 +21,17 @@ out=docs/results/learning-check.csv
 features=()
 case $env in
 inverted-double-pendulum-params | hopper-params | walker2d-params | cheetah-vel-ood)
-  bash scripts/setup-mujoco.sh
+  [ -n "${CSP_BIN:-}" ] || bash scripts/setup-mujoco.sh
   features=(--features mujoco)
   ;;
 esac
-bash scripts/setup.sh
-cargo build --release -p csp-host --bin csp "${features[@]}"
-csp=target/release/csp
+if [ -n "${CSP_BIN:-}" ]; then
+  csp=$CSP_BIN
+else
+  bash scripts/setup.sh
+  cargo build --release -p csp-host --bin csp "${features[@]}"
+  csp=target/release/csp
+fi
 
 sets=()
 for kv in ${LEARN_SET:-}; do sets+=(--set "$kv"); done

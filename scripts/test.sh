@@ -29,7 +29,7 @@ cargo test --workspace
 echo "== MuJoCo envs (feature mujoco): unit tests and Gymnasium parity"
 bash scripts/setup-mujoco.sh
 cargo clippy -p csp-host --all-targets --features mujoco -- -D warnings
-cargo test -p csp-host --features mujoco --lib envs
+cargo test -p csp-host --features mujoco --lib
 cargo test -p csp-host --features mujoco --test mujoco_parity --test cli_env
 
 echo "== firmware under QEMU"
