@@ -30,7 +30,7 @@ echo "== MuJoCo envs (feature mujoco): unit tests and Gymnasium parity"
 bash scripts/setup-mujoco.sh
 cargo clippy -p csp-host --all-targets --features mujoco -- -D warnings
 cargo test -p csp-host --features mujoco --lib
-cargo test -p csp-host --features mujoco --test mujoco_parity --test cli_env
+cargo test -p csp-host --features mujoco --test mujoco_parity --test cli_env --test hostile
 
 echo "== firmware under QEMU"
 bash csp-embedded/run-qemu-tests.sh

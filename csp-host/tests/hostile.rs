@@ -66,3 +66,44 @@ fn hostile_observations_never_panic_and_nan_actions_are_rejected_by_the_env() {
     }
     assert!(nan_actions > 0, "the NaN path was exercised");
 }
+
+/// Every env of this build (the MuJoCo ones too with `--features mujoco`): NaN and infinite
+/// actions and actions of the wrong length are errors that leave the episode running, and huge
+/// finite actions are clipped to the box, never a panic or a non-finite observation.
+#[test]
+fn every_env_rejects_bad_actions_and_clips_huge_ones() {
+    for spec in csp_host::envs::env_specs() {
+        let mut env = make_env(spec.id, 0).unwrap();
+        env.set_task(0).unwrap();
+        env.reset(3);
+        let a = env.action_dim();
+        for bad in [f32::NAN, f32::INFINITY, f32::NEG_INFINITY] {
+            for slot in 0..a {
+                let mut act = vec![0.0f32; a];
+                act[slot] = bad;
+                assert!(
+                    matches!(env.step(&act), Err(EnvError::NonFiniteAction { index, .. }) if index == slot),
+                    "{}: {act:?} accepted",
+                    spec.id
+                );
+            }
+        }
+        assert!(
+            matches!(env.step(&vec![0.0; a + 1]), Err(EnvError::ActionDim { .. })),
+            "{}",
+            spec.id
+        );
+        for t in 0..20 {
+            let huge = if t % 2 == 0 { 3e38 } else { -1e30 };
+            let step = env.step(&vec![huge; a]).unwrap();
+            assert!(
+                step.obs.iter().all(|v| v.is_finite()) && step.reward.is_finite(),
+                "{}: step {t} gave {step:?}",
+                spec.id
+            );
+            if step.terminated || step.truncated {
+                break;
+            }
+        }
+    }
+}

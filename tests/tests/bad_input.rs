@@ -97,6 +97,7 @@ fn every_subcommand_rejects_bad_input_by_name_and_changes_nothing() {
     std::fs::write(bad.join("actions.json"), "[[0.5], [0.1, 0.2]]").unwrap();
     std::fs::write(bad.join("not-json.json"), "[[0.5], oops").unwrap();
     std::fs::write(bad.join("good-actions.json"), "[[0.5], [-0.5]]").unwrap();
+    std::fs::write(bad.join("lunar-actions.json"), "[[0.5, 0.0], [-0.5, 0.9]]").unwrap();
     let empty_dir = bad.join("empty-dir");
     std::fs::create_dir_all(&empty_dir).unwrap();
 
@@ -114,6 +115,7 @@ fn every_subcommand_rejects_bad_input_by_name_and_changes_nothing() {
     let state = "[0.0, 0.0, 0.02, 0.0]";
     let task = r#"{"force_mag": 10.0, "length": 0.5}"#;
     let acts = bad_s("good-actions.json");
+    let lunar_acts = bad_s("lunar-actions.json");
 
     let cases = vec![
         // The top level.
@@ -125,6 +127,53 @@ fn every_subcommand_rejects_bad_input_by_name_and_changes_nothing() {
         case(&[], 2, &["Usage"]),
         // envs
         case(&["envs", "--bogus"], 2, &["--bogus"]),
+        // The other tasks: LunarLander's state and gravity, a MuJoCo env in a default build.
+        case(
+            &[
+                "env",
+                "rollout",
+                "--env",
+                "lunarlander-g",
+                "--state",
+                r#"{"terrain": [1.0, 2.0], "initial_force": [0.0, 0.0]}"#,
+                "--actions",
+                &lunar_acts,
+            ],
+            1,
+            &["terrain", "12"],
+        ),
+        case(
+            &[
+                "env",
+                "rollout",
+                "--env",
+                "lunarlander-g",
+                "--task",
+                r#"{"gravity": -15.0}"#,
+                "--actions",
+                &lunar_acts,
+            ],
+            1,
+            &["gravity", "-12"],
+        ),
+        case(
+            &[
+                "train",
+                "--env",
+                "hopper-params",
+                "--policy",
+                "csp",
+                "--out",
+                &out_dir,
+            ],
+            1,
+            &["hopper-params", "setup-mujoco.sh", "--features mujoco"],
+        ),
+        case(
+            &["env", "random", "--env", cp, "--episodes", "0"],
+            2,
+            &["--episodes", "0"],
+        ),
         // env rollout
         case(
             &[
