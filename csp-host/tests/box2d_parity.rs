@@ -17,38 +17,8 @@
 //! `truncated` and both leg-contact flags identical on every step.
 
 use csp_host::envs::{env_spec, make_env};
-use std::path::PathBuf;
-
-fn fixtures() -> Vec<(String, serde_json::Value)> {
-    let dir = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/box2d");
-    let mut out: Vec<_> = std::fs::read_dir(&dir)
-        .unwrap_or_else(|e| panic!("{}: {e}", dir.display()))
-        .map(|e| e.unwrap().path())
-        .filter(|p| p.extension().is_some_and(|x| x == "json"))
-        .map(|p| {
-            let text = std::fs::read_to_string(&p).unwrap();
-            (
-                p.file_stem().unwrap().to_string_lossy().into_owned(),
-                serde_json::from_str(&text).unwrap(),
-            )
-        })
-        .collect();
-    out.sort_by(|a, b| a.0.cmp(&b.0));
-    assert!(
-        out.len() >= 5,
-        "expected the box2d fixtures in {}",
-        dir.display()
-    );
-    out
-}
-
-fn floats(v: &serde_json::Value) -> Vec<f64> {
-    v.as_array()
-        .unwrap()
-        .iter()
-        .map(|x| x.as_f64().unwrap())
-        .collect()
-}
+#[path = "common/traces.rs"]
+mod traces;
 
 /// What one replay measured.
 struct Drift {
@@ -85,16 +55,19 @@ fn replay(trace: &serde_json::Value) -> Drift {
             }
         }
     };
-    note(0, &first, &floats(&trace["initial_obs"]), &mut drift);
+    note(0, &first, &traces::f64s(&trace["initial_obs"]), &mut drift);
     for (i, step) in trace["steps"].as_array().unwrap().iter().enumerate() {
-        let action: Vec<f32> = floats(&step["action"]).iter().map(|a| *a as f32).collect();
+        let action: Vec<f32> = traces::f64s(&step["action"])
+            .iter()
+            .map(|a| *a as f32)
+            .collect();
         let s = env.step(&action).unwrap();
         drift.steps = i + 1;
-        note(i + 1, &s.obs, &floats(&step["obs"]), &mut drift);
+        note(i + 1, &s.obs, &traces::f64s(&step["obs"]), &mut drift);
         let reward = step["reward"].as_f64().unwrap();
         drift.max_reward = drift.max_reward.max((s.reward - reward).abs());
         let flags = (s.terminated, s.truncated, s.obs[6] == 1.0, s.obs[7] == 1.0);
-        let gym_obs = floats(&step["obs"]);
+        let gym_obs = traces::f64s(&step["obs"]);
         let gym_flags = (
             step["terminated"].as_bool().unwrap(),
             step["truncated"].as_bool().unwrap(),
@@ -112,7 +85,7 @@ fn replay(trace: &serde_json::Value) -> Drift {
 fn lunarlander_matches_gymnasium() {
     let fmt = |s: Option<usize>| s.map_or("never".to_string(), |s| format!("step {s}"));
     let mut failures = Vec::new();
-    for (name, trace) in fixtures() {
+    for (name, trace) in traces::load("box2d", 5) {
         let d = replay(&trace);
         println!(
             "{name:>14}: {:>4} steps, max |obs diff| {:.3e}, max |reward diff| {:.3e}, past 1e-6: \

@@ -16,34 +16,12 @@
 
 use csp_host::envs;
 use serde_json::Value;
-use std::path::{Path, PathBuf};
+#[path = "common/traces.rs"]
+mod traces;
+use traces::f32s;
 
 const OBS_TOL: f64 = 1e-6;
 const REWARD_REL_TOL: f64 = 1e-9;
-
-fn fixtures() -> Vec<PathBuf> {
-    let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/gym");
-    let mut files: Vec<PathBuf> = std::fs::read_dir(&dir)
-        .unwrap_or_else(|e| panic!("cannot read {}: {e}", dir.display()))
-        .map(|e| e.unwrap().path())
-        .filter(|p| p.extension().is_some_and(|x| x == "json"))
-        .collect();
-    files.sort();
-    files
-}
-
-fn f32s(v: &Value) -> Vec<f32> {
-    v.as_array()
-        .expect("array")
-        .iter()
-        .map(|x| {
-            let f = x.as_f64().expect("number");
-            let g = f as f32;
-            assert_eq!(f64::from(g), f, "fixture value {f} is not an f32");
-            g
-        })
-        .collect()
-}
 
 #[derive(Default, Debug)]
 struct Worst {
@@ -54,9 +32,7 @@ struct Worst {
     reward_abs: f64,
 }
 
-fn replay(path: &Path, worst: &mut Worst) -> usize {
-    let trace: Value = serde_json::from_str(&std::fs::read_to_string(path).unwrap()).unwrap();
-    let name = path.file_name().unwrap().to_string_lossy();
+fn replay(name: &str, trace: &Value, worst: &mut Worst) -> usize {
     let id = trace["env"].as_str().unwrap();
     let spec = envs::env_spec(id).unwrap();
     let mut env = envs::make_env(id, 0).unwrap();
@@ -115,12 +91,11 @@ fn replay(path: &Path, worst: &mut Worst) -> usize {
 
 #[test]
 fn rust_envs_reproduce_gymnasium_traces() {
-    let files = fixtures();
+    let files = traces::load("gym", 1);
     let mut per_env = std::collections::BTreeMap::<String, usize>::new();
     let mut worst = Worst::default();
-    for f in &files {
-        let n = replay(f, &mut worst);
-        let stem = f.file_stem().unwrap().to_string_lossy().into_owned();
+    for (stem, trace) in &files {
+        let n = replay(stem, trace, &mut worst);
         *per_env
             .entry(stem.split('_').next().unwrap().to_string())
             .or_default() += n;

@@ -28,42 +28,12 @@
 use csp_host::envs;
 use serde_json::Value;
 use std::collections::BTreeMap;
-use std::path::{Path, PathBuf};
+#[path = "common/traces.rs"]
+mod traces;
+use traces::{f32s, f64s};
 
 const OBS_TOL: f64 = 1e-6;
 const REWARD_TOL: f64 = 1e-12;
-
-fn fixtures() -> Vec<PathBuf> {
-    let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/mujoco");
-    let mut files: Vec<PathBuf> = std::fs::read_dir(&dir)
-        .unwrap_or_else(|e| panic!("cannot read {}: {e}", dir.display()))
-        .map(|e| e.unwrap().path())
-        .filter(|p| p.extension().is_some_and(|x| x == "json"))
-        .collect();
-    files.sort();
-    files
-}
-
-fn f32s(v: &Value) -> Vec<f32> {
-    v.as_array()
-        .expect("array")
-        .iter()
-        .map(|x| {
-            let f = x.as_f64().expect("number");
-            let g = f as f32;
-            assert_eq!(f64::from(g), f, "fixture action {f} is not an f32");
-            g
-        })
-        .collect()
-}
-
-fn f64s(v: &Value) -> Vec<f64> {
-    v.as_array()
-        .expect("array")
-        .iter()
-        .map(|x| x.as_f64().expect("number"))
-        .collect()
-}
 
 /// The largest differences seen for one env.
 #[derive(Default, Debug)]
@@ -79,9 +49,7 @@ struct Worst {
     reward_abs: f64,
 }
 
-fn replay(path: &Path, worst: &mut BTreeMap<String, Worst>) {
-    let trace: Value = serde_json::from_str(&std::fs::read_to_string(path).unwrap()).unwrap();
-    let name = path.file_name().unwrap().to_string_lossy().into_owned();
+fn replay(name: &str, trace: &Value, worst: &mut BTreeMap<String, Worst>) {
     let id = trace["env"].as_str().unwrap();
     let spec = envs::env_spec(id).unwrap();
     let mut env = envs::make_env(id, 0).unwrap();
@@ -139,10 +107,10 @@ fn replay(path: &Path, worst: &mut BTreeMap<String, Worst>) {
 
 #[test]
 fn mujoco_envs_reproduce_gymnasium_traces() {
-    let files = fixtures();
+    let files = traces::load("mujoco", 4);
     let mut worst = BTreeMap::new();
-    for f in &files {
-        replay(f, &mut worst);
+    for (name, trace) in &files {
+        replay(name, trace, &mut worst);
     }
     println!("replayed {} traces", files.len());
     for (id, w) in &worst {
