@@ -533,7 +533,8 @@ impl Trainer {
                     )?;
                 }
             }
-            let mut sums = vec![0.0f64; self.loss_names().len()];
+            // The loss terms only: `loss_names` also lists the rollout metrics appended below.
+            let mut sums = vec![0.0f64; 5 + self.policy.extra_loss_names().len()];
             for _ in 0..t.num_train_steps_per_itr {
                 let batch = self.sample_batch();
                 let sac = self.sac.as_mut().expect("checked above");

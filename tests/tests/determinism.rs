@@ -38,6 +38,20 @@ fn same_seed_same_bytes() {
     train_tiny("csp", 4, &b);
     assert_eq!(bytes(&a.join("config.toml")), bytes(&b.join("config.toml")));
     assert_eq!(metrics_without_wall(&a), metrics_without_wall(&b));
+    // Every row has one value per header column, and CSP's selected paths are its last column.
+    let metrics = std::fs::read_to_string(a.join("metrics.csv")).unwrap();
+    let header: Vec<&str> = metrics.lines().next().unwrap().split(',').collect();
+    assert_eq!(header.last(), Some(&"csp_selected_paths"));
+    for row in metrics.lines().skip(1) {
+        let fields: Vec<&str> = row.split(',').collect();
+        assert_eq!(
+            fields.len(),
+            header.len(),
+            "row {row:?} vs header {header:?}"
+        );
+        let paths: f64 = fields.last().unwrap().parse().unwrap();
+        assert!(paths > 0.0, "selected paths {paths} in {row:?}");
+    }
     assert_eq!(
         bytes(&a.join("formulas.tsv")),
         bytes(&b.join("formulas.tsv"))
