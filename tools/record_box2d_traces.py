@@ -41,6 +41,8 @@ import numpy as np
 from gymnasium.envs.box2d import lunar_lander
 from gymnasium.utils import seeding
 
+from trace_common import f32
+
 
 class LoggingGenerator:
     """Forwards `uniform` to a NumPy generator and logs each draw."""
@@ -57,10 +59,6 @@ class LoggingGenerator:
 
     def __getattr__(self, name):
         raise AttributeError(f"the recorder only expects uniform draws, got `{name}`")
-
-
-def f32(x: float) -> float:
-    return float(np.float32(x))
 
 
 def f32_text(x: float) -> float | str:

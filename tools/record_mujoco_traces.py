@@ -35,7 +35,6 @@ What the recorder does per trace, mirroring what the Rust env does:
 from __future__ import annotations
 
 import argparse
-import json
 import platform
 import sys
 import warnings
@@ -45,12 +44,9 @@ import gymnasium as gym
 import mujoco
 import numpy as np
 
+from trace_common import dump, f32
+
 MAX_STEPS = 200
-
-
-def f32(x: float) -> float:
-    """The float32 value nearest to x, as a Python float."""
-    return float(np.float32(x))
 
 
 def param_names(model) -> list[str]:
@@ -224,20 +220,6 @@ def traces() -> list[dict]:
                       {"goal_velocity": float(rng.uniform(2.5, 3.0))}, 8,
                       sinus_policy(6, 1.0, 10.0), 120, extra_after_done=0))
     return out
-
-
-def dump(trace: dict) -> str:
-    """JSON text with one step per line (small diffs, readable), floats in repr precision."""
-    head = {k: v for k, v in trace.items() if k not in ("actions", "steps")}
-    lines = ["{"]
-    for k, v in head.items():
-        lines.append(f"{json.dumps(k)}: {json.dumps(v)},")
-    lines.append(f'"actions": {json.dumps(trace["actions"])},')
-    lines.append('"steps": [')
-    lines.append(",\n".join(json.dumps(s) for s in trace["steps"]))
-    lines.append("]")
-    lines.append("}")
-    return "\n".join(lines) + "\n"
 
 
 def main() -> int:

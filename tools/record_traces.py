@@ -29,7 +29,6 @@ round-trips. The output is deterministic: every random choice comes from fixed s
 from __future__ import annotations
 
 import argparse
-import json
 import math
 import platform
 import sys
@@ -40,12 +39,9 @@ import gymnasium as gym
 import numpy as np
 from gymnasium.wrappers import TimeLimit
 
+from trace_common import dump, f32
+
 MAX_STEPS = 200
-
-
-def f32(x: float) -> float:
-    """The float32 value nearest to x, as a Python float."""
-    return float(np.float32(x))
 
 
 def clip_unit(a: float) -> float:
@@ -200,21 +196,6 @@ def traces() -> list[dict]:
                       {"g": unif(5, 15), "m": unif(0.5, 1.5), "l": unif(0.5, 1.5)},
                       [-20.0, 3.0], random_policy(6, -1e-6, 1e-6), MAX_STEPS, extra_after_done=0))
     return out
-
-
-def dump(trace: dict) -> str:
-    """JSON text with one step per line (small diffs, readable), floats in repr precision."""
-    head = {k: v for k, v in trace.items() if k not in ("actions", "steps")}
-    lines = ["{"]
-    for k, v in head.items():
-        lines.append(f"{json.dumps(k)}: {json.dumps(v)},")
-    lines.append(f'"actions": {json.dumps(trace["actions"])},')
-    lines.append('"steps": [')
-    steps = [json.dumps(s) for s in trace["steps"]]
-    lines.append(",\n".join(steps))
-    lines.append("]")
-    lines.append("}")
-    return "\n".join(lines) + "\n"
 
 
 def main() -> int:
