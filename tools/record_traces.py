@@ -39,7 +39,7 @@ import gymnasium as gym
 import numpy as np
 from gymnasium.wrappers import TimeLimit
 
-from trace_common import dump, f32
+from trace_common import f32, write_all
 
 MAX_STEPS = 200
 
@@ -202,18 +202,9 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--out", type=Path, required=True, help="folder for the <name>.json traces")
     args = ap.parse_args()
-    args.out.mkdir(parents=True, exist_ok=True)
     # Two traces step past termination on purpose (Gymnasium pays 0 there); silence its warning.
     warnings.filterwarnings("ignore", message=".*already returned terminated = True.*")
-    for trace in traces():
-        for a in trace["actions"]:
-            assert all(f32(v) == v for v in a), "actions must be float32-representable"
-        path = args.out / f"{trace['name']}.json"
-        path.write_text(dump(trace))
-        last = trace["steps"][-1]
-        ret = sum(s["reward"] for s in trace["steps"])
-        print(f"{path}: {len(trace['steps'])} steps, return {ret:.3f}, "
-              f"terminated {last['terminated']}, truncated {last['truncated']}")
+    write_all(traces(), args.out)
     return 0
 
 

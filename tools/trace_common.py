@@ -7,6 +7,7 @@ Imported by tools/record_traces.py, tools/record_box2d_traces.py and tools/recor
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 import numpy as np
 
@@ -28,3 +29,18 @@ def dump(trace: dict) -> str:
     lines.append("]")
     lines.append("}")
     return "\n".join(lines) + "\n"
+
+
+def write_all(traces: list[dict], out: Path) -> None:
+    """Writes each trace to `out/<name>.json` (after checking its actions are float32) and prints
+    one line per trace: steps, return and how it ended."""
+    out.mkdir(parents=True, exist_ok=True)
+    for trace in traces:
+        for a in trace["actions"]:
+            assert all(f32(v) == v for v in a), "actions must be float32-representable"
+        path = out / f"{trace['name']}.json"
+        path.write_text(dump(trace))
+        last = trace["steps"][-1]
+        ret = sum(s["reward"] for s in trace["steps"])
+        print(f"{path}: {len(trace['steps'])} steps, return {ret:.3f}, "
+              f"terminated {last['terminated']}, truncated {last['truncated']}")
