@@ -79,7 +79,6 @@ fn main() {
         );
         "Golden { bank_crc: 0, steps: 0, must_balance: false, policies: &[] }\n".to_string()
     };
-    let must_balance = text.contains("must_balance: true,");
     fs::write(out.join("golden.rs"), text).expect("write golden.rs");
 
     // The firmware's configuration for this bank and layout.
@@ -94,16 +93,12 @@ fn main() {
          /// The memory layout the firmware links with.\n\
          pub const LAYOUT: &str = {:?};\n\
          /// RAM of that layout, in bytes.\n\
-         pub const RAM_BYTES: usize = {};\n\
-         /// Whether the golden vectors require every policy to keep the pole up for the whole\n\
-         /// episode (`must_balance: true`: the hand-made bank (`banks/handmade.bin`)).\n\
-         pub const MUST_BALANCE: bool = {};\n",
+         pub const RAM_BYTES: usize = {};\n",
         policies.max(8),
         pool.max(64),
         blob.len(),
         layout_name,
-        ram_bytes,
-        must_balance
+        ram_bytes
     );
     fs::write(out.join("config.rs"), config).expect("write config.rs");
 }
@@ -130,7 +125,7 @@ fn decode_and_generate(blob: Vec<u8>) -> (String, Option<(usize, usize)>) {
                 Err(_) => {
                     generated.push_str(
                         "/// The bank did not decode: no generated policies.\n\
-                         #[derive(Clone, Copy, Debug, PartialEq, Eq)] pub enum CspActError { UnknownContext }\n\
+                         #[derive(Clone, Copy, Debug, PartialEq, Eq)] pub enum CspActError { UnknownContext, NonFiniteObservation, NonFiniteAction }\n\
                          pub fn csp_act(_: u32, _: &[f32; 4], _: &mut [f32; 1]) -> Result<(), CspActError> { Err(CspActError::UnknownContext) }\n",
                     );
                     (generated, None)

@@ -63,6 +63,11 @@ echo "== on-target tests with the hand-made bank (banks/handmade.bin: dense netw
 CSP_BANK=banks/handmade.bin cargo test --release
 CSP_BANK=banks/handmade.bin cargo run --release
 
+echo "== on-target tests with the every-operator bank (banks/operators.bin: sin, cos, exp, log, div, mul;"
+echo "   golden vectors with NonFiniteObservation and NonFiniteAction errors, one closed loop ending in NaN)"
+CSP_BANK=banks/operators.bin cargo test --release
+CSP_BANK=banks/operators.bin cargo run --release
+
 echo "== cost report (instructions per action; timings are reported, never asserted)"
 # The report compares against the hand-made bank's dense network and hand-written floor.
 CSP_BANK=banks/handmade.bin cargo run -q --profile bench-report --features mps2-full --bin report

@@ -3,13 +3,16 @@
 #   1. install what the firmware needs (scripts/setup.sh: Rust targets, qemu-system-arm);
 #   2. build the host tools (release);
 #   3. train CSP on cartpole-fl-ood with the quick preset, seed 0, into runs/demo-csp-s0;
-#   4. export its test tasks as a policy bank (runs/demo-csp-s0/bank.bin, returns in export.csv)
-#      and print the compiled formulas (csp show; in full in formulas.txt);
-#   5. compute the bank's golden vectors on the host (make-firmware-bank --golden-for);
-#   6. run the bank on the Cortex-M4F under QEMU: the on-target tests (golden actions and
-#      closed-loop trajectories bit for bit, context switching, corrupt blobs) and the inference
-#      app (one closed-loop episode per context);
-#   7. print a summary.
+#   4. export its test tasks as a policy bank (runs/demo-csp-s0/bank.bin, returns in export.csv);
+#   5-7. scripts/bank-to-device.sh: print the compiled formulas (csp show; in full in
+#      formulas.txt), compute the bank's golden vectors on the host (make-firmware-bank
+#      --golden-for), and run the bank on the Cortex-M4F under QEMU: the on-target tests (golden
+#      actions, errors and closed-loop trajectories bit for bit, context switching, corrupt blobs)
+#      and the inference app (one closed-loop episode per context);
+#   8. print a summary.
+#
+# The formulas a training finds differ by CPU (burn's matrix kernels are chosen per CPU, so the
+# training path differs); the steps after training hold for any bank.
 #
 # Usage: bash scripts/demo.sh
 #
@@ -19,9 +22,8 @@
 #     num_extra_rl_steps_posterior=100 num_steps_per_eval=200 q_hidden=32,32 encoder_hidden=32,32
 #     csp_context_hidden=16 csp_std_hidden=16" bash scripts/demo.sh
 #
-# The firmware links for QEMU's mps2-an386 capped to a realistic part (256 KiB flash, 64 KiB RAM)
-# when the bank fits it; a bank that does not (a barely trained, dense one) is run with
-# `--features mps2-full` (the board's whole memory) instead, and the summary says which.
+# The firmware links for QEMU's mps2-an386 capped to a realistic part when the bank fits it, and
+# with the board's whole memory otherwise (scripts/bank-to-device.sh; the summary says which).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 root=$PWD
@@ -50,45 +52,8 @@ echo "== export: the test tasks -> $run/bank.bin"
 "$csp" export "$run" --tasks test --out "$run/bank.bin" --csv "$run/export.csv" | tee "$log"
 export_line=$(grep -m1 "of the full agent's return" "$log" || true)
 
-echo "== show: the compiled formulas (long lines cut at 300 characters; in full in $run/formulas.txt)"
-"$csp" show "$run/bank.bin" --env cartpole-fl-ood > "$run/formulas.txt"
-cut -c1-300 "$run/formulas.txt"
-
-echo "== golden vectors on the host -> $run/bank.golden.rs"
-target/release/make-firmware-bank --golden-for "$run/bank.bin" --out "$run/bank.golden.rs" \
-  | tee "$log"
-
-echo "== the bank on the device (QEMU, Cortex-M4F)"
-export CSP_BANK="$root/$run/bank.bin" CSP_GOLDEN="$root/$run/bank.golden.rs"
-cd csp-embedded
-features=()
-layout="mps2-an386 capped to 256 KiB flash / 64 KiB RAM"
-if ! cargo test --release --no-run >"$log" 2>&1; then
-  if grep -qE "does not fit|overflowed|will not fit" "$log"; then
-    echo "the bank does not fit the capped part; building for mps2-an386's whole memory"
-    grep -E "does not fit|overflowed|will not fit" "$log" | head -n 3
-    features=(--features mps2-full)
-    layout="mps2-an386 whole memory (4 MiB / 4 MiB): the bank does not fit the capped part"
-  else
-    cat "$log"
-    echo "demo: the firmware does not build" >&2
-    exit 1
-  fi
-fi
-
-echo "-- on-target tests"
-cargo test --release ${features[@]+"${features[@]}"} --test on_target 2>&1 \
-  | tee "$root/$run/device-tests.txt"
-tests_line=$(grep -E "^[0-9]+ passed, [0-9]+ failed" "$root/$run/device-tests.txt" || true)
-case "$tests_line" in
-  *" 0 failed"*) ;;
-  *) echo "demo: the on-target tests failed" >&2; exit 1 ;;
-esac
-
-echo "-- inference app"
-cargo run -q --release ${features[@]+"${features[@]}"} --bin csp-embedded \
-  | tee "$root/$run/device-app.txt"
-app_line=$(grep "contexts=" "$root/$run/device-app.txt" || true)
+# The steps after training hold for any bank, whatever formula the training found.
+bash scripts/bank-to-device.sh "$run/bank.bin" "$run" cartpole-fl-ood
 cd "$root"
 
 echo
@@ -96,10 +61,5 @@ echo "== summary"
 echo "run:       $run (config.toml, metrics.csv, curve.png, checkpoint.bin)"
 echo "training:  $train_line"
 echo "export:    $run/bank.bin ($(wc -c <"$run/bank.bin") bytes); ${export_line:-see $run/export.csv}"
-echo "formulas:  $run/formulas.txt"
-echo "golden:    $run/bank.golden.rs"
-echo "device:    $layout"
-echo "on-target: $tests_line (golden actions and trajectories bit for bit; $run/device-tests.txt)"
-echo "app:       ${app_line#csp-embedded: } ($run/device-app.txt)"
-grep "^csp-embedded: context [0-9]" "$run/device-app.txt" | sed 's/^csp-embedded: /           /'
+cat "$run/summary.txt"
 echo "time:      $(($(date +%s) - t0)) s"

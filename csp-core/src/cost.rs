@@ -4,8 +4,10 @@
 //! comparisons are free. The output squash `tanh` and the box map are counted apart too, since
 //! the paper's CSP column (4 FLOPs for `c1*theta + c2*theta_dot + b`) leaves them out.
 //!
-//! A linear unit `w1*x1 + ... + wk*xk + b` costs k multiplications and k additions (the bias
-//! included); a folded constant term costs one addition.
+//! The counts are those of the formula as it prints (`expression`, `csp show`): a linear unit
+//! `w1*x1 + ... + wk*xk + c` costs k multiplications and k additions, its constant `c` included;
+//! one whose printed constant is 0 costs k - 1 additions. Constant terms (branches that depend on
+//! no input) are folded into `c`, as the formula shows them, so they cost nothing of their own.
 
 use crate::bank::{CONST_SRC, PolicyRef, Program, Unit};
 use crate::ops::Op;
@@ -53,11 +55,21 @@ impl<const P: usize, const N: usize> PolicyRef<'_, P, N> {
             .terms
             .get(start..start + unit.n_terms as usize)
             .unwrap_or(&[]);
-        let muls = terms.iter().filter(|t| t.src != CONST_SRC).count() as u32;
-        let k = terms.len() as u32 + u32::from(unit.init != 0.0);
+        let live = terms.iter().filter(|t| t.src != CONST_SRC).count() as u32;
+        // The unit's printed constant, summed in the printer's order.
+        let constant = terms
+            .iter()
+            .filter(|t| t.src == CONST_SRC)
+            .fold(unit.init, |c, t| c + t.coef)
+            + unit.bias;
+        let adds = if live == 0 {
+            0
+        } else {
+            live - 1 + u32::from(constant != 0.0)
+        };
         Cost {
-            adds: k,
-            muls,
+            adds,
+            muls: live,
             ..Cost::default()
         }
     }

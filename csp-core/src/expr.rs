@@ -54,6 +54,22 @@ impl<'a, const P: usize, const N: usize> PolicyRef<'a, P, N> {
         })
     }
 
+    /// The deployed action of dimension `dim` as a list of definitions, every operator node
+    /// once: `n0 = ...; n1 = ...; tanh(...)` over `n{i}` references. This is the form the
+    /// operation counts ([`PolicyRef::cost`]) count, and the form [`PolicyRef::expression`]
+    /// falls back to when the inline formula would be long; inline, a node that two units read
+    /// prints twice although the policy computes it once.
+    pub fn definitions<'n>(
+        &self,
+        dim: usize,
+        names: &'n [&'n str],
+    ) -> Option<Expression<'a, 'n, P, N>> {
+        self.expression(dim, names).map(|e| Expression {
+            by_reference: true,
+            ..e
+        })
+    }
+
     /// The pre-squash formula of dimension `dim` (what the symbolic network computes).
     pub fn raw_expression<'n>(
         &self,
@@ -209,7 +225,7 @@ impl<const P: usize, const N: usize> Expression<'_, '_, P, N> {
 
 impl<const P: usize, const N: usize> fmt::Display for Expression<'_, '_, P, N> {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-        if !self.by_reference && self.inline_size() > INLINE_LIMIT {
+        if self.by_reference || self.inline_size() > INLINE_LIMIT {
             let by_ref = Expression {
                 policy: self.policy,
                 program: self.program,
@@ -223,8 +239,15 @@ impl<const P: usize, const N: usize> fmt::Display for Expression<'_, '_, P, N> {
                 by_ref.write_node(f, n + i)?;
                 f.write_str("; ")?;
             }
-            return by_ref.fmt(f);
+            return by_ref.write_output(f);
         }
+        self.write_output(f)
+    }
+}
+
+impl<const P: usize, const N: usize> Expression<'_, '_, P, N> {
+    /// Writes the output unit, squashed and boxed as the policy acts.
+    fn write_output(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         let out = match self
             .policy
             .bank()

@@ -93,6 +93,12 @@ fn constant_branch_folds_and_keeps_bits() {
         "0.5000*x + 2.000*theta + 2.295"
     );
     assert_eq!(p.selected_paths(0), Some(2));
+    // The folded constant is one summand of the printed formula: 2 multiplications, 2 additions.
+    let cost = p.cost(0).unwrap();
+    assert_eq!(
+        (cost.adds, cost.muls, cost.divs, cost.flops()),
+        (2, 2, 0, 4)
+    );
     let obs = [0.3f32, 0.0, -0.1, 0.0];
     let mut e = [0.0f32];
     p.expressions(&obs, &mut e).unwrap();
@@ -123,8 +129,9 @@ fn safe_forms_print_under_their_names() {
         p.expression(0, &NAMES).unwrap().to_string(),
         "box[-2.000, 2.000](tanh(1.000*sdiv(1.000*x, 1.000*theta)))"
     );
+    // As printed: three multiplications by 1.000, one division, no addition.
     let c = p.cost(0).unwrap();
-    assert_eq!((c.adds, c.muls, c.divs), (3, 3, 1));
+    assert_eq!((c.adds, c.muls, c.divs), (0, 3, 1));
     let mut a = [0.0f32];
     p.act(&[1.0, 0.0, 0.001, 0.0], &mut a).unwrap();
     assert_eq!(a[0], 0.0, "denominator below 0.01 gives 0, tanh(0) = 0");
@@ -165,6 +172,46 @@ fn compiled_equals_dense_on_random_networks() {
         }
     }
     assert_eq!(checked, 6 * 4 * 4 * 20);
+}
+
+#[test]
+fn cost_counts_the_operations_the_formula_prints() {
+    // The counts are those of the printed formula in its definitions form (every node once):
+    // each binary + or - is an addition, each * a multiplication, smul a multiplication, sdiv a
+    // division, and ifelse's sigmoid blend 3 additions, 2 multiplications and 1 division.
+    let mut rng = Rng(99);
+    let mut checked = 0;
+    for kind in ArchKind::ALL {
+        for n in [1usize, 4, 9] {
+            let arch = Arch::new(kind, n).unwrap();
+            for density in [0.005f32, 0.02, 0.1, 0.4] {
+                let mut net = random_net(&arch, &mut rng, density, 2.0);
+                // Some zero biases, so that units without a printed constant occur too.
+                for b in net.b.iter_mut().step_by(3) {
+                    *b = 0.0;
+                }
+                let mut bank = PolicyBank::<2, 4096>::new(arch, 1).unwrap();
+                bank.push_compiled(&arch, ctx(0), &[net.params()], &[ActionMap::UNIT])
+                    .unwrap();
+                let p = bank.policy(0).unwrap();
+                let f = p.definitions(0, &NAMES).unwrap().to_string();
+                let count = |s: &str| f.matches(s).count() as u32;
+                let ifelse = count("ifelse(");
+                let c = p.cost(0).unwrap();
+                assert_eq!(
+                    (c.adds, c.muls, c.divs),
+                    (
+                        count(" + ") + count(" - ") + 3 * ifelse,
+                        count("*") + count("smul(") + 2 * ifelse,
+                        count("sdiv(") + ifelse
+                    ),
+                    "{kind:?} n={n} density={density}: {f}"
+                );
+                checked += 1;
+            }
+        }
+    }
+    assert_eq!(checked, 6 * 3 * 4);
 }
 
 #[test]

@@ -14,7 +14,7 @@ pub const EXIT_FAILED: u8 = 1;
 pub const EXIT_BAD_BANK: u8 = 2;
 /// Exit code: the bank decoded but is not a CartPole bank (observation or action size, context).
 pub const EXIT_NOT_CARTPOLE: u8 = 3;
-/// Exit code: an evaluation error (no policy for a context, non-finite observation).
+/// Exit code: a context of the bank has no policy to select.
 pub const EXIT_EVAL: u8 = 4;
 /// Exit code: a panic.
 pub const EXIT_PANIC: u8 = 101;
@@ -133,6 +133,20 @@ pub fn blob_error_text(e: csp_core::BlobError) -> &'static str {
         E::BufferTooSmall => "buffer too small",
         E::DuplicateContext => "two policies share a context id",
         _ => "unknown bank error",
+    }
+}
+
+/// A short text for an evaluation error, without `core::fmt`.
+pub fn eval_error_text(e: csp_core::EvalError) -> &'static str {
+    use csp_core::EvalError as E;
+    match e {
+        E::NonFiniteAction { .. } => "the formula overflowed into NaN",
+        E::NonFiniteObservation { .. } => "an observation value is not finite",
+        E::ObservationLength => "the observation has the wrong length",
+        E::OutputLength => "the action has the wrong length",
+        E::NoSuchPolicy => "no policy for that context",
+        E::ParamLength => "the network parameters do not fit the architecture",
+        _ => "unknown evaluation error",
     }
 }
 

@@ -38,12 +38,13 @@ pub use csp_core;
 use csp_core::bank::PolicyBank;
 
 /// The build's configuration, written by the build script for the embedded bank and the chosen
-/// memory layout: [`MAX_POLICIES`], [`POOL`], [`BANK_LEN`], [`LAYOUT`], [`RAM_BYTES`] and
-/// [`MUST_BALANCE`].
+/// memory layout: [`MAX_POLICIES`], [`POOL`], [`BANK_LEN`], [`LAYOUT`] and [`RAM_BYTES`]. Whether
+/// every policy must balance ([`MUST_BALANCE`]) is read from the golden vectors themselves.
 mod config {
     include!(concat!(env!("OUT_DIR"), "/config.rs"));
 }
-pub use config::{BANK_LEN, LAYOUT, MAX_POLICIES, MUST_BALANCE, POOL, RAM_BYTES};
+pub use config::{BANK_LEN, LAYOUT, MAX_POLICIES, POOL, RAM_BYTES};
+pub use golden::MUST_BALANCE;
 
 /// The firmware's policy bank: [`MAX_POLICIES`] policies sharing pools of [`POOL`] entries. For
 /// the hand-made bank that is `PolicyBank<8, 64>` (about 3.7 KB of RAM); the build script raises

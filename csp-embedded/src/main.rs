@@ -7,11 +7,12 @@
 //! the steps the pole stayed up, then one summary line (integers only) with the peak stack
 //! measured by stack painting.
 //!
-//! Exit status: 0 when the bank decoded and every context ran to its end (the full episode or
-//! the step the pole fell). A trained policy letting the pole fall early is a result, not an
-//! error, so it still exits 0 -- except for a bank whose golden vectors say `must_balance: true`
-//! (the hand-made bank (`banks/handmade.bin`), [`csp_embedded::MUST_BALANCE`]), where a fall exits with
-//! [`host::EXIT_FAILED`].
+//! Exit status: 0 when the bank decoded and every context ran to its end (the full episode, the
+//! step the pole fell, or the step whose action was an evaluation error, such as a formula that
+//! overflowed into NaN). A trained policy letting the pole fall early is a result, not an error,
+//! so it still exits 0 -- except for a bank whose golden vectors say `must_balance: true` (the
+//! hand-made bank, `banks/handmade.bin`; [`csp_embedded::MUST_BALANCE`]), where a policy that
+//! does not balance exits with [`host::EXIT_FAILED`].
 //!
 //! A corrupt or incompatible bank is reported (`bank rejected: <reason>`) and ends the program
 //! with exit code [`host::EXIT_BAD_BANK`]; nothing panics on bad input.
@@ -63,23 +64,29 @@ fn main() -> ! {
                 .nl();
             host::exit(host::EXIT_NOT_CARTPOLE)
         };
-        match app::run_episode(&policy, &params, app::START, app::STEPS, |_, _, _| {}) {
-            Ok(n) => {
-                steps += n as u64;
-                if n == app::STEPS {
-                    balanced += 1;
-                }
-                out.str("csp-embedded: context ").u32(id).str(" balanced ");
-                out.u64(n as u64).str(" of ");
-                out.u64(app::STEPS as u64).str(" steps").nl();
-            }
-            Err(_) => {
-                out.str("csp-embedded: evaluation error in context ")
-                    .u32(id)
-                    .nl();
-                host::exit(host::EXIT_EVAL)
-            }
+        // A policy may end its episode with an evaluation error (a formula that overflows into
+        // NaN): like a fall, that is the policy's result, reported with the steps it ran.
+        let mut ran = 0usize;
+        let result = app::run_episode(&policy, &params, app::START, app::STEPS, |_, _, _| {
+            ran += 1;
+        });
+        let n = match result {
+            Ok(n) => n,
+            Err(_) => ran,
+        };
+        steps += n as u64;
+        if n == app::STEPS {
+            balanced += 1;
         }
+        out.str("csp-embedded: context ").u32(id).str(" balanced ");
+        out.u64(n as u64).str(" of ");
+        out.u64(app::STEPS as u64).str(" steps");
+        if let Err(e) = result {
+            out.str(" (then an evaluation error: ")
+                .str(host::eval_error_text(e))
+                .str(")");
+        }
+        out.nl();
     }
     out.str("csp-embedded: contexts=").u64(bank.len() as u64);
     out.str(" balanced=")

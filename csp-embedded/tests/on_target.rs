@@ -18,7 +18,7 @@ use csp_core::blob::{FRAME_LEN, crc32};
 use csp_core::dense::{NetworkParams, evaluate};
 use csp_core::plants::cartpole::CartPoleState;
 use csp_core::{BlobError, CapacityError, EvalError, PolicyBank};
-use csp_embedded::golden::{DenseGolden, GOLDEN, PolicyGolden};
+use csp_embedded::golden::{DenseGolden, Expect, GOLDEN, PolicyGolden};
 use csp_embedded::{BANK_BLOB, BANK_LEN, Bank, MAX_POLICIES, POOL, app, empty_bank, floor, host};
 use panic_semihosting as _;
 
@@ -92,6 +92,27 @@ fn obs_of(bits: &[u32; 4]) -> [f32; 4] {
     bits.map(f32::from_bits)
 }
 
+/// What the device computed, as a number for a failure report (see [`Expect::code`]).
+fn code_of(r: Result<f32, EvalError>) -> u64 {
+    Expect::of(r).map_or(0xEFFF_FFFF, Expect::code)
+}
+
+/// Whether the generated dispatcher's result is the golden one (it reports the same errors as
+/// csp-core's `act`, without the index).
+fn generated_matches(
+    want: Expect,
+    r: Result<(), csp_embedded::generated::CspActError>,
+    out: f32,
+) -> bool {
+    use csp_embedded::generated::CspActError as G;
+    match (want, r) {
+        (Expect::Bits(b), Ok(())) => out.to_bits() == b,
+        (Expect::NonFiniteObservation(_), Err(G::NonFiniteObservation)) => true,
+        (Expect::NonFiniteAction(_), Err(G::NonFiniteAction)) => true,
+        _ => false,
+    }
+}
+
 fn bank_decodes_with_golden_contexts() -> TestResult {
     let bank = bank()?;
     let g = golden_or_skip!();
@@ -139,6 +160,7 @@ fn bank_decodes_with_golden_contexts() -> TestResult {
 fn golden_actions_bit_exact() -> TestResult {
     let bank = bank()?;
     let g = golden_or_skip!();
+    let (mut values, mut errors) = (0u32, 0u32);
     for (i, pg) in g.iter().enumerate() {
         let p = bank
             .policy(i)
@@ -146,27 +168,33 @@ fn golden_actions_bit_exact() -> TestResult {
         for (k, o) in pg.observations.iter().enumerate() {
             let obs = obs_of(o);
             let (mut e, mut a) = ([0.0f32], [0.0f32]);
-            p.expressions(&obs, &mut e)
-                .map_err(|_| fail("expressions failed", i as u64, k as u64, 0))?;
-            p.act(&obs, &mut a)
-                .map_err(|_| fail("act failed", i as u64, k as u64, 0))?;
-            let (ge, ga) = (pg.expressions[k], pg.actions[k]);
+            let expression = p.expressions(&obs, &mut e).map(|()| e[0]);
+            let action = p.act(&obs, &mut a).map(|()| a[0]);
             ensure!(
-                e[0].to_bits() == ge,
-                "expression bits (policy, obs, device)",
+                pg.expressions[k].matches(expression),
+                "expression (policy, obs, device bits or error code)",
                 i,
                 k,
-                e[0].to_bits()
+                code_of(expression)
             );
             ensure!(
-                a[0].to_bits() == ga,
-                "action bits (policy, obs, device)",
+                pg.actions[k].matches(action),
+                "action (policy, obs, device bits or error code)",
                 i,
                 k,
-                a[0].to_bits()
+                code_of(action)
             );
+            match pg.actions[k] {
+                Expect::Bits(_) => values += 1,
+                _ => errors += 1,
+            }
         }
     }
+    hprintln!(
+        "  {} actions bit for bit, {} errors error for error",
+        values,
+        errors
+    );
     Ok(Outcome::Pass)
 }
 
@@ -217,14 +245,13 @@ fn dense_network_matches_golden() -> TestResult {
             biases: &net.b,
         };
         for (k, o) in pg.observations.iter().enumerate() {
-            let v = evaluate(&arch, &params, &obs_of(o))
-                .map_err(|_| fail("dense evaluation failed", i as u64, k as u64, 0))?;
+            let v = evaluate(&arch, &params, &obs_of(o));
             ensure!(
-                v.to_bits() == pg.expressions[k],
-                "dense bits (policy, obs, device)",
+                pg.expressions[k].matches(v),
+                "dense result (policy, obs, device bits or error code)",
                 i,
                 k,
-                v.to_bits()
+                code_of(v)
             );
         }
     }
@@ -236,21 +263,19 @@ fn generated_code_matches_golden() -> TestResult {
     let g = golden_or_skip!();
     for pg in g {
         for (k, o) in pg.observations.iter().enumerate() {
-            let mut out = [0.0f32];
+            let mut out = [7.0f32];
+            let r =
+                csp_embedded::generated::csp_act(pg.context_id, black_box(&obs_of(o)), &mut out);
             ensure!(
-                csp_embedded::generated::csp_act(pg.context_id, black_box(&obs_of(o)), &mut out)
-                    .is_ok(),
-                "generated dispatcher knows the context",
-                k,
-                pg.context_id,
-                0
-            );
-            ensure!(
-                out[0].to_bits() == pg.actions[k],
-                "generated action bits (obs, device, host)",
+                generated_matches(pg.actions[k], r, out[0]),
+                "generated action (obs, device bits, host bits or error code)",
                 k,
                 out[0].to_bits(),
-                pg.actions[k]
+                pg.actions[k].code()
+            );
+            ensure!(
+                r.is_ok() || out[0] == 7.0,
+                "generated code touched out on error"
             );
         }
     }
@@ -275,10 +300,15 @@ fn floor_matches_first_policy() -> TestResult {
         pg.coefs == Some([floor::C1.to_bits(), floor::C2.to_bits(), floor::B.to_bits()]),
         "floor coefficients"
     );
+    // The floor is the bare formula, without act's checks: it is compared where act gives a
+    // value.
     for (k, o) in pg.observations.iter().enumerate() {
+        let Some(want) = pg.actions[k].bits() else {
+            continue;
+        };
         let a = floor::cartpole_action(black_box(&obs_of(o)));
         ensure!(
-            a.to_bits() == pg.actions[k],
+            a.to_bits() == want,
             "floor action bits (obs, device)",
             k,
             a.to_bits(),
@@ -311,14 +341,13 @@ fn context_switching_across_contexts() -> TestResult {
         );
         let o = k % pg.observations.len();
         let mut a = [0.0f32];
-        p.act(&obs_of(&pg.observations[o]), &mut a)
-            .map_err(|_| fail("act failed", j as u64, o as u64, 0))?;
+        let action = p.act(&obs_of(&pg.observations[o]), &mut a).map(|()| a[0]);
         ensure!(
-            a[0].to_bits() == pg.actions[o],
-            "action after a switch (policy, obs, device)",
+            pg.actions[o].matches(action),
+            "action after a switch (policy, obs, device bits or error code)",
             j,
             o,
-            a[0].to_bits()
+            code_of(action)
         );
         seen[j] = true;
         if j != last {
@@ -537,15 +566,15 @@ fn failed_decode_leaves_bank_empty_then_recovers() -> TestResult {
 /// The serving bank of the update test: two banks, one serving and one to decode into.
 type Serving = csp_core::ServingBank<MAX_POLICIES, POOL>;
 
-/// Bits of the serving bank's actions for every context on a few observations, to compare.
+/// What the serving bank computes for every context on a few observations (action bits, or the
+/// error), hashed, to compare.
 fn serving_fingerprint(s: &Serving) -> Result<u32, Fail> {
     let mut h = 0x811C_9DC5u32;
     for p in s.bank().iter() {
         for o in [[0.0f32, 0.0, 0.03, 0.0], [0.1, -0.2, -0.05, 0.3]] {
             let mut a = [0.0f32];
-            p.act(&o, &mut a)
-                .map_err(|_| fail("serving bank failed to act", p.context().id as u64, 0, 0))?;
-            h = (h ^ a[0].to_bits()).wrapping_mul(0x0100_0193);
+            let r = p.act(&o, &mut a).map(|()| a[0]);
+            h = (h ^ code_of(r) as u32).wrapping_mul(0x0100_0193);
         }
         h = (h ^ p.context().id).wrapping_mul(0x0100_0193);
     }
@@ -699,39 +728,42 @@ fn closed_loop_matches_host_trajectory() -> TestResult {
         let p = bank
             .select(pg.context_id)
             .map_err(|_| fail("select failed", i as u64, 0, 0))?;
-        let params = app::plant(&p.context().values).ok_or(fail(
-            "no plant for the context",
-            i as u64,
-            0,
-            0,
-        ))?;
-        // The host ran every step up to and including the one that reached a terminal state.
-        let ran = if pg.balanced == app::STEPS {
-            app::STEPS
-        } else {
-            pg.balanced + 1
+        let plant = app::plant(&p.context().values);
+        let (Some(params), Some(ep)) = (plant, &pg.episode) else {
+            // The host had no plant for these context values either: nothing to run.
+            ensure!(
+                plant.is_none() && pg.episode.is_none(),
+                "the host and the device disagree on the context's plant",
+                i,
+                0,
+                0
+            );
+            hprintln!("  context {}: no CartPole plant, no episode", pg.context_id);
+            continue;
+        };
+        // The host ran every step up to and including the one that reached a terminal state;
+        // a step whose action was an error ended the episode without acting.
+        let ran = match (ep.error, ep.balanced == app::STEPS) {
+            (Some(_), _) => ep.balanced,
+            (None, true) => app::STEPS,
+            (None, false) => ep.balanced + 1,
         };
         ensure!(
-            pg.balanced <= app::STEPS
-                && pg.trajectory_actions.len() == ran
-                && pg.trajectory_states.len() == ran + 1,
+            ep.balanced <= app::STEPS && ep.actions.len() == ran && ep.states.len() == ran + 1,
             "golden trajectory length (policy, balanced, actions)",
             i,
-            pg.balanced,
-            pg.trajectory_actions.len()
+            ep.balanced,
+            ep.actions.len()
         );
-        let s0: CartPoleState = pg.trajectory_states[0].map(f64::from_bits);
+        let s0: CartPoleState = ep.states[0].map(f64::from_bits);
         let mut first_bad: Option<(usize, u64)> = None;
         let mut visited = 0usize;
-        let balanced = app::run_episode(&p, &params, s0, app::STEPS, |t, a, s| {
+        let result = app::run_episode(&p, &params, s0, app::STEPS, |t, a, s| {
             visited += 1;
             if first_bad.is_some() {
                 return;
             }
-            match (
-                pg.trajectory_actions.get(t),
-                pg.trajectory_states.get(t + 1),
-            ) {
+            match (ep.actions.get(t), ep.states.get(t + 1)) {
                 (Some(&ga), _) if a.to_bits() != ga => {
                     first_bad = Some((t, u64::from(a.to_bits())))
                 }
@@ -740,8 +772,7 @@ fn closed_loop_matches_host_trajectory() -> TestResult {
                 // The device goes on after the host's episode ended.
                 (None, _) => first_bad = Some((t, u64::MAX)),
             }
-        })
-        .map_err(|_| fail("evaluation error in the loop", i as u64, 0, 0))?;
+        });
         if let Some((t, got)) = first_bad {
             return Err(fail(
                 "trajectory differs from the host (policy, step, device bits)",
@@ -750,19 +781,40 @@ fn closed_loop_matches_host_trajectory() -> TestResult {
                 got,
             ));
         }
+        let (balanced, error) = match result {
+            Ok(n) => (n, None),
+            Err(e) => (visited, Some(e)),
+        };
         ensure!(
-            visited == ran && balanced == pg.balanced,
+            visited == ran && balanced == ep.balanced,
             "the device's episode ended at another step than the host's (policy, device, host)",
             i,
             balanced,
-            pg.balanced
+            ep.balanced
         );
+        match (ep.error, error) {
+            (None, None) => {}
+            (Some(want), Some(e)) if want.matches(Err(e)) => {}
+            _ => {
+                return Err(fail(
+                    "the episode's evaluation error differs from the host's (policy, step, device)",
+                    i as u64,
+                    visited as u64,
+                    error.map_or(0, |e| code_of(Err(e))),
+                ));
+            }
+        }
         hprintln!(
-            "  context {}: {} steps equal to the host's bit for bit; the pole stayed up {} of {} steps",
+            "  context {}: {} steps equal to the host's bit for bit; the pole stayed up {} of {} steps{}",
             pg.context_id,
             visited,
             balanced,
-            app::STEPS
+            app::STEPS,
+            if error.is_some() {
+                ", then the same evaluation error"
+            } else {
+                ""
+            }
         );
         if GOLDEN.must_balance {
             ensure!(
@@ -790,18 +842,27 @@ fn app_start_closed_loop_every_context() -> TestResult {
     );
     for p in bank.iter() {
         let id = p.context().id;
-        let params =
-            app::plant(&p.context().values).ok_or(fail("no plant for context", id as u64, 0, 0))?;
-        let n = app::run_episode(&p, &params, app::START, app::STEPS, |_, _, _| {})
-            .map_err(|_| fail("evaluation error", id as u64, 0, 0))?;
+        let Some(params) = app::plant(&p.context().values) else {
+            ensure!(!GOLDEN.must_balance, "no plant for context", id, 0, 0);
+            hprintln!("  context {}: no CartPole plant, no episode", id);
+            continue;
+        };
+        let mut ran = 0usize;
+        let result = app::run_episode(&p, &params, app::START, app::STEPS, |_, _, _| ran += 1);
         if GOLDEN.must_balance {
+            let n = result.map_err(|_| fail("evaluation error", id as u64, ran as u64, 0))?;
             ensure!(n == app::STEPS, "the pole fell (context, steps)", id, n, 0);
         } else {
             hprintln!(
-                "  context {}: the pole stayed up {} of {} steps from app::START",
+                "  context {}: the pole stayed up {} of {} steps from app::START{}",
                 id,
-                n,
-                app::STEPS
+                result.unwrap_or(ran),
+                app::STEPS,
+                if result.is_err() {
+                    ", then an evaluation error"
+                } else {
+                    ""
+                }
             );
         }
     }

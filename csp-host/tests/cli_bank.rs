@@ -35,6 +35,14 @@ fn show_prints_formulas_paths_and_costs() {
     assert!(s.contains("context 40 force_mag="), "{s}");
     assert!(s.contains("a0 = tanh(") && s.contains("theta_dot"), "{s}");
     assert!(s.contains("selected paths") && s.contains("FLOPs"), "{s}");
+    // The count is that of the printed formula: context 43's folded constant is one summand,
+    // `tanh(c1*theta + c2*theta_dot + c)` is 2 multiplications and 2 additions.
+    let ctx43 = s.split("context 43 ").nth(1).expect("context 43");
+    assert!(
+        ctx43.contains("a0 = tanh(13.39*theta + 1.503*theta_dot + 0.06130)"),
+        "{ctx43}"
+    );
+    assert!(ctx43.contains("4 FLOPs (2 add, 2 mul, 0 div)"), "{ctx43}");
 }
 
 #[test]

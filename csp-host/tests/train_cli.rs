@@ -2,7 +2,7 @@
 
 mod common;
 
-use common::metrics_without_wall;
+use common::{TINY, metrics_without_wall};
 use csp_host::envs::make_env;
 use csp_host::nn::rng::seeded;
 use csp_host::train::Trainer;
@@ -19,24 +19,6 @@ fn tmp(name: &str) -> PathBuf {
     let _ = std::fs::remove_dir_all(&d);
     d
 }
-
-/// Settings that make a run take seconds.
-const TINY: &[&str] = &[
-    "num_iterations=4",
-    "num_initial_steps=200",
-    "num_tasks_sample=2",
-    "num_steps_prior=100",
-    "num_extra_rl_steps_posterior=100",
-    "num_train_steps_per_itr=30",
-    "meta_batch=4",
-    "batch_size=32",
-    "embedding_batch_size=16",
-    "policy_hidden=16,16",
-    "q_hidden=32,32",
-    "encoder_hidden=16",
-    "eval_every=2",
-    "checkpoint_every=2",
-];
 
 fn train(out: &Path, extra: &[&str]) -> std::process::Output {
     let mut c = csp();

@@ -23,6 +23,7 @@
 //! The golden format is `csp-embedded/src/golden.rs`; the firmware includes the file at build
 //! time (`CSP_GOLDEN`) and compares bit for bit.
 
+use csp_core::EvalError;
 use csp_core::arch::{Arch, ArchKind};
 use csp_core::bank::{ActionMap, Context, PolicyBank, PolicyRef};
 use csp_core::dense::{NetworkParams, evaluate};
@@ -144,17 +145,12 @@ pub fn cartpole_net(arch: &Arch, c1: f32, c2: f32, b: f32) -> Net {
         m: vec![false; arch.num_weights()],
         b: vec![0.0; arch.num_biases()],
     };
-    let mut set = |l: usize, unit: usize, input: usize, w: f32| {
-        let i = arch.weight_offset(l) + unit * arch.layer_input_dim(l) + input;
-        net.w[i] = w;
-        net.m[i] = true;
-    };
     let out = arch.num_layers();
-    set(out, 0, 2, c1);
-    set(out, 0, 3, c2);
+    set_weight(arch, &mut net, out, 0, 2, c1);
+    set_weight(arch, &mut net, out, 0, 3, c2);
     // Dead branch: layer-1 product #0 of x and x_dot; nothing reads it, so it compiles away.
-    set(0, 0, 0, 0.75);
-    set(0, 1, 1, -1.25);
+    set_weight(arch, &mut net, 0, 0, 0, 0.75);
+    set_weight(arch, &mut net, 0, 1, 1, -1.25);
     net.b[arch.bias_offset(out)] = b;
     net
 }
@@ -200,6 +196,22 @@ pub fn rollout(
     s0: CartPoleState,
     mut act: impl FnMut(&[f32; 4]) -> f32,
 ) -> Episode {
+    let (ep, never) =
+        rollout_fallible(params, s0, |o| Ok::<f32, core::convert::Infallible>(act(o)));
+    match never {
+        Some(e) => match e {},
+        None => ep,
+    }
+}
+
+/// [`rollout`] for an `act` that can fail, exactly as the firmware's `app::run_episode` runs a
+/// policy: an error ends the episode at the step that gave it, without acting, and is returned
+/// beside the episode.
+pub fn rollout_fallible<E>(
+    params: &CartPoleParams,
+    s0: CartPoleState,
+    mut act: impl FnMut(&[f32; 4]) -> Result<f32, E>,
+) -> (Episode, Option<E>) {
     let mut ep = Episode {
         actions: Vec::new(),
         states: vec![s0],
@@ -207,16 +219,19 @@ pub fn rollout(
     };
     let mut s = s0;
     for _ in 0..STEPS {
-        let a = act(&observe(&s));
+        let a = match act(&observe(&s)) {
+            Ok(a) => a,
+            Err(e) => return (ep, Some(e)),
+        };
         s = step(params, &s, f64::from(a));
         ep.actions.push(a);
         ep.states.push(s);
         if is_terminal(&s) {
-            return ep;
+            return (ep, None);
         }
         ep.balanced += 1;
     }
-    ep
+    (ep, None)
 }
 
 /// Worst fraction of the cart or pole limit reached over `starts` episodes of `act` in the
@@ -278,6 +293,10 @@ pub fn golden_observations() -> Vec<[f32; 4]> {
         [0.0, 0.0, 1e30, -1e30],
         [f32::MAX, f32::MIN, f32::MAX, f32::MAX],
         [0.0, 0.0, 0.013, -0.0371],
+        // Not finite: every policy must reject these with `NonFiniteObservation`.
+        [0.0, 0.0, f32::NAN, 0.0],
+        [f32::INFINITY, 0.0, 0.0, 0.0],
+        [0.0, 0.0, 0.0, f32::NEG_INFINITY],
     ];
     let mut rng = SplitMix(0x0B5E_4A71_0000_0001);
     for _ in 0..21 {
@@ -291,9 +310,9 @@ pub fn golden_observations() -> Vec<[f32; 4]> {
     obs
 }
 
-fn hex_list<T: Copy>(out: &mut String, indent: &str, items: &[T], f: impl Fn(T) -> String) {
+fn hex_list<T>(out: &mut String, indent: &str, items: &[T], f: impl Fn(&T) -> String) {
     for chunk in items.chunks(4) {
-        let line: Vec<String> = chunk.iter().map(|v| f(*v)).collect();
+        let line: Vec<String> = chunk.iter().map(&f).collect();
         let _ = writeln!(out, "{indent}{},", line.join(", "));
     }
 }
@@ -326,37 +345,32 @@ struct Origin<'a> {
     dense: Option<(&'a Arch, &'a Net)>,
 }
 
-/// One closed-loop episode of a bank policy (see [`rollout`]); an evaluation error is an error.
+/// One closed-loop episode of a bank policy ([`rollout_fallible`]); `None` when the context
+/// values are not a CartPole plant.
 fn policy_episode<const P: usize, const N: usize>(
     policy: &PolicyRef<'_, P, N>,
     s0: CartPoleState,
-) -> Result<Episode, String> {
+) -> Option<(Episode, Option<EvalError>)> {
     let ctx = policy.context();
     if ctx.values.len() < 2 || !(ctx.values[0] > 0.0 && ctx.values[1] > 0.0) {
-        return Err(format!(
-            "context {}: the context values are not (force_mag, length)",
-            ctx.id
-        ));
+        return None;
     }
-    let params = plant(&ctx.values);
-    let mut failed = None;
-    let ep = rollout(&params, s0, |o| {
+    Some(rollout_fallible(&plant(&ctx.values), s0, |o| {
         let mut a = [0.0f32];
-        match policy.act(o, &mut a) {
-            Ok(()) => a[0],
-            Err(e) => {
-                failed.get_or_insert(e);
-                f32::NAN
-            }
-        }
-    });
-    match failed {
-        Some(e) => Err(format!(
-            "context {}: evaluation error in the closed loop: {e}",
-            ctx.id
-        )),
-        None => Ok(ep),
-    }
+        policy.act(o, &mut a).map(|()| a[0])
+    }))
+}
+
+/// How the golden file writes a computed value or error (`csp-embedded/src/golden.rs`'s
+/// `Expect`): its bits, `Nan` (NaN bits are not portable), or the error the device must give.
+pub fn expect_text(r: Result<f32, EvalError>) -> Result<String, String> {
+    Ok(match r {
+        Ok(v) if v.is_nan() => "Nan".to_string(),
+        Ok(v) => format!("Bits(0x{:08x})", v.to_bits()),
+        Err(EvalError::NonFiniteObservation { index }) => format!("NonFiniteObservation({index})"),
+        Err(EvalError::NonFiniteAction { dim }) => format!("NonFiniteAction({dim})"),
+        Err(e) => return Err(format!("an error golden vectors do not hold: {e}")),
+    })
 }
 
 /// The start state of a context's golden trajectory.
@@ -364,13 +378,14 @@ pub fn golden_start(context_id: u32) -> CartPoleState {
     initial_state(&mut SplitMix(0x1A17_0000 + u64::from(context_id)))
 }
 
-/// Renders the golden vectors of one policy; returns the steps its golden episode balanced.
+/// Renders the golden vectors of one policy; returns how its golden episode went (`None`: its
+/// context is no CartPole plant, so it has no episode).
 fn render_policy<const P: usize, const N: usize>(
     g: &mut String,
     policy: &PolicyRef<'_, P, N>,
     origin: Origin<'_>,
     must_balance: bool,
-) -> Result<usize, String> {
+) -> Result<Option<EpisodeEnd>, String> {
     let ctx = policy.context();
     let id = ctx.id;
     let names = ["x", "x_dot", "theta", "theta_dot"];
@@ -441,28 +456,18 @@ fn render_policy<const P: usize, const N: usize>(
     let (mut exprs, mut acts) = (Vec::new(), Vec::new());
     for o in &obs {
         let (mut e, mut a) = ([0.0f32], [0.0f32]);
-        policy
-            .expressions(o, &mut e)
-            .map_err(|e| format!("context {id}: {e}"))?;
-        policy
-            .act(o, &mut a)
-            .map_err(|e| format!("context {id}: {e}"))?;
+        let expression = policy.expressions(o, &mut e).map(|()| e[0]);
+        let action = policy.act(o, &mut a).map(|()| a[0]);
         if let Some((arch, net)) = origin.dense {
-            let dense = evaluate(arch, &net.params(), o).map_err(|e| e.to_string())?;
-            if dense.to_bits() != e[0].to_bits() {
+            let dense = evaluate(arch, &net.params(), o);
+            if expect_text(dense) != expect_text(expression) {
                 return Err(format!(
-                    "context {id}: compiled and dense evaluation differ"
+                    "context {id}: compiled and dense evaluation differ for observation {o:?}"
                 ));
             }
         }
-        // NaN bits are not portable (x86 and Arm make different default NaNs).
-        if e[0].is_nan() || a[0].is_nan() {
-            return Err(format!(
-                "context {id}: the policy computes NaN for observation {o:?}"
-            ));
-        }
-        exprs.push(e[0]);
-        acts.push(a[0]);
+        exprs.push(expect_text(expression).map_err(|e| format!("context {id}: {e}"))?);
+        acts.push(expect_text(action).map_err(|e| format!("context {id}: {e}"))?);
     }
     let _ = writeln!(g, "            observations: &[");
     for o in &obs {
@@ -477,36 +482,64 @@ fn render_policy<const P: usize, const N: usize>(
     }
     let _ = writeln!(g, "            ],");
     let _ = writeln!(g, "            expressions: &[");
-    hex_list(g, "                ", &exprs, |v| {
-        format!("0x{:08x}", v.to_bits())
-    });
+    hex_list(g, "                ", &exprs, String::clone);
     let _ = writeln!(g, "            ],");
     let _ = writeln!(g, "            actions: &[");
-    hex_list(g, "                ", &acts, |v| {
-        format!("0x{:08x}", v.to_bits())
-    });
+    hex_list(g, "                ", &acts, String::clone);
     let _ = writeln!(g, "            ],");
 
-    let ep = policy_episode(policy, golden_start(id))?;
-    if must_balance && ep.balanced != STEPS {
+    let Some((ep, error)) = policy_episode(policy, golden_start(id)) else {
+        if must_balance {
+            return Err(format!(
+                "context {id}: the context values are not (force_mag, length)"
+            ));
+        }
+        let _ = writeln!(g, "            episode: None,");
+        let _ = writeln!(g, "        }},");
+        return Ok(None);
+    };
+    if must_balance && (ep.balanced != STEPS || error.is_some()) {
         return Err(format!(
             "context {id}: golden episode fell after {} steps",
             ep.balanced
         ));
     }
-    let _ = writeln!(g, "            balanced: {},", ep.balanced);
-    let _ = writeln!(g, "            trajectory_actions: &[");
-    hex_list(g, "                ", &ep.actions, |v| {
+    let _ = writeln!(g, "            episode: Some(EpisodeGolden {{");
+    let _ = writeln!(g, "                balanced: {},", ep.balanced);
+    let _ = writeln!(g, "                actions: &[");
+    hex_list(g, "                    ", &ep.actions, |v| {
         format!("0x{:08x}", v.to_bits())
     });
-    let _ = writeln!(g, "            ],");
-    let _ = writeln!(g, "            trajectory_states: &[");
+    let _ = writeln!(g, "                ],");
+    let _ = writeln!(g, "                states: &[");
     for s in &ep.states {
-        let _ = writeln!(g, "                {},", state_hex(s));
+        let _ = writeln!(g, "                    {},", state_hex(s));
     }
-    let _ = writeln!(g, "            ],");
+    let _ = writeln!(g, "                ],");
+    let end = EpisodeEnd {
+        balanced: ep.balanced,
+        ran: ep.actions.len(),
+        error,
+    };
+    let error = match error {
+        Some(e) => format!(
+            "Some({})",
+            expect_text(Err(e)).map_err(|e| format!("context {id}: {e}"))?
+        ),
+        None => "None".to_string(),
+    };
+    let _ = writeln!(g, "                error: {error},");
+    let _ = writeln!(g, "            }}),");
     let _ = writeln!(g, "        }},");
-    Ok(ep.balanced)
+    Ok(Some(end))
+}
+
+/// How a golden episode ended.
+#[derive(Clone, Copy, Debug)]
+struct EpisodeEnd {
+    balanced: usize,
+    ran: usize,
+    error: Option<EvalError>,
 }
 
 /// Renders a bank's golden file: `header` (comment lines), then the `Golden` literal.
@@ -516,7 +549,7 @@ fn render_golden<const P: usize, const N: usize>(
     crc: u32,
     must_balance: bool,
     origins: &[Origin<'_>],
-) -> Result<(String, Vec<usize>), String> {
+) -> Result<(String, Vec<Option<EpisodeEnd>>), String> {
     let mut g = String::new();
     g.push_str(header);
     let _ = writeln!(
@@ -541,10 +574,169 @@ fn render_golden<const P: usize, const N: usize>(
 /// Builds the hand-made bank, checks every policy on the host, and renders the fixtures.
 pub fn generate() -> Result<Fixtures, String> {
     let arch = arch();
-    let mut bank = Bank::new(arch, 1).map_err(|e| e.to_string())?;
-    let mut nets = Vec::new();
-    for t in &TASKS {
-        let net = cartpole_net(&arch, t.c1, t.c2, t.b);
+    let nets = TASKS
+        .iter()
+        .map(|t| cartpole_net(&arch, t.c1, t.c2, t.b))
+        .collect();
+    let header = "// @generated by `cargo run -p csp-tests --bin make-firmware-bank`: golden vectors computed\n\
+                  // by csp-core on the host for banks/handmade.bin. Do not edit; rerun the command instead.\n";
+    fixtures(&arch, &TASKS, nets, Kind::HandMade, header)
+}
+
+/// Sets the weight of input `input` of unit `unit` of layer `l` (the output layer is
+/// `l == arch.num_layers()`).
+fn set_weight(arch: &Arch, net: &mut Net, l: usize, unit: usize, input: usize, w: f32) {
+    let i = arch.weight_offset(l) + unit * arch.layer_input_dim(l) + input;
+    net.w[i] = w;
+    net.m[i] = true;
+}
+
+/// The first linear unit of the `op`-th operator of layer `l` (its arguments follow it).
+fn first_unit(arch: &Arch, l: usize, op: usize) -> usize {
+    arch.layer_ops(l)[..op].iter().map(|o| o.arity()).sum()
+}
+
+/// The value slot (dense input index) of the `op`-th operator's output of layer `l`.
+fn op_slot(arch: &Arch, l: usize, op: usize) -> usize {
+    arch.n_inputs() + arch.outputs_before(l) + op
+}
+
+/// A CartPole policy that uses every operator of arch 0, for task `k` of [`TASKS`]: the task's
+/// balancing formula `c1*theta + c2*theta_dot + b` plus small terms through `mul`, `div`, `log`,
+/// `exp`, `sin` and `cos`, some nested (a layer-4 `div` of a `sin`, a layer-5 `exp` of a `cos`).
+/// The `sin` term is the one a training on an AVX-512 machine found,
+/// `-1.786*sin(-1.061*theta_dot - 0.07862)` (scaled per task). On extreme observations the
+/// terms overflow (`sin(-inf)`, `inf - inf`), so its golden vectors hold `NonFiniteAction`
+/// errors as well as actions.
+pub fn operators_net(arch: &Arch, k: usize) -> Net {
+    let t = &TASKS[k];
+    let mut net = cartpole_net(arch, t.c1, t.c2, t.b);
+    let out = arch.num_layers();
+    let (x, x_dot, theta, theta_dot) = (0, 1, 2, 3);
+    let s = 1.0 + 0.25 * k as f32;
+    // Layer 0, mul #2: x * x_dot.
+    let u = first_unit(arch, 0, 2);
+    set_weight(arch, &mut net, 0, u, x, 1.0);
+    set_weight(arch, &mut net, 0, u + 1, x_dot, 1.0);
+    set_weight(arch, &mut net, out, 0, op_slot(arch, 0, 2), 0.01 * s);
+    // Layer 2, div #0: theta / (0.2*x + 1).
+    let u = first_unit(arch, 2, 0);
+    set_weight(arch, &mut net, 2, u, theta, 1.0);
+    set_weight(arch, &mut net, 2, u + 1, x, 0.2);
+    net.b[arch.bias_offset(2) + u + 1] = 1.0;
+    set_weight(arch, &mut net, out, 0, op_slot(arch, 2, 0), 0.5 * s);
+    // Layer 3: log(0.5*x + 1), exp(0.3*theta_dot), sin(-1.061*theta_dot - 0.07862), cos(2*x).
+    let (log, exp, sin, cos) = (0, 1, 2, 5);
+    set_weight(arch, &mut net, 3, first_unit(arch, 3, log), x, 0.5);
+    net.b[arch.bias_offset(3) + first_unit(arch, 3, log)] = 1.0;
+    set_weight(arch, &mut net, out, 0, op_slot(arch, 3, log), 0.02 * s);
+    set_weight(arch, &mut net, 3, first_unit(arch, 3, exp), theta_dot, 0.3);
+    set_weight(arch, &mut net, out, 0, op_slot(arch, 3, exp), 0.02 * s);
+    set_weight(
+        arch,
+        &mut net,
+        3,
+        first_unit(arch, 3, sin),
+        theta_dot,
+        -1.061,
+    );
+    net.b[arch.bias_offset(3) + first_unit(arch, 3, sin)] = -0.07862;
+    set_weight(arch, &mut net, out, 0, op_slot(arch, 3, sin), -0.1786 * s);
+    set_weight(arch, &mut net, 3, first_unit(arch, 3, cos), x, 2.0);
+    set_weight(arch, &mut net, out, 0, op_slot(arch, 3, cos), 0.01 * s);
+    // Layer 4, div #1: sin(...) / (0.5*theta + 2), nested.
+    let u = first_unit(arch, 4, 1);
+    set_weight(arch, &mut net, 4, u, op_slot(arch, 3, sin), 1.0);
+    set_weight(arch, &mut net, 4, u + 1, theta, 0.5);
+    net.b[arch.bias_offset(4) + u + 1] = 2.0;
+    set_weight(arch, &mut net, out, 0, op_slot(arch, 4, 1), 0.05 * s);
+    // Layer 5, exp #3: exp(0.5*cos(2*x)), nested.
+    set_weight(
+        arch,
+        &mut net,
+        5,
+        first_unit(arch, 5, 3),
+        op_slot(arch, 3, cos),
+        0.5,
+    );
+    set_weight(arch, &mut net, out, 0, op_slot(arch, 5, 3), -0.01 * s);
+    net
+}
+
+/// Builds the every-operator bank (`banks/operators.bin`, [`operators_net`] for every context
+/// of [`TASKS`]) and renders its fixtures. Its golden vectors carry the dense networks (the
+/// device recomputes them) but no coefficients, and do not require balancing.
+pub fn generate_operators() -> Result<Fixtures, String> {
+    let arch = arch();
+    let mut nets: Vec<Net> = (0..TASKS.len()).map(|k| operators_net(&arch, k)).collect();
+    nets.push(overflow_net(&arch));
+    let mut tasks = TASKS.to_vec();
+    tasks.push(OVERFLOW_TASK);
+    let header = "// @generated by `cargo run -p csp-tests --bin make-firmware-bank`: golden vectors computed\n\
+                  // by csp-core on the host for banks/operators.bin. Do not edit; rerun the command instead.\n";
+    fixtures(&arch, &tasks, nets, Kind::Operators, header)
+}
+
+/// The every-operator bank's last context: Gymnasium's plant with a policy that overflows into
+/// NaN in the closed loop ([`overflow_net`]).
+pub const OVERFLOW_TASK: Task = Task {
+    id: 9,
+    force_mag: 10.0,
+    length: 0.5,
+    c1: 4.0,
+    c2: 0.1,
+    b: 0.005,
+};
+
+/// A policy whose closed loop ends in an evaluation error: [`OVERFLOW_TASK`]'s formula plus
+/// `1e37*sexp(200*q - 0.5) - 1e37*sexp(200*q - 0.5)` with `q = smul(theta_dot, theta_dot)`, the
+/// same exponential in layers 4 and 5. The two huge terms cancel to 0 while they are finite (and
+/// wipe out the terms summed before them, so the pole falls); once `sexp` exceeds 34
+/// (`|theta_dot| > 0.14`), the first is +inf and the second -inf, and the sum is NaN: `act` gives
+/// `NonFiniteAction` mid-episode.
+pub fn overflow_net(arch: &Arch) -> Net {
+    let t = &OVERFLOW_TASK;
+    let mut net = cartpole_net(arch, t.c1, t.c2, t.b);
+    let out = arch.num_layers();
+    let theta_dot = 3;
+    let q = first_unit(arch, 0, 1);
+    set_weight(arch, &mut net, 0, q, theta_dot, 1.0);
+    set_weight(arch, &mut net, 0, q + 1, theta_dot, 1.0);
+    for (l, sign) in [(4, 1.0f32), (5, -1.0)] {
+        let u = first_unit(arch, l, 3);
+        set_weight(arch, &mut net, l, u, op_slot(arch, 0, 1), 200.0);
+        net.b[arch.bias_offset(l) + u] = -0.5;
+        set_weight(arch, &mut net, out, 0, op_slot(arch, l, 3), sign * 1e37);
+    }
+    net
+}
+
+/// The capacity [`fixtures`] builds the committed banks in (the firmware sizes its own bank for
+/// the bank it embeds).
+pub type FixtureBank = PolicyBank<8, 256>;
+
+/// Which committed bank [`fixtures`] makes.
+#[derive(Clone, Copy, PartialEq, Eq)]
+enum Kind {
+    /// `tanh(c1*theta + c2*theta_dot + b)` per context: coefficients, and every policy must
+    /// balance its context from [`CHECK_STARTS`] starts.
+    HandMade,
+    /// Every operator: no coefficients, nothing required of the closed loop.
+    Operators,
+}
+
+/// Compiles one network per context of `tasks` into a bank, checks it round-trips (and, for the
+/// hand-made bank, that every policy balances), and renders the blob and its golden vectors.
+fn fixtures(
+    arch: &Arch,
+    tasks: &[Task],
+    nets: Vec<Net>,
+    kind: Kind,
+    header: &str,
+) -> Result<Fixtures, String> {
+    // The every-operator bank needs more pool entries than the hand-made one's `Bank`.
+    let mut bank = FixtureBank::new(*arch, 1).map_err(|e| e.to_string())?;
+    for (t, net) in tasks.iter().zip(&nets) {
         let mut ctx = Context {
             id: t.id,
             values: Default::default(),
@@ -553,38 +745,37 @@ pub fn generate() -> Result<Fixtures, String> {
             ctx.values.push(v).map_err(|_| "context values")?;
         }
         let index = bank
-            .push_compiled(&arch, ctx, &[net.params()], &[ActionMap::UNIT])
+            .push_compiled(arch, ctx, &[net.params()], &[ActionMap::UNIT])
             .map_err(|e| format!("context {}: {e}", t.id))?;
-        let policy = bank.policy(index).ok_or("policy missing")?;
-        let m = margin(t, CHECK_STARTS, |o| {
-            let mut a = [0.0f32];
-            policy.act(o, &mut a).map(|()| a[0]).unwrap_or(f32::NAN)
-        });
-        if m >= 1.0 {
-            return Err(format!(
-                "context {}: the policy does not balance for {STEPS} steps",
-                t.id
-            ));
+        if kind == Kind::HandMade {
+            let policy = bank.policy(index).ok_or("policy missing")?;
+            let m = margin(t, CHECK_STARTS, |o| {
+                let mut a = [0.0f32];
+                policy.act(o, &mut a).map(|()| a[0]).unwrap_or(f32::NAN)
+            });
+            if m >= 1.0 {
+                return Err(format!(
+                    "context {}: the policy does not balance for {STEPS} steps",
+                    t.id
+                ));
+            }
         }
-        nets.push(net);
     }
     let mut blob = vec![0u8; bank.encoded_len_bound()];
     let len = bank.encode(&mut blob).map_err(|e| e.to_string())?;
     blob.truncate(len);
     // The blob must round-trip: the firmware decodes exactly this.
-    let bank = Bank::decode(&blob).map_err(|e| format!("decode: {e}"))?;
+    let bank = FixtureBank::decode(&blob).map_err(|e| format!("decode: {e}"))?;
     let crc = blob_crc(&blob)?;
-    let origins: Vec<Origin<'_>> = TASKS
+    let origins: Vec<Origin<'_>> = tasks
         .iter()
         .zip(&nets)
         .map(|(t, net)| Origin {
-            coefs: Some([t.c1, t.c2, t.b]),
-            dense: Some((&arch, net)),
+            coefs: (kind == Kind::HandMade).then_some([t.c1, t.c2, t.b]),
+            dense: Some((arch, net)),
         })
         .collect();
-    let header = "// @generated by `cargo run -p csp-tests --bin make-firmware-bank`: golden vectors computed\n\
-                  // by csp-core on the host for banks/handmade.bin. Do not edit; rerun the command instead.\n";
-    let (golden, _) = render_golden(header, &bank, crc, true, &origins)?;
+    let (golden, _) = render_golden(header, &bank, crc, kind == Kind::HandMade, &origins)?;
     Ok(Fixtures { blob, golden })
 }
 
@@ -665,8 +856,14 @@ pub struct PolicySummary {
     pub id: u32,
     /// Context values (`force_mag, length` for CartPole).
     pub values: Vec<f32>,
-    /// Steps before the episode's first terminal state (of [`STEPS`]).
-    pub balanced: usize,
+    /// Steps before the episode's first terminal state or evaluation error (of [`STEPS`]);
+    /// `None` when the context values are no CartPole plant, so there is no episode.
+    pub balanced: Option<usize>,
+    /// Steps the episode ran: the steps it balanced, plus the step that reached a terminal state
+    /// (a step whose action was an error does not run).
+    pub ran: usize,
+    /// The evaluation error that ended the episode, if one did.
+    pub error: Option<EvalError>,
 }
 
 /// The golden vectors of an arbitrary CartPole bank, and what its policies did on the host.
@@ -726,10 +923,12 @@ fn golden_for_inner(blob: &[u8], name: &str) -> Result<BankGolden, String> {
     let policies = bank
         .iter()
         .zip(balanced)
-        .map(|(p, balanced)| PolicySummary {
+        .map(|(p, end)| PolicySummary {
             id: p.context().id,
             values: p.context().values.to_vec(),
-            balanced,
+            balanced: end.map(|e| e.balanced),
+            ran: end.map_or(0, |e| e.ran),
+            error: end.and_then(|e| e.error),
         })
         .collect();
     Ok(BankGolden { golden, policies })

@@ -99,7 +99,9 @@ fn decode(blob: Vec<u8>) -> Decoded {
                 csp_tests::PolicySummary {
                     id: p.context().id,
                     values: p.context().values.to_vec(),
-                    balanced: ep.balanced,
+                    balanced: Some(ep.balanced),
+                    ran: ep.actions.len(),
+                    error: None,
                 }
             })
             .collect();
@@ -123,9 +125,13 @@ fn pairs(out: &str, prefix: &str, middle: &str) -> Vec<(u32, usize)> {
         .collect()
 }
 
-#[test]
-fn trained_bank_runs_bit_exact_on_the_device() {
-    let t0 = Instant::now();
+/// The firmware crate's build embeds one bank at a time: tests that build and run it take turns.
+fn firmware_lock() -> std::sync::MutexGuard<'static, ()> {
+    static FIRMWARE: std::sync::Mutex<()> = std::sync::Mutex::new(());
+    FIRMWARE.lock().unwrap_or_else(|e| e.into_inner())
+}
+
+fn require_qemu() {
     if Command::new("qemu-system-arm")
         .arg("--version")
         .output()
@@ -136,6 +142,86 @@ fn trained_bank_runs_bit_exact_on_the_device() {
              the thumbv7em-none-eabihf target; CI does the same)"
         );
     }
+}
+
+#[test]
+fn demo_device_steps_pass_on_a_bank_with_every_operator() {
+    // The main job's steps after export (scripts/bank-to-device.sh: show, golden vectors, the
+    // on-target tests and the app under QEMU) on csp-embedded/banks/operators.bin, whose formulas
+    // use sin, cos, exp, log, div and mul, overflow into NaN on extreme observations, and (its
+    // last context) in the closed loop: whatever formula a training finds, these steps pass.
+    require_qemu();
+    let dir = PathBuf::from(env!("CARGO_TARGET_TMPDIR")).join("e2e-operators");
+    let _ = std::fs::remove_dir_all(&dir);
+    let bank = root().join("csp-embedded/banks/operators.bin");
+    let _firmware = firmware_lock();
+    let out = run(
+        "scripts/bank-to-device.sh on banks/operators.bin",
+        Command::new("bash")
+            .arg(root().join("scripts/bank-to-device.sh"))
+            .arg(&bank)
+            .arg(&dir)
+            .env("CSP_BIN", build_csp())
+            .env(
+                "MAKE_FIRMWARE_BANK_BIN",
+                env!("CARGO_BIN_EXE_make-firmware-bank"),
+            ),
+    );
+    let log = text(&out);
+    let read =
+        |f: &str| std::fs::read_to_string(dir.join(f)).unwrap_or_else(|e| panic!("{f}: {e}"));
+    // The golden vectors it wrote are make-firmware-bank's, errors included.
+    let blob = std::fs::read(&bank).expect("committed bank");
+    let g = csp_tests::golden_for(&blob, "operators.bin").expect("golden vectors");
+    assert!(read("bank.golden.rs") == g.golden, "golden vectors differ");
+    let formulas = read("formulas.txt");
+    for op in ["sin(", "cos(", "sexp(", "slog(", "sdiv(", "smul("] {
+        assert!(
+            formulas.contains(op),
+            "no {op} in the printed formulas:\n{formulas}"
+        );
+    }
+    let tests = read("device-tests.txt");
+    assert!(
+        tests
+            .lines()
+            .any(|l| l.starts_with("18 passed, 0 failed, 2 skipped")),
+        "on-target tests:\n{tests}"
+    );
+    let errors = tests
+        .lines()
+        .find_map(|l| {
+            let (_, rest) = l.split_once(" actions bit for bit, ")?;
+            rest.strip_suffix(" errors error for error")?
+                .parse::<usize>()
+                .ok()
+        })
+        .unwrap_or_else(|| panic!("no golden count line:\n{tests}"));
+    assert!(
+        errors >= 4 * g.policies.len(),
+        "{errors} golden errors:\n{tests}"
+    );
+    assert!(
+        tests.contains("then the same evaluation error"),
+        "the closed-loop error was not reproduced:\n{tests}"
+    );
+    let app = read("device-app.txt");
+    assert!(app.contains("then an evaluation error"), "{app}");
+    assert!(
+        app.contains(&format!("contexts={}", g.policies.len())),
+        "{app}"
+    );
+    let summary = read("summary.txt");
+    assert!(
+        summary.contains("on-target: 18 passed, 0 failed, 2 skipped"),
+        "{summary}\n{log}"
+    );
+}
+
+#[test]
+fn trained_bank_runs_bit_exact_on_the_device() {
+    let t0 = Instant::now();
+    require_qemu();
     let csp = build_csp();
     let dir = PathBuf::from(env!("CARGO_TARGET_TMPDIR")).join("e2e-device");
     let _ = std::fs::remove_dir_all(&dir);
@@ -204,6 +290,7 @@ fn trained_bank_runs_bit_exact_on_the_device() {
     assert!(g.golden.contains("must_balance: false,"));
 
     // The on-target tests under QEMU, the exported bank embedded.
+    let _firmware = firmware_lock();
     let fw = root().join("csp-embedded");
     let firmware = |what: &str, args: &[&str]| -> String {
         let mut cmd = Command::new("timeout");
@@ -263,20 +350,7 @@ fn trained_bank_runs_bit_exact_on_the_device() {
     }
     // The closed loop: every context reproduced the host's trajectory up to the same end.
     let device = pairs(&tests, "  context ", ": ");
-    let host: Vec<(u32, usize)> = g
-        .policies
-        .iter()
-        .map(|p| {
-            // Steps run: all of them, or up to and including the one that reached a terminal
-            // state.
-            let ran = if p.balanced == csp_tests::STEPS {
-                p.balanced
-            } else {
-                p.balanced + 1
-            };
-            (p.id, ran)
-        })
-        .collect();
+    let host: Vec<(u32, usize)> = g.policies.iter().map(|p| (p.id, p.ran)).collect();
     assert_eq!(
         device, host,
         "steps equal to the host's trajectory, per context:\n{tests}"
@@ -289,7 +363,10 @@ fn trained_bank_runs_bit_exact_on_the_device() {
         &["run", "-q", "--bin", "csp-embedded"],
     );
     let device = pairs(&app, "csp-embedded: context ", " balanced ");
-    let host: Vec<(u32, usize)> = policies.iter().map(|p| (p.id, p.balanced)).collect();
+    let host: Vec<(u32, usize)> = policies
+        .iter()
+        .map(|p| (p.id, p.balanced.unwrap_or(0)))
+        .collect();
     assert_eq!(
         device, host,
         "steps balanced per context, device against host:\n{app}"

@@ -26,6 +26,125 @@ fn committed_fixtures_are_up_to_date() {
 }
 
 #[test]
+fn committed_operators_fixtures_are_up_to_date() {
+    let fx = bank::generate_operators().expect("the generator runs");
+    let dir = embedded().join("banks");
+    let blob = std::fs::read(dir.join("operators.bin")).expect("banks/operators.bin is committed");
+    let golden = std::fs::read_to_string(dir.join("operators.golden.rs"))
+        .expect("operators.golden.rs is committed");
+    let hint = "stale firmware fixtures: run `cargo run -p csp-tests --bin make-firmware-bank`";
+    assert!(blob == fx.blob, "{hint} (operators.bin)");
+    assert!(golden == fx.golden, "{hint} (operators.golden.rs)");
+}
+
+#[test]
+fn operators_bank_uses_every_operator_and_its_golden_vectors_hold_errors() {
+    let blob = std::fs::read(embedded().join("banks/operators.bin")).expect("committed bank");
+    let b = bank::FixtureBank::decode(&blob).expect("the operators bank decodes");
+    let names = ["x", "x_dot", "theta", "theta_dot"];
+    assert_eq!(b.len(), bank::TASKS.len() + 1);
+    for p in b.iter().take(bank::TASKS.len()) {
+        let f = p.expression(0, &names).expect("one action").to_string();
+        for op in ["sin(", "cos(", "sexp(", "slog(", "sdiv(", "smul("] {
+            assert!(f.contains(op), "context {}: no {op} in {f}", p.context().id);
+        }
+    }
+    let g = bank::golden_for(&blob, "operators.bin").expect("golden vectors of the bank");
+    // Per policy: the three non-finite observations, and at least one extreme one whose formula
+    // overflows into NaN.
+    let n = b.len();
+    assert_eq!(
+        g.golden.matches("NonFiniteObservation(").count(),
+        2 * 3 * n,
+        "expressions and actions of the NaN and infinite observations"
+    );
+    assert!(g.golden.matches("NonFiniteAction(0)").count() >= n);
+    assert!(g.golden.matches("Nan").count() >= n, "NaN expressions");
+    assert!(g.golden.contains("Bits(0x"));
+    // The last policy's closed loop ends in an evaluation error, which the device must repeat.
+    let last = g.policies.last().expect("policies");
+    assert_eq!(last.id, bank::OVERFLOW_TASK.id);
+    assert!(
+        matches!(
+            last.error,
+            Some(csp_core::EvalError::NonFiniteAction { dim: 0 })
+        ),
+        "{:?}",
+        last.error
+    );
+    assert!(last.balanced.is_some_and(|n| n > 0 && n < bank::STEPS));
+    assert_eq!(last.ran, last.balanced.unwrap_or(0));
+    // The committed fixture holds the same vectors (and the dense networks besides).
+    let fx = bank::generate_operators().expect("the generator runs");
+    assert!(portable_part(&g.golden) == portable_part(&fx.golden));
+}
+
+/// The payload of a correctly framed blob with one byte changed and its CRC recomputed, as the
+/// `payload` fuzz target mutates banks.
+fn mutated(blob: &[u8], at: usize, byte: u8) -> Vec<u8> {
+    const FRAME: usize = csp_core::blob::FRAME_LEN;
+    let mut b = blob.to_vec();
+    let payload = b.len() - FRAME;
+    b[FRAME + at % payload] = byte;
+    let crc = csp_core::blob::crc32(&b[FRAME..]);
+    b[12..16].copy_from_slice(&crc.to_le_bytes());
+    b
+}
+
+#[test]
+fn golden_for_never_fails_on_a_cartpole_bank_that_decodes() {
+    // Random banks of every architecture with every path on (every operator on every input,
+    // weights up to 1.5 in size and no context plant), the committed banks, and fuzz-style
+    // mutations of the every-operator bank: whatever decodes as a CartPole bank gets golden
+    // vectors, errors included.
+    let mut blobs: Vec<(String, Vec<u8>)> = Vec::new();
+    for (k, kind) in csp_core::ArchKind::ALL.into_iter().enumerate() {
+        for density in [1.0, 0.3] {
+            let b = csp_host::bank::random_bank(kind, 4, 1, 3, density, 11 + k as u64);
+            blobs.push((format!("{kind:?} {density}"), csp_host::bank::encode(&b)));
+        }
+    }
+    let dir = embedded().join("banks");
+    for f in [
+        "handmade.bin",
+        "operators.bin",
+        "trained-cartpole.bin",
+        "capacity.bin",
+    ] {
+        blobs.push((
+            f.into(),
+            std::fs::read(dir.join(f)).expect("committed bank"),
+        ));
+    }
+    let ops = std::fs::read(dir.join("operators.bin")).expect("committed bank");
+    let mut rng = bank::SplitMix(0x60_1DE7);
+    let mut decoded_mutants = 0;
+    for i in 0..400 {
+        let at = rng.next_u64() as usize;
+        let b = mutated(&ops, at, rng.next_u64() as u8);
+        let cartpole =
+            bank::AnyBank::decode(&b).is_ok_and(|d| d.n_obs() == 4 && d.n_actions() == 1);
+        if cartpole {
+            decoded_mutants += 1;
+            blobs.push((format!("mutant {i} (payload byte {at})"), b));
+        }
+    }
+    assert!(
+        decoded_mutants > 20,
+        "only {decoded_mutants} mutants decode"
+    );
+    for (name, blob) in &blobs {
+        let g = bank::golden_for(blob, name).unwrap_or_else(|e| panic!("{name}: {e}"));
+        let n = g.policies.len();
+        assert_eq!(
+            g.golden.matches("NonFiniteObservation(").count(),
+            2 * 3 * n,
+            "{name}: every policy rejects the three non-finite observations"
+        );
+    }
+}
+
+#[test]
 fn committed_bank_has_three_cartpole_contexts() {
     let blob = std::fs::read(embedded().join("banks/handmade.bin")).expect("committed bank");
     let bank = bank::Bank::decode(&blob).expect("the committed bank decodes");
@@ -62,7 +181,7 @@ fn every_policy_balances_its_context_on_the_host() {
     }
 }
 
-/// A golden file without what only the hand-made bank (`banks/handmade.bin`) carries (header comments, the
+/// A golden file without what only the committed hand-made banks carry (header comments, the
 /// coefficients, the dense networks and the `must_balance` flag).
 fn portable_part(golden: &str) -> String {
     let mut out = String::new();
@@ -106,7 +225,7 @@ fn golden_for_the_default_bank_gives_the_default_vectors() {
     let ids: Vec<u32> = g.policies.iter().map(|p| p.id).collect();
     let want: Vec<u32> = bank::TASKS.iter().map(|t| t.id).collect();
     assert_eq!(ids, want);
-    assert!(g.policies.iter().all(|p| p.balanced == bank::STEPS));
+    assert!(g.policies.iter().all(|p| p.balanced == Some(bank::STEPS)));
 }
 
 #[test]

@@ -84,16 +84,16 @@ pub fn export(args: ExportArgs) -> CliResult {
     let (bank, report) = export_run(&args.run, tasks, &choices, args.episodes, args.seed)?;
     write_bank(&args.out, &bank)?;
     let names: Vec<String> = choices.iter().map(MaskChoice::name).collect();
-    println!(
+    outln!(
         "{:<6} {:<36} {:>8} {}",
         "task",
         "parameters",
         "agent",
         names.iter().map(|n| format!("{n:>12}")).collect::<String>()
-    );
+    )?;
     let mut csv = format!("task,parameters,agent_return,{}\n", names.join(","));
     for r in &report.rows {
-        println!(
+        outln!(
             "{:<6} {:<36} {:>8.1} {}   paths {:?}",
             r.task,
             r.task_name,
@@ -103,7 +103,7 @@ pub fn export(args: ExportArgs) -> CliResult {
                 .map(|v| format!("{v:>12.1}"))
                 .collect::<String>(),
             r.selected_paths
-        );
+        )?;
         csv.push_str(&format!(
             "{},\"{}\",{},{}\n",
             r.task,
@@ -117,38 +117,39 @@ pub fn export(args: ExportArgs) -> CliResult {
         ));
     }
     let agent = report.agent_mean();
-    print!("{:<6} {:<36} {:>8.1} ", "mean", "", agent);
+    out!("{:<6} {:<36} {:>8.1} ", "mean", "", agent)?;
     for i in 0..choices.len() {
-        print!("{:>12.1}", report.exported_mean(i));
+        out!("{:>12.1}", report.exported_mean(i))?;
     }
-    println!();
+    outln!()?;
     for (i, n) in names.iter().enumerate() {
         let exported = report.exported_mean(i);
         if agent > 0.0 {
             let frac = 100.0 * exported / agent;
-            println!("{n}: {frac:.1}% of the full agent's return");
+            outln!("{n}: {frac:.1}% of the full agent's return")?;
         } else {
             // Costs (negative returns, e.g. Pendulum): a ratio would read backwards.
             let diff = exported - agent;
             let how = if diff >= 0.0 { "better" } else { "worse" };
-            println!(
+            outln!(
                 "{n}: {exported:.1} against the full agent's {agent:.1} ({:.1} {how}, {:.1}% of its magnitude)",
                 diff.abs(),
                 100.0 * diff.abs() / agent.abs().max(f64::MIN_POSITIVE)
-            );
+            )?;
         }
     }
-    println!(
+    outln!(
         "selected paths per action dim {:.2}, mostly selected (>= 90% of tasks) {:.2}",
-        report.selected_paths, report.mostly_selected
-    );
-    println!(
+        report.selected_paths,
+        report.mostly_selected
+    )?;
+    outln!(
         "wrote {} ({} policies, mask {}, {} episodes per return)",
         args.out.display(),
         bank.len(),
         names[0],
         report.episodes
-    );
+    )?;
     if let Some(path) = args.csv {
         write_atomic(&path, csv.as_bytes())?;
     }
@@ -196,17 +197,17 @@ pub fn show(args: ShowArgs) -> CliResult {
         )
         .into());
     }
-    print!("{}", describe(&bank, inputs, &params));
+    out!("{}", describe(&bank, inputs, &params))?;
     let table = selected_path_table(&bank);
     let a = bank.n_actions();
     if !table.is_empty() {
-        println!();
+        outln!()?;
         for d in 0..a {
             let counts: Vec<usize> = table.iter().map(|r| r[d]).collect();
             let mean = counts.iter().sum::<usize>() as f64 / counts.len() as f64;
-            println!("action dim {d}: selected paths per context {counts:?}, mean {mean:.2}");
+            outln!("action dim {d}: selected paths per context {counts:?}, mean {mean:.2}")?;
         }
-        println!("(\"mostly selected\", Table 2's second column, is printed by csp export)");
+        outln!("(\"mostly selected\", Table 2's second column, is printed by csp export)")?;
     }
     Ok(())
 }
@@ -247,12 +248,12 @@ pub fn codegen_cmd(args: CodegenArgs) -> CliResult {
         LangArg::C => Lang::C,
     };
     write_atomic(&args.out, codegen(&bank, lang).as_bytes())?;
-    println!(
+    outln!(
         "wrote {} ({} contexts, {} action dims)",
         args.out.display(),
         bank.len(),
         bank.n_actions()
-    );
+    )?;
     Ok(())
 }
 
@@ -297,16 +298,21 @@ pub fn compare(args: CompareArgs) -> CliResult {
     std::fs::create_dir_all(&args.out)?;
     let summaries = crate::compare::compare(&args.runs, &refs, &args.title, &args.out, &args.stem)?;
     for s in &summaries {
-        println!(
+        outln!(
             "{:<8} seeds {:?}: final test return {:.1} ± {:.1} (per seed {:?}), {:.0} s per run",
-            s.policy, s.seeds, s.mean, s.std, s.finals, s.wall_seconds
-        );
+            s.policy,
+            s.seeds,
+            s.mean,
+            s.std,
+            s.finals,
+            s.wall_seconds
+        )?;
     }
-    println!(
+    outln!(
         "wrote {}/{}.{{png,svg,csv,md}}",
         args.out.display(),
         args.stem
-    );
+    )?;
     Ok(())
 }
 
@@ -373,7 +379,7 @@ pub fn bench(args: BenchArgs) -> CliResult {
         )?);
     }
     let md = crate::table1::markdown(&rows, args.robots);
-    print!("{md}");
+    out!("{md}")?;
     if let Some(dir) = args.out {
         std::fs::create_dir_all(&dir)?;
         write_atomic(&dir.join("table1.md"), md.as_bytes())?;
@@ -381,7 +387,7 @@ pub fn bench(args: BenchArgs) -> CliResult {
             &dir.join("table1.csv"),
             crate::table1::csv(&rows).as_bytes(),
         )?;
-        println!("wrote {}/table1.{{md,csv}}", dir.display());
+        outln!("wrote {}/table1.{{md,csv}}", dir.display())?;
     }
     Ok(())
 }
@@ -486,11 +492,11 @@ pub fn sweep(args: SweepArgs) -> CliResult {
         &grid(&|p| f64::from(p.constant)),
     )?;
     let nonlinear = points.iter().filter(|p| p.nonlinear).count();
-    println!(
+    outln!(
         "{} grid points; {} with operator nodes beyond the linear terms; wrote {}/sweep.csv and heatmaps",
         points.len(),
         nonlinear,
         args.out.display()
-    );
+    )?;
     Ok(())
 }

@@ -130,16 +130,16 @@ pub struct RolloutArgs {
 /// Runs `csp envs`.
 pub fn envs(args: EnvsArgs) -> CliResult {
     if args.json {
-        println!("{}", serde_json::to_string_pretty(envs::env_specs())?);
+        outln!("{}", serde_json::to_string_pretty(envs::env_specs())?)?;
     } else {
-        print!("{}", envs_table(envs::env_specs()));
+        out!("{}", envs_table(envs::env_specs()))?;
         let missing = envs::unavailable_env_ids();
         if !missing.is_empty() {
-            println!(
+            outln!(
                 "not in this build: {} (MuJoCo; run `bash scripts/setup-mujoco.sh`, then build \
                  with `--features mujoco`)",
                 missing.join(", ")
-            );
+            )?;
         }
     }
     Ok(())
@@ -263,7 +263,7 @@ fn rollout(args: RolloutArgs) -> CliResult {
         }
     }
     let lines = play(env.as_mut(), &actions, args.stop_on_done)?;
-    println!("[\n{}\n]", lines.join(",\n"));
+    outln!("[\n{}\n]", lines.join(",\n"))?;
     Ok(())
 }
 
@@ -292,14 +292,14 @@ fn random(args: RandomArgs) -> CliResult {
             "std": std,
             "per_task": per_task,
         });
-        println!("{value}");
+        outln!("{value}")?;
     } else {
-        println!(
+        outln!(
             "{}: random policy, {} {split} tasks x {} episodes: return {mean:.1} +- {std:.1}",
             spec.id,
             indices.len(),
             args.episodes
-        );
+        )?;
     }
     Ok(())
 }

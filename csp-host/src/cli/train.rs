@@ -123,35 +123,35 @@ pub fn train(args: TrainArgs) -> CliResult {
     trainer.run(&dir, args.stop_after, &mut report)?;
     bar.finish();
     let last = trainer.metrics.iter().rev().find_map(|r| r.test_return);
-    println!(
+    outln!(
         "{}: {} iterations, {} env steps, test return {}",
         dir.display(),
         trainer.iteration,
         trainer.env_steps,
         last.map(|r| format!("{r:.2}"))
             .unwrap_or_else(|| "-".into())
-    );
+    )?;
     Ok(())
 }
 
 /// Runs `csp eval`.
 pub fn eval(args: EvalArgs) -> CliResult {
     let r = evaluate_run(&args.dir, args.num_evals)?;
-    println!(
+    outln!(
         "{} / {} (seed {}), checkpoint after {} iterations; protocol: {} runs per task, score = return of the last trajectory",
         r.config.env,
         r.config.policy,
         r.config.seed,
         r.iteration,
         r.config.train.num_evals.max(args.num_evals.unwrap_or(0))
-    );
+    )?;
     let has_lqr = r.lqr.is_some();
-    println!(
+    outln!(
         "{:>5}  {:>10}{}  task",
         "task",
         "return",
         if has_lqr { "         lqr   ratio" } else { "" }
-    );
+    )?;
     for (i, (e, name)) in r.tasks.iter().zip(&r.task_names).enumerate() {
         match &r.lqr {
             Some(l) => {
@@ -161,24 +161,24 @@ pub fn eval(args: EvalArgs) -> CliResult {
                 } else {
                     "     -".into()
                 };
-                println!(
+                outln!(
                     "{:>5}  {:>10.2}  {:>10.2}  {ratio}  {name}",
                     e.task,
                     e.mean(),
                     lm
-                );
+                )?;
             }
-            None => println!("{:>5}  {:>10.2}  {name}", e.task, e.mean()),
+            None => outln!("{:>5}  {:>10.2}  {name}", e.task, e.mean())?,
         }
     }
     match r.lqr_mean() {
-        Some(l) => println!(
+        Some(l) => outln!(
             "mean   {:>10.2}  {:>10.2}  {:6.1}%",
             r.mean(),
             l,
             100.0 * r.mean() / l
-        ),
-        None => println!("mean   {:>10.2}", r.mean()),
+        )?,
+        None => outln!("mean   {:>10.2}", r.mean())?,
     }
     Ok(())
 }

@@ -3,7 +3,8 @@
 //! Without `--golden-for` it remakes the committed fixtures: `csp-embedded/banks/handmade.bin` (a
 //! policy bank of CartPole policies made in code) and `csp-embedded/banks/handmade.golden.rs` (the
 //! observations, actions and 200-step closed-loop trajectories csp-core computes for it on the
-//! host). With `--golden-for BANK.bin` it writes the golden vectors of any CartPole-shaped bank
+//! host), and `banks/operators.bin` with `banks/operators.golden.rs` (policies that use every
+//! operator, whose golden vectors hold errors as well as actions; `csp_tests::operators_net`). With `--golden-for BANK.bin` it writes the golden vectors of any CartPole-shaped bank
 //! file, for example one `csp export` made from a trained agent (see `csp_tests::golden_for`).
 //!
 //! ```text
@@ -91,13 +92,25 @@ fn main() -> ExitCode {
         return match bank::write_golden_for(&bank_path, &out) {
             Ok(g) => {
                 for p in &g.policies {
-                    println!(
-                        "context {} {:?}: the host's golden episode balanced {} of {} steps",
-                        p.id,
-                        p.values,
-                        p.balanced,
-                        bank::STEPS
-                    );
+                    match (p.balanced, p.error) {
+                        (None, _) => println!(
+                            "context {} {:?}: no CartPole plant (force_mag, length), no episode",
+                            p.id, p.values
+                        ),
+                        (Some(n), None) => println!(
+                            "context {} {:?}: the host's golden episode balanced {n} of {} steps",
+                            p.id,
+                            p.values,
+                            bank::STEPS
+                        ),
+                        (Some(n), Some(e)) => println!(
+                            "context {} {:?}: the host's golden episode balanced {n} of {} steps, \
+                             then an evaluation error ({e}), which the device must give too",
+                            p.id,
+                            p.values,
+                            bank::STEPS
+                        ),
+                    }
                 }
                 println!(
                     "wrote {} ({} policies, {} bytes)",
@@ -125,8 +138,8 @@ fn main() -> ExitCode {
         }
         return ExitCode::SUCCESS;
     }
-    let fx = match bank::generate() {
-        Ok(fx) => fx,
+    let (fx, ops) = match bank::generate().and_then(|fx| Ok((fx, bank::generate_operators()?))) {
+        Ok(both) => both,
         Err(e) => {
             eprintln!("make-firmware-bank: {e}");
             return ExitCode::FAILURE;
@@ -135,6 +148,8 @@ fn main() -> ExitCode {
     let files = [
         ("handmade.bin", fx.blob),
         ("handmade.golden.rs", fx.golden.into_bytes()),
+        ("operators.bin", ops.blob),
+        ("operators.golden.rs", ops.golden.into_bytes()),
     ];
     if check {
         let mut stale = false;
