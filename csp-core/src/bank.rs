@@ -311,6 +311,22 @@ impl<const P: usize, const N: usize> PolicyBank<P, N> {
         acc + unit.bias
     }
 
+    /// Sums a unit of a program without nodes: every term reads the observation or is a folded
+    /// constant (validated at build and decode time), in the order of [`Self::eval_unit`].
+    #[inline]
+    fn eval_affine(&self, unit: &Unit, obs: &[f32]) -> f32 {
+        let start = unit.first_term as usize;
+        let end = start + unit.n_terms as usize;
+        let mut acc = unit.init;
+        for t in self.terms.get(start..end).unwrap_or(&[]) {
+            acc += match obs.get(t.src as usize) {
+                Some(x) => t.coef * x,
+                None => t.coef,
+            };
+        }
+        acc + unit.bias
+    }
+
     /// Evaluates program `prog` for `obs`: the pre-squash expression value.
     #[inline]
     pub(crate) fn eval_program(&self, prog: &Program, obs: &[f32]) -> f32 {
@@ -321,7 +337,7 @@ impl<const P: usize, const N: usize> PolicyBank<P, N> {
         if prog.n_nodes == 0 {
             // Affine policies (CartPole's form) need no node buffer, and stay out of the node
             // evaluator's large stack frame.
-            return self.eval_unit(out, obs, &[]);
+            return self.eval_affine(out, obs);
         }
         self.eval_nodes(prog, out, obs)
     }
@@ -401,14 +417,26 @@ impl<'a, const P: usize, const N: usize> PolicyRef<'a, P, N> {
     /// untouched, so a caller can hold its last action.
     pub fn act(&self, obs: &[f32], out: &mut [f32]) -> Result<(), EvalError> {
         self.check(obs, out)?;
+        let programs = self.programs();
+        // One action dimension (CartPole, Pendulum, the double pendulum): no staging buffer.
+        if let ([p], [o]) = (programs, &mut *out) {
+            let a = squash(p, self.bank.eval_program(p, obs));
+            if a.is_nan() {
+                return Err(EvalError::NonFiniteAction { dim: 0 });
+            }
+            *o = a;
+            return Ok(());
+        }
         let mut actions = [0.0f32; MAX_ACTIONS];
-        for (d, (a, p)) in actions.iter_mut().zip(self.programs()).enumerate() {
-            *a = p.map.apply(libm::tanhf(self.bank.eval_program(p, obs)));
+        for (d, (a, p)) in actions.iter_mut().zip(programs).enumerate() {
+            *a = squash(p, self.bank.eval_program(p, obs));
             if a.is_nan() {
                 return Err(EvalError::NonFiniteAction { dim: d as u16 });
             }
         }
-        out.copy_from_slice(&actions[..out.len()]);
+        for (o, a) in out.iter_mut().zip(actions) {
+            *o = a;
+        }
         Ok(())
     }
 
@@ -433,6 +461,27 @@ impl<'a, const P: usize, const N: usize> PolicyRef<'a, P, N> {
         }
         Ok(())
     }
+}
+
+/// The deployed action of a program's expression: `map(tanh(expr))`. `tanhf` lies in `[-1, 1]`
+/// (or is NaN), where `ActionMap::apply`'s first clip changes nothing, so only the map itself is
+/// applied: the same bits, fewer instructions on the device.
+#[inline(always)]
+fn squash(p: &Program, expr: f32) -> f32 {
+    let a = tanh_call(expr);
+    let m = p.map;
+    if m.low == -m.high {
+        a * m.high
+    } else {
+        m.apply(a)
+    }
+}
+
+/// `libm::tanhf`, kept out of line: inlined, its constants and branches crowd the caller's
+/// registers (the device's `act` then saves and restores seven double registers per call).
+#[inline(never)]
+fn tanh_call(x: f32) -> f32 {
+    libm::tanhf(x)
 }
 
 #[cfg(test)]

@@ -8,6 +8,8 @@
 //! - [`dense`]: masked evaluation of the full network with fixed-size buffers;
 //! - [`compile`]: live-path analysis and compilation into a compact program;
 //! - [`bank`]: a bank of compiled policies, one per context, with context switching;
+//! - [`batch`]: one policy, or a fleet in mixed contexts, over many observations at once, exact
+//!   (bit-identical to `act`) or fast ([`fastmath`]'s vectorisable kernels);
 //! - [`expr`] and [`cost`]: readable formulas and operation counts;
 //! - [`blob`]: the postcard blob format that carries a bank to the device;
 //! - `plants` (feature `plants`): plant dynamics shared by host training and the device.
@@ -37,11 +39,13 @@
 //! policy.act(&[0.0, 0.0, 0.1, 0.2], &mut action).unwrap();
 //! assert_eq!(action[0], libm::tanhf((0.0 + 2.5 * 0.1f32 + 0.5 * 0.2f32) + 0.01));
 //! ```
-#![cfg_attr(not(test), no_std)]
-#![forbid(unsafe_code)]
+#![cfg_attr(not(any(test, feature = "std")), no_std)]
+// One unsafe call in all: the batch API's AVX2 entry, after runtime detection (feature `std`).
+#![deny(unsafe_code)]
 
 pub mod arch;
 pub mod bank;
+pub mod batch;
 pub mod blob;
 pub mod codegen;
 pub mod compile;
@@ -49,6 +53,7 @@ pub mod cost;
 pub mod dense;
 pub mod error;
 pub mod expr;
+pub mod fastmath;
 pub mod ops;
 #[cfg(feature = "plants")]
 pub mod plants;

@@ -2,6 +2,7 @@
 //!
 //! The data's way reads straight through the modules: [`envs`] -> replay buffers and context
 //! encoder -> policies -> training and evaluation.
+#![forbid(unsafe_code)]
 
 pub mod bank;
 pub mod cli;

@@ -7,14 +7,19 @@
 //! 300*A + 900` (the fit of the paper's numbers: the mean head's multiply-adds as one FLOP each,
 //! plus 900 element-wise operations); Hyper counts the generated `n -> H -> A` mean path the same
 //! way, `H(n + A) + 2H + A`. Times are the median of repeated passes over all robots, each robot
-//! with its own observation; CSP and Hyper run per robot in plain Rust (CSP through csp-core,
-//! exactly what the device runs), PEARL as batched matrix products on burn's CPU backend.
+//! with its own observation. CSP runs four ways: per robot through `PolicyRef::act` (exactly
+//! what the device runs), and through csp-core's batch API ([`csp_core::batch`]) in exact mode
+//! (bit-identical to `act`), in fast mode (vectorised kernels), and in fast mode for a fleet whose
+//! robots are spread over all of the bank's contexts. Hyper runs per robot in plain Rust, PEARL as
+//! batched matrix products on burn's CPU backend.
 
 use crate::bank::HostBank;
 use crate::envs::env_specs;
 use crate::nn::rng::{normals, seeded};
 use crate::nn::{Mlp, MlpInit, infer_device, tensor2, to_vec};
 use crate::policies::hyper::{HyperConfig, HyperPolicy};
+use csp_core::EvalError;
+use csp_core::batch::{BatchBank, Mode};
 use std::time::Instant;
 
 /// The paper's Table 1 ratios (PEARL / CSP, Hyper / CSP FLOPs) for its six tasks, by env name.
@@ -40,8 +45,67 @@ pub struct BenchRow {
     pub pearl_flops: f64,
     /// Hyper FLOPs per step.
     pub hyper_flops: f64,
-    /// Milliseconds per step for all robots: CSP, PEARL, Hyper.
+    /// Milliseconds per step for all robots: CSP (per robot through `act`), PEARL, Hyper.
     pub ms: (Option<f64>, f64, f64),
+    /// Milliseconds per step for all robots through the batch API: exact mode, fast mode, and
+    /// fast mode with the robots spread over every context of the bank.
+    pub batch_ms: Option<BatchMs>,
+}
+
+/// CSP through the batch API ([`csp_core::batch`]), milliseconds per step for all robots.
+#[derive(Clone, Copy, Debug)]
+pub struct BatchMs {
+    /// One context, exact mode (bit-identical to `act`).
+    pub exact: f64,
+    /// One context, fast mode.
+    pub fast: f64,
+    /// Every context of the bank in turn (robot `i` in context `i mod len`), fast mode.
+    pub mixed: f64,
+}
+
+/// The batch API's capacity on the host: every program of any bank the host exports.
+pub type HostBatch = BatchBank<128, { 1 << 16 }>;
+
+/// Times the batch API over `robots` robots with observations `obs` (robot-major, as `act`
+/// takes them).
+fn bench_batch(
+    bank: &HostBank,
+    obs: &[f32],
+    robots: usize,
+    reps: usize,
+) -> Result<BatchMs, String> {
+    let batch = Box::new(HostBatch::new(bank).map_err(|e| format!("batch: {e}"))?);
+    let (n, a) = (bank.n_obs(), bank.n_actions());
+    let mut soa = vec![0.0f32; robots * n];
+    for (i, o) in obs.chunks(n).enumerate() {
+        for (j, &x) in o.iter().enumerate() {
+            soa[j * robots + i] = x;
+        }
+    }
+    let mut out = vec![0.0f32; robots * a];
+    let mut status: Vec<Result<(), EvalError>> = vec![Ok(()); robots];
+    let mut single = |mode| {
+        median_ms(reps, || {
+            let r = batch.act(0, std::hint::black_box(&soa), &mut out, &mut status, mode);
+            std::hint::black_box((&r, &out));
+        })
+    };
+    let (exact, fast) = (single(Mode::Exact), single(Mode::Fast));
+    let ids: Vec<u32> = bank.iter().map(|p| p.context().id).collect();
+    let contexts: Vec<u32> = (0..robots).map(|i| ids[i % ids.len()]).collect();
+    let mut scratch = vec![0u32; 2 * robots];
+    let mixed = median_ms(reps, || {
+        let r = batch.act_fleet(
+            std::hint::black_box(&contexts),
+            &soa,
+            &mut out,
+            &mut status,
+            &mut scratch,
+            Mode::Fast,
+        );
+        std::hint::black_box((&r, &out));
+    });
+    Ok(BatchMs { exact, fast, mixed })
 }
 
 /// PEARL's FLOP count for an env of sizes `n`, `a` (the paper's convention).
@@ -88,7 +152,7 @@ pub fn bench_env(
     let zs: Vec<f32> = normals(&mut rng, robots * l);
 
     // CSP.
-    let (csp_flops, csp_transcendental, csp_ms) = match bank {
+    let (csp_flops, csp_transcendental, csp_ms, batch_ms) = match bank {
         Some(bank) => {
             if bank.n_obs() != n || bank.n_actions() != a {
                 return Err(format!(
@@ -113,9 +177,10 @@ pub fn bench_env(
                     std::hint::black_box(&out);
                 }
             });
-            (Some(flops), Some(trans), Some(ms))
+            let batch = bench_batch(bank, &obs, robots, reps)?;
+            (Some(flops), Some(trans), Some(ms), Some(batch))
         }
-        None => (None, None, None),
+        None => (None, None, None, None),
     };
 
     // PEARL: the 300x3 MLP on [s, z], all robots in one batched product.
@@ -166,13 +231,14 @@ pub fn bench_env(
         pearl_flops: pearl_flops(n, a),
         hyper_flops: hyper_flops(n, a, h),
         ms: (csp_ms, pearl_ms, hyper_ms),
+        batch_ms,
     })
 }
 
 /// The table as Markdown, with the ratios against PEARL and Hyper and the paper's CartPole row.
 pub fn markdown(rows: &[BenchRow], robots: usize) -> String {
     let mut s = format!(
-        "| env | CSP FLOPs | CSP transc. | PEARL FLOPs | Hyper FLOPs | PEARL/CSP | Hyper/CSP | CSP ms | PEARL ms | Hyper ms ({robots} robots) |\n|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|\n"
+        "| env | CSP FLOPs | CSP transc. | PEARL FLOPs | Hyper FLOPs | PEARL/CSP | Hyper/CSP | CSP ms (act) | CSP exact ms | CSP fast ms | CSP mixed ms | ns/robot (fast) | PEARL ms | Hyper ms | PEARL / CSP fast time ({robots} robots) |\n|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|\n"
     );
     let opt =
         |v: Option<f64>, p: usize| v.map(|x| format!("{x:.p$}")).unwrap_or_else(|| "-".into());
@@ -183,8 +249,18 @@ pub fn markdown(rows: &[BenchRow], robots: usize) -> String {
                 .map(|c| format!("{:.0}x", x / c))
                 .unwrap_or_else(|| "-".into())
         };
+        let b = |f: fn(&BatchMs) -> f64, p: usize| opt(r.batch_ms.as_ref().map(f), p);
+        let ns = r
+            .batch_ms
+            .map(|b| format!("{:.1}", b.fast * 1e6 / robots as f64))
+            .unwrap_or_else(|| "-".into());
+        let speedup = r
+            .batch_ms
+            .filter(|b| b.fast > 0.0)
+            .map(|b| format!("{:.0}x", r.ms.1 / b.fast))
+            .unwrap_or_else(|| "-".into());
         s.push_str(&format!(
-            "| {} | {} | {} | {:.0} | {:.0} | {} | {} | {} | {:.3} | {:.3} |\n",
+            "| {} | {} | {} | {:.0} | {:.0} | {} | {} | {} | {} | {} | {} | {ns} | {:.3} | {:.3} | {speedup} |\n",
             r.env,
             opt(r.csp_flops, 1),
             opt(r.csp_transcendental, 1),
@@ -192,7 +268,10 @@ pub fn markdown(rows: &[BenchRow], robots: usize) -> String {
             r.hyper_flops,
             ratio(r.pearl_flops),
             ratio(r.hyper_flops),
-            opt(r.ms.0, 3),
+            opt(r.ms.0, 4),
+            b(|b| b.exact, 4),
+            b(|b| b.fast, 4),
+            b(|b| b.mixed, 4),
             r.ms.1,
             r.ms.2
         ));
@@ -211,12 +290,13 @@ pub fn markdown(rows: &[BenchRow], robots: usize) -> String {
 /// The table as CSV.
 pub fn csv(rows: &[BenchRow]) -> String {
     let mut s = String::from(
-        "env,csp_flops,csp_transcendental,pearl_flops,hyper_flops,csp_ms,pearl_ms,hyper_ms\n",
+        "env,csp_flops,csp_transcendental,pearl_flops,hyper_flops,csp_ms,pearl_ms,hyper_ms,csp_exact_ms,csp_fast_ms,csp_mixed_ms\n",
     );
     let o = |v: Option<f64>| v.map(|x| x.to_string()).unwrap_or_default();
     for r in rows {
+        let b = |f: fn(&BatchMs) -> f64| o(r.batch_ms.as_ref().map(f));
         s.push_str(&format!(
-            "{},{},{},{},{},{},{},{}\n",
+            "{},{},{},{},{},{},{},{},{},{},{}\n",
             r.env,
             o(r.csp_flops),
             o(r.csp_transcendental),
@@ -224,7 +304,10 @@ pub fn csv(rows: &[BenchRow]) -> String {
             r.hyper_flops,
             o(r.ms.0),
             r.ms.1,
-            r.ms.2
+            r.ms.2,
+            b(|b| b.exact),
+            b(|b| b.fast),
+            b(|b| b.mixed)
         ));
     }
     s

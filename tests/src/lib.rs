@@ -22,6 +22,7 @@
 //!
 //! The golden format is `csp-embedded/src/golden.rs`; the firmware includes the file at build
 //! time (`CSP_GOLDEN`) and compares bit for bit.
+#![forbid(unsafe_code)]
 
 use csp_core::EvalError;
 use csp_core::arch::{Arch, ArchKind};

@@ -4,17 +4,23 @@
 //! For any bytes: decoding never panics; a failed decode leaves the bank empty; whatever decodes
 //! re-encodes to a blob that decodes again, re-encodes to the same bytes and acts bit-identically;
 //! every policy that decoded evaluates on ordinary and hostile observations without a panic,
-//! returning a finite action inside its box or one of the documented errors; its formula, cost,
-//! path count and generated code can be produced.
+//! returning a finite action inside its box or one of the documented errors; the batch API in
+//! exact mode gives every robot what `act` gives it, bit for bit and error for error (one policy
+//! at a time and as a fleet in mixed contexts), and fast mode the same errors for non-finite
+//! observations; its formula, cost, path count and generated code can be produced.
 
 use csp_core::EvalError;
 use csp_core::bank::PolicyBank;
+use csp_core::batch::{BatchBank, Mode};
 use csp_core::codegen::{self, Lang};
 use std::fmt::Write as _;
 
 /// The fuzzed bank's capacity: larger than any firmware's, so capacity errors stay rare and the
 /// decoder's deeper checks get exercised.
 pub type FuzzBank = PolicyBank<16, 1024>;
+
+/// The batch form of a [`FuzzBank`]: room for every instruction its pools can make.
+pub type FuzzBatch = BatchBank<16, 4096>;
 
 /// Observation values derived from the input bytes, plus hostile ones.
 fn observations(data: &[u8], n: usize) -> Vec<Vec<f32>> {
@@ -118,9 +124,84 @@ pub fn check(data: &[u8]) {
             let _ = p.selected_paths(d);
         }
     }
+    check_batch(&bank, data);
     let mut code = String::new();
     codegen::write(&*bank, Lang::Rust, &mut code).expect("codegen into a String");
     codegen::write(&*bank, Lang::C, &mut code).expect("codegen into a String");
+}
+
+/// The batch API against `act`, robot by robot: each policy over all the observations, and the
+/// fleet with robot `i` in the context of policy `i mod len` plus one unknown context.
+fn check_batch(bank: &FuzzBank, data: &[u8]) {
+    let batch = Box::new(FuzzBatch::new(bank).expect("a fuzz bank fits its batch capacity"));
+    let rows = observations(data, bank.n_obs());
+    let (robots, n, a) = (rows.len(), bank.n_obs(), bank.n_actions());
+    let mut obs = vec![0.0f32; robots * n];
+    for (i, r) in rows.iter().enumerate() {
+        for (j, &x) in r.iter().enumerate() {
+            obs[j * robots + i] = x;
+        }
+    }
+    let act = |p: &csp_core::PolicyRef<'_, 16, 1024>, row: &[f32]| {
+        let mut out = vec![7.0f32; a];
+        let r = p.act(row, &mut out);
+        (r, out.iter().map(|v| v.to_bits()).collect::<Vec<_>>())
+    };
+    let column = |out: &[f32], i: usize| {
+        (0..a)
+            .map(|d| out[d * robots + i].to_bits())
+            .collect::<Vec<_>>()
+    };
+    for (index, p) in bank.iter().enumerate() {
+        for mode in [Mode::Exact, Mode::Fast] {
+            let mut out = vec![7.0f32; robots * a];
+            let mut status = vec![Ok(()); robots];
+            batch
+                .act(index, &obs, &mut out, &mut status, mode)
+                .expect("shapes are right");
+            for (i, row) in rows.iter().enumerate() {
+                let (r, bits) = act(&p, row);
+                if mode == Mode::Exact {
+                    assert_eq!(status[i], r, "batch status of robot {i}");
+                    assert_eq!(column(&out, i), bits, "batch action bits of robot {i}");
+                } else if matches!(r, Err(EvalError::NonFiniteObservation { .. })) {
+                    assert_eq!(status[i], r, "fast-mode status of robot {i}");
+                }
+            }
+        }
+    }
+    if bank.is_empty() {
+        return;
+    }
+    let contexts: Vec<u32> = (0..robots)
+        .map(|i| match bank.policy(i % bank.len()) {
+            Some(p) if i != 1 => p.context().id,
+            _ => u32::MAX - (bank.iter().any(|p| p.context().id == u32::MAX) as u32),
+        })
+        .collect();
+    let mut out = vec![7.0f32; robots * a];
+    let mut status = vec![Ok(()); robots];
+    let mut scratch = vec![0u32; 2 * robots];
+    batch
+        .act_fleet(
+            &contexts,
+            &obs,
+            &mut out,
+            &mut status,
+            &mut scratch,
+            Mode::Exact,
+        )
+        .expect("shapes are right");
+    for (i, (row, &c)) in rows.iter().zip(&contexts).enumerate() {
+        match bank.select(c) {
+            Ok(p) => {
+                let (r, bits) = act(&p, row);
+                assert_eq!(status[i], r, "fleet status of robot {i}");
+                assert_eq!(column(&out, i), bits, "fleet action bits of robot {i}");
+            }
+            Err(e) => assert_eq!(status[i], Err(e), "fleet robot {i} of an unknown context"),
+        }
+    }
 }
 
 /// Wraps `payload` in a valid frame (magic, version, length, checksum) and checks it: the fuzzer

@@ -1,0 +1,829 @@
+//! Batch evaluation: one policy (or a whole fleet in mixed contexts) over many observations at
+//! once.
+//!
+//! [`BatchBank::new`] decodes every compiled program of a bank once into a flat instruction list
+//! ([`Instr`]). Evaluation then runs each instruction over a block of [`LANES`] robots, so the
+//! compiler turns the inner loops into SIMD code. Nothing allocates: the bank's pools are
+//! fixed-capacity (`I` instructions in all), and the caller provides the observation, action and
+//! status slices and, for a fleet, the scratch buffer.
+//!
+//! Layout: struct of arrays. For `n` robots, `obs[j * n + i]` is observation `j` of robot `i` and
+//! `out[d * n + i]` its action `d`.
+//!
+//! Two modes ([`Mode`]):
+//! - **exact** computes every lane with `libm`'s functions, in the order `PolicyRef::act`
+//!   computes, so each robot's action is bit-identical to `act` on its observation (`tanh`, the
+//!   squash every action goes through, by [`exact_tanh`]: `libm`'s algorithm without branches,
+//!   which vectorises; the other operators by `libm` per lane);
+//! - **fast** computes `tanh`, `exp`, `log`, `sin` and `cos` with the vectorisable kernels of
+//!   [`crate::fastmath`] (error bound there); additions, multiplications and the operators'
+//!   clips are the same.
+//!
+//! Errors are per robot, as `act` gives them: a NaN or infinite observation is
+//! `NonFiniteObservation { index }` and a formula that overflows into NaN is
+//! `NonFiniteAction { dim }`. That robot's status holds the error and its actions are left as
+//! they were; the other robots are unaffected.
+
+use crate::bank::{ActionMap, CONST_SRC, MAX_ACTIONS, PolicyBank};
+use crate::error::{CapacityError, EvalError};
+use crate::fastmath;
+use crate::ops::{Op, ifelse, safe_div, safe_mul};
+use heapless::Vec;
+
+/// Robots evaluated together: each instruction runs over this many lanes.
+pub const LANES: usize = 16;
+
+/// The largest number of value slots (observations plus operator outputs) of one program.
+const SLOTS: usize = crate::arch::MAX_SLOTS;
+
+/// How the transcendental operators are computed.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Mode {
+    /// `libm` per lane: bit-identical to `PolicyRef::act`.
+    Exact,
+    /// The vectorisable kernels of [`crate::fastmath`], within their documented error.
+    Fast,
+}
+
+/// One instruction of a flat program. A unit is `Init`, then its terms, then `Arg` or `Out`.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum Instr {
+    /// Starts a unit's sum at `init`.
+    Init(f32),
+    /// Adds `coef * slot[src]`.
+    Term {
+        /// Value slot: an observation, or an earlier node's output.
+        src: u16,
+        /// The weight.
+        coef: f32,
+    },
+    /// Adds a folded constant.
+    Const(f32),
+    /// Ends a unit: argument `k` of the next node is the sum plus `bias`.
+    Arg {
+        /// Which argument.
+        k: u8,
+        /// The unit's bias.
+        bias: f32,
+    },
+    /// Applies `op` to the arguments and writes slot `dst`.
+    Node {
+        /// The operator.
+        op: Op,
+        /// The value slot it writes.
+        dst: u16,
+    },
+    /// Ends the output unit of action dimension `dim`: its expression is the sum plus `bias`.
+    Out {
+        /// The action dimension.
+        dim: u8,
+        /// The unit's bias.
+        bias: f32,
+    },
+}
+
+/// One policy of a [`BatchBank`]: its context id and where its instructions are.
+#[derive(Clone, Copy, Debug, PartialEq)]
+struct Entry {
+    id: u32,
+    first: u32,
+    len: u32,
+    maps: [ActionMap; MAX_ACTIONS],
+}
+
+/// Every policy of a bank as flat instruction lists, for batch evaluation; up to `P` policies
+/// and `I` instructions in all.
+#[derive(Clone, Debug)]
+pub struct BatchBank<const P: usize, const I: usize> {
+    n_obs: usize,
+    n_actions: usize,
+    entries: Vec<Entry, P>,
+    instrs: Vec<Instr, I>,
+    /// Context id to policy position by table when the ids lie within 256 of each other (an
+    /// exported bank numbers its tasks consecutively): `DENSE_NONE` where no policy has the id.
+    dense: Option<(u32, [u8; 256])>,
+}
+
+/// A [`BatchBank::dense`] entry with no policy.
+const DENSE_NONE: u8 = u8::MAX;
+
+/// Per-block working values: every slot, the running sum, a node's arguments and the
+/// expressions.
+struct Block {
+    slots: [[f32; LANES]; SLOTS],
+    acc: [f32; LANES],
+    args: [[f32; LANES]; 3],
+    exprs: [[f32; LANES]; MAX_ACTIONS],
+    actions: [[f32; LANES]; MAX_ACTIONS],
+}
+
+impl Block {
+    fn new() -> Self {
+        Block {
+            slots: [[0.0; LANES]; SLOTS],
+            acc: [0.0; LANES],
+            args: [[0.0; LANES]; 3],
+            exprs: [[0.0; LANES]; MAX_ACTIONS],
+            actions: [[0.0; LANES]; MAX_ACTIONS],
+        }
+    }
+}
+
+impl<const P: usize, const I: usize> BatchBank<P, I> {
+    /// Decodes every program of `bank` into instructions (the bank was validated when it was
+    /// built or decoded, so every slot index is in range).
+    pub fn new<const BP: usize, const BN: usize>(
+        bank: &PolicyBank<BP, BN>,
+    ) -> Result<Self, CapacityError> {
+        let mut b = BatchBank {
+            n_obs: bank.n_obs(),
+            n_actions: bank.n_actions(),
+            entries: Vec::new(),
+            instrs: Vec::new(),
+            dense: None,
+        };
+        for policy in bank.iter() {
+            let first = b.instrs.len();
+            let mut maps = [ActionMap::UNIT; MAX_ACTIONS];
+            for (d, map) in maps.iter_mut().enumerate().take(b.n_actions) {
+                let prog = policy.program(d).ok_or(CapacityError::Pool)?;
+                *map = prog.map;
+                let node_start = prog.first_node as usize;
+                let nodes = bank
+                    .nodes()
+                    .get(node_start..node_start + prog.n_nodes as usize)
+                    .ok_or(CapacityError::Pool)?;
+                for (i, node) in nodes.iter().enumerate() {
+                    for k in 0..node.op.arity() {
+                        let unit = bank
+                            .units()
+                            .get(node.first_unit as usize + k)
+                            .ok_or(CapacityError::Pool)?;
+                        b.push_unit(bank, unit)?;
+                        let bias = unit.bias;
+                        b.push(Instr::Arg { k: k as u8, bias })?;
+                    }
+                    let dst = (b.n_obs + i) as u16;
+                    b.push(Instr::Node { op: node.op, dst })?;
+                }
+                let out = bank
+                    .units()
+                    .get(prog.output_unit as usize)
+                    .ok_or(CapacityError::Pool)?;
+                b.push_unit(bank, out)?;
+                b.push(Instr::Out {
+                    dim: d as u8,
+                    bias: out.bias,
+                })?;
+            }
+            let entry = Entry {
+                id: policy.context().id,
+                first: first as u32,
+                len: (b.instrs.len() - first) as u32,
+                maps,
+            };
+            b.entries.push(entry).map_err(|_| CapacityError::Policies)?;
+        }
+        let (lo, hi) = b
+            .entries
+            .iter()
+            .fold((u32::MAX, 0), |(lo, hi), e| (lo.min(e.id), hi.max(e.id)));
+        if !b.entries.is_empty() && hi - lo < 256 && b.entries.len() < usize::from(DENSE_NONE) {
+            let mut table = [DENSE_NONE; 256];
+            // Reversed, so that the first policy of a repeated id wins, as in `index_of`.
+            for (k, e) in b.entries.iter().enumerate().rev() {
+                table[(e.id - lo) as usize] = k as u8;
+            }
+            b.dense = Some((lo, table));
+        }
+        Ok(b)
+    }
+
+    fn push(&mut self, i: Instr) -> Result<(), CapacityError> {
+        self.instrs.push(i).map_err(|_| CapacityError::Pool)
+    }
+
+    fn push_unit<const BP: usize, const BN: usize>(
+        &mut self,
+        bank: &PolicyBank<BP, BN>,
+        unit: &crate::bank::Unit,
+    ) -> Result<(), CapacityError> {
+        self.push(Instr::Init(unit.init))?;
+        let s = unit.first_term as usize;
+        let terms = bank
+            .terms()
+            .get(s..s + unit.n_terms as usize)
+            .ok_or(CapacityError::Pool)?;
+        for t in terms {
+            self.push(if t.src == CONST_SRC {
+                Instr::Const(t.coef)
+            } else {
+                Instr::Term {
+                    src: t.src,
+                    coef: t.coef,
+                }
+            })?;
+        }
+        Ok(())
+    }
+
+    /// Observation size.
+    pub fn n_obs(&self) -> usize {
+        self.n_obs
+    }
+
+    /// Action dimensions.
+    pub fn n_actions(&self) -> usize {
+        self.n_actions
+    }
+
+    /// Number of policies.
+    pub fn len(&self) -> usize {
+        self.entries.len()
+    }
+
+    /// Whether it holds no policy.
+    pub fn is_empty(&self) -> bool {
+        self.entries.is_empty()
+    }
+
+    /// Instructions in use, over every policy.
+    pub fn instructions_used(&self) -> usize {
+        self.instrs.len()
+    }
+
+    /// The instructions of policy `index` (bank order).
+    pub fn instructions(&self, index: usize) -> Option<&[Instr]> {
+        let e = self.entries.get(index)?;
+        self.instrs
+            .get(e.first as usize..(e.first + e.len) as usize)
+    }
+
+    /// The position of the policy of context `id`, if any (the first, as `PolicyBank::select`).
+    pub fn index_of(&self, id: u32) -> Option<usize> {
+        match &self.dense {
+            Some((lo, table)) => {
+                let k = *table.get(id.wrapping_sub(*lo) as usize)?;
+                (k != DENSE_NONE).then_some(k as usize)
+            }
+            None => self.entries.iter().position(|e| e.id == id),
+        }
+    }
+
+    fn check_shapes(
+        &self,
+        n: usize,
+        obs: &[f32],
+        out: &[f32],
+        status: &[Result<(), EvalError>],
+    ) -> Result<(), EvalError> {
+        if obs.len() != self.n_obs * n {
+            return Err(EvalError::ObservationLength);
+        }
+        if out.len() != self.n_actions * n || status.len() != n {
+            return Err(EvalError::OutputLength);
+        }
+        Ok(())
+    }
+
+    /// Acts with policy `index` for `status.len()` robots: `obs` holds their observations and
+    /// `out` receives their actions (struct of arrays, see the module docs), `status` each
+    /// robot's result. Only a wrong slice length or policy index is an error of the call.
+    pub fn act(
+        &self,
+        index: usize,
+        obs: &[f32],
+        out: &mut [f32],
+        status: &mut [Result<(), EvalError>],
+        mode: Mode,
+    ) -> Result<(), EvalError> {
+        let n = status.len();
+        self.check_shapes(n, obs, out, status)?;
+        let entry = *self.entries.get(index).ok_or(EvalError::NoSuchPolicy)?;
+        #[cfg(all(feature = "std", target_arch = "x86_64"))]
+        if std::is_x86_feature_detected!("avx2") {
+            // SAFETY: the CPU has AVX2, detected just above; that is the function's only
+            // requirement. Without FMA the arithmetic is the same IEEE operations in the same
+            // order, so exact mode stays bit-identical.
+            #[allow(unsafe_code)]
+            unsafe {
+                self.act_blocks_avx2(&entry, obs, out, status, mode);
+            }
+            return Ok(());
+        }
+        self.act_blocks(&entry, obs, out, status, mode);
+        Ok(())
+    }
+
+    /// [`Self::act_blocks`] compiled for AVX2 (eight lanes per instruction instead of four).
+    #[cfg(all(feature = "std", target_arch = "x86_64"))]
+    #[target_feature(enable = "avx2")]
+    fn act_blocks_avx2(
+        &self,
+        entry: &Entry,
+        obs: &[f32],
+        out: &mut [f32],
+        status: &mut [Result<(), EvalError>],
+        mode: Mode,
+    ) {
+        self.act_blocks(entry, obs, out, status, mode);
+    }
+
+    /// Runs every block of consecutive robots.
+    #[inline(always)]
+    fn act_blocks(
+        &self,
+        entry: &Entry,
+        obs: &[f32],
+        out: &mut [f32],
+        status: &mut [Result<(), EvalError>],
+        mode: Mode,
+    ) {
+        let n = status.len();
+        let mut block = Block::new();
+        let mut start = 0;
+        while start < n {
+            let m = LANES.min(n - start);
+            let lanes = Lanes::Range(start, m);
+            self.run_block(entry, &mut block, obs, n, lanes, out, status, mode);
+            start += m;
+        }
+    }
+
+    /// Acts for a fleet whose robots sit in different contexts: robot `i` uses the policy of
+    /// context `contexts[i]` (an unknown context is `NoSuchPolicy` for that robot). Robots are
+    /// grouped by policy internally, through `scratch` (at least `2 * contexts.len()` entries).
+    pub fn act_fleet(
+        &self,
+        contexts: &[u32],
+        obs: &[f32],
+        out: &mut [f32],
+        status: &mut [Result<(), EvalError>],
+        scratch: &mut [u32],
+        mode: Mode,
+    ) -> Result<(), EvalError> {
+        let n = contexts.len();
+        self.check_shapes(n, obs, out, status)?;
+        let scratch = scratch.get_mut(..2 * n).ok_or(EvalError::OutputLength)?;
+        #[cfg(all(feature = "std", target_arch = "x86_64"))]
+        if std::is_x86_feature_detected!("avx2") {
+            // SAFETY: as in `act`: the CPU has AVX2, detected just above.
+            #[allow(unsafe_code)]
+            unsafe {
+                self.fleet_avx2(contexts, obs, out, status, scratch, mode);
+            }
+            return Ok(());
+        }
+        self.fleet(contexts, obs, out, status, scratch, mode);
+        Ok(())
+    }
+
+    /// [`Self::fleet`] compiled for AVX2.
+    #[cfg(all(feature = "std", target_arch = "x86_64"))]
+    #[target_feature(enable = "avx2")]
+    fn fleet_avx2(
+        &self,
+        contexts: &[u32],
+        obs: &[f32],
+        out: &mut [f32],
+        status: &mut [Result<(), EvalError>],
+        scratch: &mut [u32],
+        mode: Mode,
+    ) {
+        self.fleet(contexts, obs, out, status, scratch, mode);
+    }
+
+    /// Groups the robots by policy (a counting sort through `scratch`: the policy of each robot,
+    /// then the robots in policy order) and runs each group in blocks.
+    #[inline(always)]
+    fn fleet(
+        &self,
+        contexts: &[u32],
+        obs: &[f32],
+        out: &mut [f32],
+        status: &mut [Result<(), EvalError>],
+        scratch: &mut [u32],
+        mode: Mode,
+    ) {
+        let n = contexts.len();
+        let (policy_of, order) = scratch.split_at_mut(n);
+        let mut counts = [0u32; P];
+        // The last context looked up, remembered: fleets often hold runs of the same context.
+        let mut last = (u32::MAX, None);
+        for (p, &c) in policy_of.iter_mut().zip(contexts) {
+            if last.0 != c || last.1.is_none() {
+                last = (c, self.index_of(c));
+            }
+            *p = match last.1 {
+                Some(k) => {
+                    counts[k] += 1;
+                    k as u32
+                }
+                None => u32::MAX,
+            };
+        }
+        let mut next = [0u32; P];
+        let mut offset = 0u32;
+        for (p, c) in counts.iter().enumerate() {
+            next[p] = offset;
+            offset += c;
+        }
+        for (i, &p) in policy_of.iter().enumerate() {
+            match next.get_mut(p as usize) {
+                Some(at) => {
+                    order[*at as usize] = i as u32;
+                    *at += 1;
+                }
+                None => status[i] = Err(EvalError::NoSuchPolicy),
+            }
+        }
+        let mut block = Block::new();
+        let mut begin = 0usize;
+        for (p, &count) in counts.iter().enumerate().take(self.entries.len()) {
+            let entry = self.entries[p];
+            let robots = &order[begin..begin + count as usize];
+            for chunk in robots.chunks(LANES) {
+                let lanes = Lanes::Index(chunk);
+                self.run_block(&entry, &mut block, obs, n, lanes, out, status, mode);
+            }
+            begin += count as usize;
+        }
+    }
+
+    /// Evaluates one block: gathers the robots `lanes` (of the struct of arrays of `n` robots),
+    /// runs the policy's instructions, checks and scatters the actions.
+    #[allow(clippy::too_many_arguments)]
+    #[inline(always)]
+    fn run_block(
+        &self,
+        entry: &Entry,
+        b: &mut Block,
+        obs: &[f32],
+        n: usize,
+        lanes: Lanes<'_>,
+        out: &mut [f32],
+        status: &mut [Result<(), EvalError>],
+        mode: Mode,
+    ) {
+        let m = lanes.len();
+        for j in 0..self.n_obs {
+            let col = &obs[j * n..(j + 1) * n];
+            let slot = &mut b.slots[j];
+            match lanes {
+                // A full block: a fixed-size copy, no call to memcpy.
+                Lanes::Range(start, LANES) => {
+                    if let Ok(src) = <&[f32; LANES]>::try_from(&col[start..start + LANES]) {
+                        *slot = *src;
+                    }
+                }
+                Lanes::Range(start, _) => slot[..m].copy_from_slice(&col[start..start + m]),
+                Lanes::Index(idx) => {
+                    for (v, &i) in slot.iter_mut().zip(idx) {
+                        *v = col[i as usize];
+                    }
+                }
+            }
+            // Lanes past the robots compute on zeros and are dropped.
+            slot[m..].fill(0.0);
+        }
+        let instrs = &self.instrs[entry.first as usize..(entry.first + entry.len) as usize];
+        match mode {
+            Mode::Exact => run_instrs::<false>(instrs, b),
+            Mode::Fast => run_instrs::<true>(instrs, b),
+        }
+        let actions = &mut b.actions;
+        for ((a, e), map) in actions
+            .iter_mut()
+            .zip(&b.exprs)
+            .zip(entry.maps)
+            .take(self.n_actions)
+        {
+            match (mode, map == ActionMap::UNIT) {
+                // tanh lies in [-1, 1] (or is NaN), where the unit map is the identity.
+                (Mode::Exact, true) => squash_block::<false>(e, a),
+                (Mode::Fast, true) => squash_block::<true>(e, a),
+                (Mode::Exact, false) => {
+                    squash_block::<false>(e, a);
+                    a.iter_mut().for_each(|v| *v = map.apply(*v));
+                }
+                (Mode::Fast, false) => {
+                    squash_block::<true>(e, a);
+                    a.iter_mut().for_each(|v| *v = map.apply(*v));
+                }
+            }
+        }
+        // The checks of `act`, lane-parallel: `v * 0` is NaN exactly when `v` is infinite or
+        // NaN, so one sum per lane is NaN exactly when the robot has a non-finite observation
+        // or a NaN action.
+        let mut probe = [0.0f32; LANES];
+        for slot in &b.slots[..self.n_obs] {
+            for l in 0..LANES {
+                probe[l] += slot[l] * 0.0;
+            }
+        }
+        for a in &actions[..self.n_actions] {
+            for l in 0..LANES {
+                probe[l] += a[l] * 0.0;
+            }
+        }
+        let bad = probe.map(f32::is_nan);
+        let all_good = !bad[..m].iter().any(|&f| f);
+        if let (true, Lanes::Index(idx)) = (all_good, lanes) {
+            for (d, a) in actions.iter().enumerate().take(self.n_actions) {
+                let col = &mut out[d * n..(d + 1) * n];
+                for (&i, &v) in idx.iter().zip(a) {
+                    col[i as usize] = v;
+                }
+            }
+            for &i in idx {
+                status[i as usize] = Ok(());
+            }
+            return;
+        }
+        if let (true, Lanes::Range(start, _)) = (all_good, lanes) {
+            for (d, a) in actions.iter().enumerate().take(self.n_actions) {
+                let dst = &mut out[d * n + start..d * n + start + m];
+                match <&mut [f32; LANES]>::try_from(&mut *dst) {
+                    Ok(dst) => *dst = *a,
+                    Err(_) => dst.copy_from_slice(&a[..m]),
+                }
+            }
+            let st = &mut status[start..start + m];
+            match <&mut [Result<(), EvalError>; LANES]>::try_from(&mut *st) {
+                Ok(st) => *st = [Ok(()); LANES],
+                Err(_) => st.fill(Ok(())),
+            }
+            return;
+        }
+        // Per robot, in `act`'s order: the first non-finite observation, else the first NaN
+        // action; the actions of a robot with an error are left as they were.
+        for l in 0..m {
+            let i = lanes.robot(l);
+            status[i] = if !bad[l] {
+                for (d, a) in actions.iter().enumerate().take(self.n_actions) {
+                    out[d * n + i] = a[l];
+                }
+                Ok(())
+            } else if let Some(j) = (0..self.n_obs).find(|&j| !b.slots[j][l].is_finite()) {
+                Err(EvalError::NonFiniteObservation { index: j as u16 })
+            } else {
+                let d = (0..self.n_actions).find(|&d| actions[d][l].is_nan());
+                Err(EvalError::NonFiniteAction {
+                    dim: d.unwrap_or(0) as u16,
+                })
+            };
+        }
+    }
+}
+
+/// Which robots a block holds: a run of consecutive robots, or any robots by index.
+#[derive(Clone, Copy)]
+enum Lanes<'a> {
+    /// Robots `start..start + len`.
+    Range(usize, usize),
+    /// These robots.
+    Index(&'a [u32]),
+}
+
+impl Lanes<'_> {
+    fn len(&self) -> usize {
+        match self {
+            Lanes::Range(_, m) => *m,
+            Lanes::Index(idx) => idx.len(),
+        }
+    }
+
+    fn robot(&self, lane: usize) -> usize {
+        match self {
+            Lanes::Range(start, _) => start + lane,
+            Lanes::Index(idx) => idx[lane] as usize,
+        }
+    }
+}
+
+/// The output squash `tanh` over a block.
+#[inline(always)]
+fn squash_block<const FAST: bool>(e: &[f32; LANES], a: &mut [f32; LANES]) {
+    for (a, &e) in a.iter_mut().zip(e) {
+        *a = if FAST {
+            fastmath::tanh(e)
+        } else {
+            exact_tanh(e)
+        };
+    }
+}
+
+/// Runs a flat program over one block. `FAST` picks the transcendental kernels.
+#[inline(always)]
+fn run_instrs<const FAST: bool>(instrs: &[Instr], b: &mut Block) {
+    for ins in instrs {
+        match *ins {
+            Instr::Init(v) => b.acc = [v; LANES],
+            Instr::Term { src, coef } => {
+                let x = &b.slots[src as usize];
+                for (a, &x) in b.acc.iter_mut().zip(x) {
+                    *a += coef * x;
+                }
+            }
+            Instr::Const(v) => {
+                for a in b.acc.iter_mut() {
+                    *a += v;
+                }
+            }
+            Instr::Arg { k, bias } => {
+                let arg = &mut b.args[k as usize];
+                for (y, &a) in arg.iter_mut().zip(&b.acc) {
+                    *y = a + bias;
+                }
+            }
+            Instr::Out { dim, bias } => {
+                let e = &mut b.exprs[dim as usize];
+                for (y, &a) in e.iter_mut().zip(&b.acc) {
+                    *y = a + bias;
+                }
+            }
+            Instr::Node { op, dst } => {
+                let [a0, a1, a2] = &b.args;
+                let y = &mut b.slots[dst as usize];
+                apply_block::<FAST>(op, a0, a1, a2, y);
+            }
+        }
+    }
+}
+
+/// One operator over a block of lanes.
+#[inline(always)]
+fn apply_block<const FAST: bool>(
+    op: Op,
+    a0: &[f32; LANES],
+    a1: &[f32; LANES],
+    a2: &[f32; LANES],
+    y: &mut [f32; LANES],
+) {
+    macro_rules! lanes {
+        (|$a:ident| $e:expr) => {
+            for (y, &$a) in y.iter_mut().zip(a0) {
+                *y = $e;
+            }
+        };
+    }
+    match op {
+        Op::Mul => {
+            for l in 0..LANES {
+                y[l] = safe_mul(a0[l], a1[l]);
+            }
+        }
+        Op::Div => {
+            for l in 0..LANES {
+                y[l] = safe_div(a0[l], a1[l]);
+            }
+        }
+        Op::Identity => lanes!(|a| a),
+        Op::Relu => lanes!(|a| if a > 0.0 { a } else { 0.0 }),
+        Op::IfElse if FAST => {
+            for l in 0..LANES {
+                let s = 1.0 / (1.0 + fastmath::exp(-a0[l]));
+                y[l] = s * a1[l] + (1.0 - s) * a2[l];
+            }
+        }
+        Op::IfElse => {
+            for l in 0..LANES {
+                y[l] = ifelse(a0[l], a1[l], a2[l]);
+            }
+        }
+        Op::Log if FAST => lanes!(|a| fastmath::safe_log(a)),
+        Op::Exp if FAST => lanes!(|a| fastmath::safe_exp(a)),
+        Op::Tanh if FAST => lanes!(|a| fastmath::tanh(a)),
+        Op::Tanh => lanes!(|a| exact_tanh(a)),
+        Op::Sin if FAST => fastmath::sin_block(a0, y),
+        Op::Cos if FAST => fastmath::cos_block(a0, y),
+        op => lanes!(|a| op.apply(&[a])),
+    }
+}
+
+/// `libm::tanhf` bit for bit, as straight-line code with selects instead of branches, so that a
+/// loop over a block of lanes vectorises. It follows libm's `tanhf` and, for the arguments
+/// `tanhf` passes it (`2|x|` up to 20 and `-2|x|` down to -0.511), its `expm1f`, operation for
+/// operation; a branch not taken is computed and discarded. Checked against `libm::tanhf` on
+/// every `f32` (`exact_tanh_is_libm_bit_for_bit`).
+#[inline(always)]
+pub fn exact_tanh(x: f32) -> f32 {
+    // libm's constants, by their bits.
+    const LN2_HI: f32 = f32::from_bits(0x3f31_7180);
+    const LN2_LO: f32 = f32::from_bits(0x3717_f7d1);
+    const INV_LN2: f32 = f32::from_bits(0x3fb8_aa3b);
+    const Q1: f32 = -3.333_321_2e-2;
+    const Q2: f32 = 1.580_717e-3;
+    let bits = x.to_bits();
+    let negative = bits >> 31 != 0;
+    let w = bits & 0x7fff_ffff;
+    let ax = f32::from_bits(w);
+    // tanhf: expm1f(2|x|) above log(5/3)/2, expm1f(-2|x|) below.
+    let upper = w > 0x3e82_c578;
+    let u = if upper { 2.0 * ax } else { -2.0 * ax };
+
+    // expm1f(u) for those arguments.
+    let hu = u.to_bits() & 0x7fff_ffff;
+    let usign = u < 0.0;
+    let reduce = hu > 0x3eb1_7218;
+    let near = hu < 0x3F85_1592;
+    let kf = (INV_LN2 * u + if usign { -0.5 } else { 0.5 }) as i32;
+    let t = kf as f32;
+    let (hi, lo, k) = if near {
+        if usign {
+            (u + LN2_HI, -LN2_LO, -1)
+        } else {
+            (u - LN2_HI, LN2_LO, 1)
+        }
+    } else {
+        (u - t * LN2_HI, t * LN2_LO, kf)
+    };
+    let xr_reduced = hi - lo;
+    let c_reduced = (hi - xr_reduced) - lo;
+    let (xr, c, k) = if reduce {
+        (xr_reduced, c_reduced, k)
+    } else {
+        (u, 0.0, 0)
+    };
+    let hfx = 0.5 * xr;
+    let hxs = xr * hfx;
+    let r1 = 1.0 + hxs * (Q1 + hxs * Q2);
+    let tt = 3.0 - r1 * hfx;
+    let e0 = hxs * ((r1 - tt) / (6.0 - xr * tt));
+    let k0 = xr - (xr * e0 - hxs);
+    let e = xr * (e0 - c) - c;
+    let e = e - hxs;
+    let km1 = 0.5 * (xr - e) - 0.5;
+    let k1 = if xr < -0.25 {
+        -2.0 * (e - (xr + 0.5))
+    } else {
+        1.0 + 2.0 * (xr - e)
+    };
+    let twopk = f32::from_bits((0x7f_i32.wrapping_add(k) as u32).wrapping_shl(23));
+    let uf = f32::from_bits((0x7f_i32.wrapping_sub(k) as u32).wrapping_shl(23));
+    let kbig = if k < 23 {
+        (xr - e + (1.0 - uf)) * twopk
+    } else {
+        (xr - (e + uf) + 1.0) * twopk
+    };
+    let em1 = match k {
+        0 => k0,
+        -1 => km1,
+        1 => k1,
+        _ => kbig,
+    };
+    // expm1f returns its argument below 2^-25.
+    let em1 = if !reduce && hu < 0x3300_0000 { u } else { em1 };
+
+    let y = if w > 0x3f0c_9f54 {
+        if w > 0x4120_0000 {
+            1.0 + 0.0 / ax
+        } else {
+            1.0 - 2.0 / (em1 + 2.0)
+        }
+    } else if upper {
+        em1 / (em1 + 2.0)
+    } else if w >= 0x0080_0000 {
+        -em1 / (em1 + 2.0)
+    } else {
+        ax
+    };
+    if negative { -y } else { y }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::exact_tanh;
+
+    fn same(a: f32, b: f32) -> bool {
+        a.to_bits() == b.to_bits() || (a.is_nan() && b.is_nan())
+    }
+
+    #[test]
+    fn exact_tanh_is_libm_bit_for_bit() {
+        let mut bits = 0u64;
+        while bits <= u64::from(u32::MAX) {
+            let x = f32::from_bits(bits as u32);
+            assert!(
+                same(exact_tanh(x), libm::tanhf(x)),
+                "x = {x:e} ({bits:#x}): {} vs {}",
+                exact_tanh(x),
+                libm::tanhf(x)
+            );
+            bits += 61;
+        }
+        for i in -100_000..=100_000 {
+            let x = i as f32 * 1e-4;
+            assert!(same(exact_tanh(x), libm::tanhf(x)), "x = {x:e}");
+        }
+    }
+
+    #[test]
+    #[ignore = "all 2^32 inputs: about a minute in release"]
+    fn exact_tanh_is_libm_bit_for_bit_everywhere() {
+        for bits in 0..=u32::MAX {
+            let x = f32::from_bits(bits);
+            assert!(same(exact_tanh(x), libm::tanhf(x)), "x = {x:e} ({bits:#x})");
+        }
+    }
+}

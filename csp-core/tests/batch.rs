@@ -1,0 +1,286 @@
+//! The batch API against `PolicyRef::act`: exact mode bit for bit and error for error on random
+//! banks of every architecture, fast mode within the kernels' bound, fleets in mixed contexts.
+
+mod common;
+
+use common::{Rng, random_net};
+use csp_core::EvalError;
+use csp_core::arch::{Arch, ArchKind};
+use csp_core::bank::{ActionMap, Context, PolicyBank};
+use csp_core::batch::{BatchBank, LANES, Mode};
+
+type Bank = PolicyBank<8, 8192>;
+type Batch = BatchBank<8, 65536>;
+
+fn ctx(id: u32) -> Context {
+    Context {
+        id,
+        values: heapless::Vec::new(),
+    }
+}
+
+/// A bank of `policies` random policies of `kind` with `n` observations and `a` actions (boxes
+/// [-1, 1] and [0, 3] alternating).
+fn random_bank(
+    kind: ArchKind,
+    n: usize,
+    a: usize,
+    policies: usize,
+    density: f32,
+    rng: &mut Rng,
+) -> Box<Bank> {
+    let arch = Arch::new(kind, n).unwrap();
+    let mut bank = Box::new(Bank::new(arch, a).unwrap());
+    let maps: Vec<ActionMap> = (0..a)
+        .map(|d| {
+            if d % 2 == 0 {
+                ActionMap::UNIT
+            } else {
+                ActionMap {
+                    low: 0.0,
+                    high: 3.0,
+                }
+            }
+        })
+        .collect();
+    for p in 0..policies {
+        let nets: Vec<_> = (0..a)
+            .map(|_| random_net(&arch, rng, density, 2.0))
+            .collect();
+        let params: Vec<_> = nets.iter().map(|n| n.params()).collect();
+        bank.push_compiled(&arch, ctx(100 + p as u32 * 3), &params, &maps)
+            .unwrap();
+    }
+    bank
+}
+
+/// Observations of `robots` robots (row `i` is robot `i`): ordinary values with, every few
+/// robots, a huge, NaN or infinite one.
+fn observations(n: usize, robots: usize, rng: &mut Rng) -> Vec<Vec<f32>> {
+    (0..robots)
+        .map(|i| {
+            let mut o: Vec<f32> = (0..n).map(|_| rng.uniform(-3.0, 3.0)).collect();
+            let j = i % n;
+            match i % 11 {
+                3 => o[j] = 3e38,
+                5 => o[j] = -1e30,
+                7 => o[j] = f32::NAN,
+                9 => o[j] = f32::INFINITY,
+                _ => {}
+            }
+            o
+        })
+        .collect()
+}
+
+fn soa(rows: &[Vec<f32>]) -> Vec<f32> {
+    let (robots, n) = (rows.len(), rows[0].len());
+    let mut v = vec![0.0; robots * n];
+    for (i, r) in rows.iter().enumerate() {
+        for (j, &x) in r.iter().enumerate() {
+            v[j * robots + i] = x;
+        }
+    }
+    v
+}
+
+/// What `act` gives robot by robot: the action bits (out untouched on error) and the status.
+fn per_robot(
+    bank: &Bank,
+    index: usize,
+    rows: &[Vec<f32>],
+    fill: f32,
+) -> (Vec<Vec<u32>>, Vec<Result<(), EvalError>>) {
+    let p = bank.policy(index).unwrap();
+    let a = bank.n_actions();
+    rows.iter()
+        .map(|o| {
+            let mut out = vec![fill; a];
+            let r = p.act(o, &mut out);
+            (out.iter().map(|v| v.to_bits()).collect(), r)
+        })
+        .unzip()
+}
+
+fn batch_result(out: &[f32], robots: usize, a: usize) -> Vec<Vec<u32>> {
+    (0..robots)
+        .map(|i| (0..a).map(|d| out[d * robots + i].to_bits()).collect())
+        .collect()
+}
+
+#[test]
+fn exact_mode_is_act_bit_for_bit_on_every_architecture() {
+    let mut rng = Rng(2024);
+    let mut robots_checked = 0;
+    let mut errors_seen = 0;
+    for kind in ArchKind::ALL {
+        for (n, a) in [(4, 1), (11, 3), (17, 6)] {
+            for density in [0.01f32, 0.05, 0.3] {
+                let bank = random_bank(kind, n, a, 2, density, &mut rng);
+                let batch = Batch::new(&*bank).unwrap();
+                // Not a multiple of the block: the last block is partial.
+                let robots = 3 * LANES + 5;
+                let rows = observations(n, robots, &mut rng);
+                let obs = soa(&rows);
+                for index in 0..bank.len() {
+                    let (want, want_status) = per_robot(&bank, index, &rows, 7.0);
+                    let mut out = vec![7.0f32; a * robots];
+                    let mut status = vec![Ok(()); robots];
+                    batch
+                        .act(index, &obs, &mut out, &mut status, Mode::Exact)
+                        .unwrap();
+                    assert_eq!(status, want_status, "{kind:?} n={n} a={a} d={density}");
+                    assert_eq!(
+                        batch_result(&out, robots, a),
+                        want,
+                        "{kind:?} n={n} a={a} d={density}"
+                    );
+                    robots_checked += robots;
+                    errors_seen += status.iter().filter(|s| s.is_err()).count();
+                }
+            }
+        }
+    }
+    assert_eq!(robots_checked, 6 * 3 * 3 * 2 * (3 * LANES + 5));
+    assert!(errors_seen > robots_checked / 10, "errors were exercised");
+}
+
+#[test]
+fn fast_mode_stays_within_the_kernels_error() {
+    let mut rng = Rng(77);
+    let mut worst = 0.0f32;
+    for kind in ArchKind::ALL {
+        let bank = random_bank(kind, 4, 1, 1, 0.02, &mut rng);
+        let batch = Batch::new(&*bank).unwrap();
+        let robots = 200;
+        let rows: Vec<Vec<f32>> = (0..robots)
+            .map(|_| (0..4).map(|_| rng.uniform(-0.5, 0.5)).collect())
+            .collect();
+        let obs = soa(&rows);
+        let (mut exact, mut fast) = (vec![0.0f32; robots], vec![0.0f32; robots]);
+        let mut status = vec![Ok(()); robots];
+        batch
+            .act(0, &obs, &mut exact, &mut status, Mode::Exact)
+            .unwrap();
+        assert!(status.iter().all(|s| s.is_ok()));
+        batch
+            .act(0, &obs, &mut fast, &mut status, Mode::Fast)
+            .unwrap();
+        assert!(status.iter().all(|s| s.is_ok()));
+        for (e, f) in exact.iter().zip(&fast) {
+            worst = worst.max((e - f).abs());
+        }
+    }
+    // Small random networks compose a few kernels: the action moves by a few bounds at most.
+    assert!(worst < 1e-4, "worst action difference {worst:e}");
+}
+
+#[test]
+fn a_fleet_in_mixed_contexts_acts_as_each_robots_policy() {
+    let mut rng = Rng(5);
+    let bank = random_bank(ArchKind::Arranged0, 4, 2, 6, 0.05, &mut rng);
+    let batch = Batch::new(&*bank).unwrap();
+    let robots = 1000;
+    let rows = observations(4, robots, &mut rng);
+    let obs = soa(&rows);
+    // Every context, an unknown one, in a scrambled order.
+    let ids: Vec<u32> = bank.iter().map(|p| p.context().id).collect();
+    let contexts: Vec<u32> = (0..robots)
+        .map(|i| {
+            if i % 97 == 13 {
+                9999
+            } else {
+                ids[(i * 7 + i / 5) % ids.len()]
+            }
+        })
+        .collect();
+    let mut out = vec![7.0f32; 2 * robots];
+    let mut status = vec![Ok(()); robots];
+    let mut scratch = vec![0u32; 2 * robots];
+    batch
+        .act_fleet(
+            &contexts,
+            &obs,
+            &mut out,
+            &mut status,
+            &mut scratch,
+            Mode::Exact,
+        )
+        .unwrap();
+    let got = batch_result(&out, robots, 2);
+    for (i, (row, &c)) in rows.iter().zip(&contexts).enumerate() {
+        match bank.select(c) {
+            Ok(p) => {
+                let mut a = [7.0f32; 2];
+                let r = p.act(row, &mut a);
+                assert_eq!(status[i], r, "robot {i}");
+                assert_eq!(got[i], a.map(f32::to_bits).to_vec(), "robot {i}");
+            }
+            Err(e) => {
+                assert_eq!(status[i], Err(e), "robot {i}");
+                assert_eq!(got[i], vec![7.0f32.to_bits(); 2], "robot {i} untouched");
+            }
+        }
+    }
+    // Fast mode groups the same way.
+    batch
+        .act_fleet(
+            &contexts,
+            &obs,
+            &mut out,
+            &mut status,
+            &mut scratch,
+            Mode::Fast,
+        )
+        .unwrap();
+    assert_eq!(status.iter().filter(|s| s.is_err()).count(), {
+        let mut st = vec![Ok(()); robots];
+        batch
+            .act_fleet(
+                &contexts,
+                &obs,
+                &mut out,
+                &mut st,
+                &mut scratch,
+                Mode::Exact,
+            )
+            .unwrap();
+        st.iter().filter(|s| s.is_err()).count()
+    });
+}
+
+#[test]
+fn wrong_shapes_are_errors_of_the_call() {
+    let mut rng = Rng(1);
+    let bank = random_bank(ArchKind::Arranged0, 4, 1, 1, 0.05, &mut rng);
+    let batch = Batch::new(&*bank).unwrap();
+    let mut out = vec![0.0f32; 10];
+    let mut status = vec![Ok(()); 10];
+    assert_eq!(
+        batch.act(0, &[0.0; 39], &mut out, &mut status, Mode::Exact),
+        Err(EvalError::ObservationLength)
+    );
+    assert_eq!(
+        batch.act(0, &[0.0; 40], &mut out[..9], &mut status, Mode::Exact),
+        Err(EvalError::OutputLength)
+    );
+    assert_eq!(
+        batch.act(1, &[0.0; 40], &mut out, &mut status, Mode::Exact),
+        Err(EvalError::NoSuchPolicy)
+    );
+    let mut scratch = [0u32; 19];
+    assert_eq!(
+        batch.act_fleet(
+            &[100; 10],
+            &[0.0; 40],
+            &mut out,
+            &mut status,
+            &mut scratch,
+            Mode::Exact
+        ),
+        Err(EvalError::OutputLength)
+    );
+    // Capacity: too few instructions is a capacity error, not a panic.
+    assert!(BatchBank::<8, 1>::new(&*bank).is_err());
+    assert!(BatchBank::<0, 4096>::new(&*bank).is_err());
+}
