@@ -1,4 +1,5 @@
-//! The batch API on the committed banks, 5000 robots: one context in exact and fast mode, and a
+//! The batch API on the committed banks and on random Hopper- and Walker2d-sized banks (3 and 6
+//! action dims, about 30 paths each), 5000 robots: one context in exact and fast mode, and a
 //! fleet spread over every context of the bank (fast mode), against `act` robot by robot.
 //!
 //! Run: `cargo bench -p csp-core --bench batch`.
@@ -8,14 +9,16 @@
 
 use criterion::{Criterion, Throughput, criterion_group, criterion_main};
 use csp_core::EvalError;
-use csp_core::bank::PolicyBank;
+use csp_core::arch::{Arch, ArchKind};
+use csp_core::bank::{ActionMap, Context, PolicyBank};
 use csp_core::batch::{BatchBank, Mode};
+use csp_core::dense::NetworkParams;
 use std::hint::black_box;
 
 const ROBOTS: usize = 5000;
 
-type Bank = PolicyBank<16, 2048>;
-type Batch = BatchBank<16, 16384>;
+type Bank = PolicyBank<16, 8192>;
+type Batch = BatchBank<16, 65536>;
 
 /// Observations of `ROBOTS` robots, struct of arrays, small values as in a closed loop.
 fn soa(n: usize) -> Vec<f32> {
@@ -30,9 +33,69 @@ fn soa(n: usize) -> Vec<f32> {
         .collect()
 }
 
+/// A bank of 10 random arch-0 policies with `n` observations and `a` action dimensions, each
+/// dimension with about `paths` live paths (the sizes of a trained Hopper or Walker2d bank).
+fn random_bank(n: usize, a: usize, paths: usize) -> Box<Bank> {
+    let arch = Arch::new(ArchKind::Arranged0, n).expect("arch 0");
+    let mut bank = Box::new(Bank::new(arch, a).expect("sizes"));
+    let mut s = 0x9E37_79B9_7F4A_7C15u64;
+    let mut next = move || {
+        s ^= s << 13;
+        s ^= s >> 7;
+        s ^= s << 17;
+        (s >> 40) as f32 / (1u64 << 24) as f32
+    };
+    let (nw, nb) = (arch.num_weights(), arch.num_biases());
+    for id in 0..10 {
+        // Each weight on with a probability that leaves about `paths` live after pruning.
+        let density = 3.0 * paths as f32 / nw as f32;
+        let nets: Vec<(Vec<f32>, Vec<bool>, Vec<f32>)> = (0..a)
+            .map(|_| {
+                let w = (0..nw).map(|_| next() * 2.0 - 1.0).collect();
+                let m = (0..nw).map(|_| next() < density).collect();
+                let b = (0..nb).map(|_| next() - 0.5).collect();
+                (w, m, b)
+            })
+            .collect();
+        let params: Vec<NetworkParams<'_>> = nets
+            .iter()
+            .map(|(w, m, b)| NetworkParams {
+                weights: w,
+                mask: m,
+                biases: b,
+            })
+            .collect();
+        let ctx = Context {
+            id,
+            values: heapless::Vec::new(),
+        };
+        bank.push_compiled(&arch, ctx, &params, &vec![ActionMap::UNIT; a])
+            .expect("fits the bench bank");
+    }
+    bank
+}
+
 fn bench_bank(c: &mut Criterion, name: &str, blob: &[u8]) {
     let bank = Box::new(Bank::decode(blob).expect("a committed bank"));
-    let batch = Box::new(Batch::new(&*bank).expect("fits"));
+    bench_decoded(c, name, &bank);
+}
+
+fn bench_decoded(c: &mut Criterion, name: &str, bank: &Bank) {
+    let paths: usize = bank
+        .iter()
+        .map(|p| {
+            (0..bank.n_actions())
+                .filter_map(|d| p.selected_paths(d))
+                .sum::<usize>()
+        })
+        .sum();
+    eprintln!(
+        "{name}: {} policies, {} action dims, {:.1} selected paths per action dim",
+        bank.len(),
+        bank.n_actions(),
+        paths as f64 / (bank.len() * bank.n_actions()) as f64
+    );
+    let batch = Box::new(Batch::new(bank).expect("fits"));
     let (n, a) = (bank.n_obs(), bank.n_actions());
     let obs = soa(n);
     let mut out = vec![0.0f32; a * ROBOTS];
@@ -85,6 +148,8 @@ fn banks(c: &mut Criterion) {
         "operators",
         include_bytes!("../../csp-embedded/banks/operators.bin"),
     );
+    bench_decoded(c, "hopper-sized", &random_bank(11, 3, 30));
+    bench_decoded(c, "walker2d-sized", &random_bank(17, 6, 30));
 }
 
 criterion_group!(benches, banks);

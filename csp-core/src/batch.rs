@@ -31,7 +31,7 @@ use crate::ops::{Op, ifelse, safe_div, safe_mul};
 use heapless::Vec;
 
 /// Robots evaluated together: each instruction runs over this many lanes.
-pub const LANES: usize = 16;
+pub const LANES: usize = 64;
 
 /// The largest number of value slots (observations plus operator outputs) of one program.
 const SLOTS: usize = crate::arch::MAX_SLOTS;

@@ -9,8 +9,9 @@
 //! Error against `libm`, measured as `|fast - libm| / max(1, |libm|)` (absolute where the result
 //! is at most 1 in size, relative beyond) over every 257th `f32` bit pattern of the whole input
 //! range, NaN and infinities included (`fast_mode_error_is_within_the_documented_bounds` checks
-//! these bounds in every test run; `cargo test --release -p csp-core --lib fast_mode_error_report
-//! -- --ignored --nocapture` sweeps all 2^32 patterns and prints the worst case):
+//! these bounds in every test run; `CSP_SWEEP_STEP=K cargo test --release -p csp-core --lib
+//! fast_mode_error_report -- --ignored --nocapture` sweeps every K-th of the 2^32 patterns, all of
+//! them by default, and prints the worst case of each kernel):
 //!
 //! | kernel | bound | how |
 //! |---|---:|---|
@@ -136,7 +137,11 @@ pub fn safe_log(x: f32) -> f32 {
     let series =
         2.0 * s * (1.0 + s2 * (1.0 / 3.0 + s2 * (1.0 / 5.0 + s2 * (1.0 / 7.0 + s2 / 9.0))));
     let r = e * LN2_HI + (series + e * LN2_LO);
-    if y == f32::INFINITY || y.is_nan() { y } else { r }
+    if y == f32::INFINITY || y.is_nan() {
+        y
+    } else {
+        r
+    }
 }
 
 /// The safe exponential `exp(clip(x, -10, 4))` of [`crate::ops::safe_exp`].
@@ -298,9 +303,14 @@ mod tests {
     }
 
     #[test]
-    #[ignore = "sweeps all 2^32 inputs of six kernels: minutes in release"]
+    #[ignore = "sweeps 2^32 / CSP_SWEEP_STEP inputs of six kernels (default: all; an hour in release)"]
     fn fast_mode_error_report() {
-        let worst = sweep(1);
+        let step = std::env::var("CSP_SWEEP_STEP")
+            .ok()
+            .and_then(|s| s.parse().ok())
+            .unwrap_or(1);
+        println!("every {step}th f32 bit pattern");
+        let worst = sweep(step);
         for ((name, _, _), (e, x)) in KERNELS.iter().zip(worst) {
             println!(
                 "{name}: worst error {e:e} at x = {x:e} ({:#010x})",

@@ -284,3 +284,66 @@ fn wrong_shapes_are_errors_of_the_call() {
     assert!(BatchBank::<8, 1>::new(&*bank).is_err());
     assert!(BatchBank::<0, 4096>::new(&*bank).is_err());
 }
+
+/// The worst `|fast - exact|` action difference of every committed bank's policies on `robots`
+/// random observations (uniform in +-1 per value, a closed loop's range and beyond).
+fn committed_banks_worst_fast_error(robots: usize) -> Vec<(&'static str, f32)> {
+    let dir = concat!(env!("CARGO_MANIFEST_DIR"), "/../csp-embedded/banks/");
+    let mut rng = Rng(0xFA57);
+    let mut worst = Vec::new();
+    for name in [
+        "trained-cartpole.bin",
+        "handmade.bin",
+        "operators.bin",
+        "capacity.bin",
+    ] {
+        let blob = std::fs::read(format!("{dir}{name}")).unwrap();
+        let bank = Box::new(PolicyBank::<16, 8192>::decode(&blob).unwrap());
+        let batch = Box::new(BatchBank::<16, 65536>::new(&*bank).unwrap());
+        let n = bank.n_obs();
+        let a = bank.n_actions();
+        let chunk = 4096.min(robots);
+        let (mut exact, mut fast) = (vec![0.0f32; a * chunk], vec![0.0f32; a * chunk]);
+        let (mut se, mut sf) = (vec![Ok(()); chunk], vec![Ok(()); chunk]);
+        let mut w = 0.0f32;
+        for index in 0..bank.len() {
+            let mut done = 0;
+            while done < robots {
+                let obs: Vec<f32> = (0..n * chunk).map(|_| rng.uniform(-1.0, 1.0)).collect();
+                batch
+                    .act(index, &obs, &mut exact, &mut se, Mode::Exact)
+                    .unwrap();
+                batch
+                    .act(index, &obs, &mut fast, &mut sf, Mode::Fast)
+                    .unwrap();
+                for i in 0..chunk {
+                    if se[i].is_ok() && sf[i].is_ok() {
+                        for d in 0..a {
+                            w = w.max((exact[d * chunk + i] - fast[d * chunk + i]).abs());
+                        }
+                    }
+                }
+                done += chunk;
+            }
+        }
+        worst.push((name, w));
+    }
+    worst
+}
+
+#[test]
+fn fast_mode_moves_the_committed_banks_actions_by_little() {
+    for (name, w) in committed_banks_worst_fast_error(8192) {
+        assert!(w < 1e-5, "{name}: worst action difference {w:e}");
+    }
+}
+
+#[test]
+#[ignore = "1 million observations per policy of every committed bank: a minute in release"]
+fn fast_mode_error_on_the_committed_banks_report() {
+    for (name, w) in committed_banks_worst_fast_error(1 << 20) {
+        println!(
+            "{name}: worst |fast - exact| action difference {w:e} over 2^20 observations per policy"
+        );
+    }
+}

@@ -94,6 +94,31 @@ fn bench_reports_table1_with_the_paper_pearl_count() {
         "{s}"
     );
     assert!(d.join("table1.csv").is_file() && d.join("table1.md").is_file());
+    // The CSV keeps its columns and adds the batch API's, filled for an env with a bank.
+    let csv = std::fs::read_to_string(d.join("table1.csv")).unwrap();
+    let mut lines = csv.lines();
+    let header: Vec<&str> = lines.next().unwrap().split(',').collect();
+    assert_eq!(
+        header,
+        [
+            "env",
+            "csp_flops",
+            "csp_transcendental",
+            "pearl_flops",
+            "hyper_flops",
+            "csp_ms",
+            "pearl_ms",
+            "hyper_ms",
+            "csp_exact_ms",
+            "csp_fast_ms",
+            "csp_mixed_ms"
+        ]
+    );
+    let row: Vec<&str> = lines.next().unwrap().split(',').collect();
+    assert_eq!(row.len(), header.len());
+    for v in &row[8..] {
+        assert!(v.parse::<f64>().is_ok_and(|ms| ms > 0.0), "{csv}");
+    }
     let _ = std::fs::remove_dir_all(d);
 }
 
