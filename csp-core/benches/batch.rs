@@ -96,6 +96,10 @@ fn bench_decoded(c: &mut Criterion, name: &str, bank: &Bank) {
         paths as f64 / (bank.len() * bank.n_actions()) as f64
     );
     let batch = Box::new(Batch::new(bank).expect("fits"));
+    let shapes = (0..batch.len())
+        .filter(|&p| batch.shape_of(p) == Some(p))
+        .count();
+    eprintln!("{name}: {shapes} distinct program shapes");
     let (n, a) = (bank.n_obs(), bank.n_actions());
     let obs = soa(n);
     let mut out = vec![0.0f32; a * ROBOTS];

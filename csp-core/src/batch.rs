@@ -102,6 +102,62 @@ pub struct BatchBank<const P: usize, const I: usize> {
     /// Context id to policy position by table when the ids lie within 256 of each other (an
     /// exported bank numbers its tasks consecutively): `DENSE_NONE` where no policy has the id.
     dense: Option<(u32, [u8; 256])>,
+    /// Shapes: policies whose instructions are the same but for their numbers and the number of
+    /// folded constants between them, with the same action maps, share one instruction list
+    /// (`shape_instrs`, constants padded to the most any of them has). A fleet whose robots'
+    /// policies all have one shape runs in robot order, each lane reading its own policy's numbers
+    /// (`shape_coefs` from `coef_base`), with no grouping at all. The padding adds `-0.0`, which
+    /// leaves every sum bit for bit as it was.
+    shapes: Vec<Shape, P>,
+    /// Per policy: its shape and where its numbers start in `shape_coefs`.
+    shape_of: Vec<(u16, u32), P>,
+    shape_instrs: Vec<Instr, I>,
+    shape_coefs: Vec<f32, I>,
+}
+
+/// One shape of a [`BatchBank`]: its first policy and its padded instruction list.
+#[derive(Clone, Copy, Debug, PartialEq)]
+struct Shape {
+    first_policy: u16,
+    first: u32,
+    len: u32,
+}
+
+/// The number an instruction carries (weight, constant or bias; 0 for a node).
+fn number(ins: &Instr) -> f32 {
+    match *ins {
+        Instr::Init(v) | Instr::Const(v) => v,
+        Instr::Term { coef, .. } => coef,
+        Instr::Arg { bias, .. } | Instr::Out { bias, .. } => bias,
+        Instr::Node { .. } => 0.0,
+    }
+}
+
+/// Whether two instructions are the same but for their numbers.
+fn same_kind(x: &Instr, y: &Instr) -> bool {
+    match (*x, *y) {
+        (Instr::Init(_), Instr::Init(_)) | (Instr::Const(_), Instr::Const(_)) => true,
+        (Instr::Term { src: s, .. }, Instr::Term { src: t, .. }) => s == t,
+        (Instr::Arg { k: i, .. }, Instr::Arg { k: j, .. }) => i == j,
+        (Instr::Out { dim: i, .. }, Instr::Out { dim: j, .. }) => i == j,
+        (Instr::Node { op: o, dst: d }, Instr::Node { op: p, dst: e }) => o == p && d == e,
+        _ => false,
+    }
+}
+
+/// The instructions other than folded constants, each with the constants that follow it.
+fn skeleton(instrs: &[Instr]) -> impl Iterator<Item = (&Instr, &[Instr])> {
+    let mut i = 0;
+    core::iter::from_fn(move || {
+        let head = instrs.get(i)?;
+        let run = instrs[i + 1..]
+            .iter()
+            .take_while(|x| matches!(x, Instr::Const(_)))
+            .count();
+        let consts = &instrs[i + 1..i + 1 + run];
+        i += 1 + run;
+        Some((head, consts))
+    })
 }
 
 /// A [`BatchBank::dense`] entry with no policy.
@@ -141,6 +197,10 @@ impl<const P: usize, const I: usize> BatchBank<P, I> {
             entries: Vec::new(),
             instrs: Vec::new(),
             dense: None,
+            shapes: Vec::new(),
+            shape_of: Vec::new(),
+            shape_instrs: Vec::new(),
+            shape_coefs: Vec::new(),
         };
         for policy in bank.iter() {
             let first = b.instrs.len();
@@ -196,7 +256,117 @@ impl<const P: usize, const I: usize> BatchBank<P, I> {
             }
             b.dense = Some((lo, table));
         }
+        // Shapes are an optimisation: a bank whose shapes do not fit the pools runs without.
+        if b.build_shapes().is_err() {
+            b.shapes.clear();
+            b.shape_of.clear();
+            b.shape_instrs.clear();
+            b.shape_coefs.clear();
+        }
         Ok(b)
+    }
+
+    /// Groups the policies by shape and lays out each shape's padded instructions and each
+    /// policy's numbers in that layout.
+    fn build_shapes(&mut self) -> Result<(), CapacityError> {
+        let full = CapacityError::Pool;
+        let mut shape_ids: Vec<u16, P> = Vec::new();
+        for q in 0..self.entries.len() {
+            let id = (0..q)
+                .find(|&p| self.compatible(p, q))
+                .map_or(q as u16, |p| shape_ids[p]);
+            shape_ids.push(id).map_err(|_| CapacityError::Policies)?;
+        }
+        let (entries, instrs) = (&self.entries, &self.instrs);
+        let own = |q: usize| {
+            let e = entries[q];
+            &instrs[e.first as usize..(e.first + e.len) as usize]
+        };
+        // Each shape's layout: every skeleton instruction of its first policy, then as many
+        // constants as any of its policies has there.
+        let mut index_of_id: Vec<(u16, u16), P> = Vec::new();
+        for (q, &id) in shape_ids.iter().enumerate() {
+            if id as usize != q {
+                continue;
+            }
+            let first = self.shape_instrs.len() as u32;
+            for (k, (head, _)) in skeleton(own(q)).enumerate() {
+                let most = (q..entries.len())
+                    .filter(|&p| shape_ids[p] == id)
+                    .filter_map(|p| skeleton(own(p)).nth(k))
+                    .map(|(_, c)| c.len())
+                    .max()
+                    .unwrap_or(0);
+                self.shape_instrs.push(*head).map_err(|_| full)?;
+                for _ in 0..most {
+                    self.shape_instrs
+                        .push(Instr::Const(-0.0))
+                        .map_err(|_| full)?;
+                }
+            }
+            let len = self.shape_instrs.len() as u32 - first;
+            let index = self.shapes.len() as u16;
+            let shape = Shape {
+                first_policy: q as u16,
+                first,
+                len,
+            };
+            self.shapes
+                .push(shape)
+                .map_err(|_| CapacityError::Policies)?;
+            index_of_id
+                .push((id, index))
+                .map_err(|_| CapacityError::Policies)?;
+        }
+        for (q, &id) in shape_ids.iter().enumerate() {
+            let index = index_of_id
+                .iter()
+                .find(|(i, _)| *i == id)
+                .map(|&(_, k)| k)
+                .ok_or(full)?;
+            let shape = self.shapes[index as usize];
+            let layout =
+                &self.shape_instrs[shape.first as usize..(shape.first + shape.len) as usize];
+            let base = self.shape_coefs.len() as u32;
+            // Walk the layout and the policy's own list together: its constants first, then the
+            // padding's -0.0.
+            let mut mine = skeleton(own(q));
+            let mut pending: &[Instr] = &[];
+            for ins in layout {
+                let v = match ins {
+                    Instr::Const(_) => match pending.split_first() {
+                        Some((c, rest)) => {
+                            pending = rest;
+                            number(c)
+                        }
+                        None => -0.0,
+                    },
+                    _ => {
+                        let (head, consts) = mine.next().ok_or(full)?;
+                        pending = consts;
+                        number(head)
+                    }
+                };
+                self.shape_coefs.push(v).map_err(|_| full)?;
+            }
+            self.shape_of
+                .push((index, base))
+                .map_err(|_| CapacityError::Policies)?;
+        }
+        Ok(())
+    }
+
+    /// Whether policies `p` and `q` have the same instructions but for their numbers and the
+    /// number of constants between them, and the same action maps.
+    fn compatible(&self, p: usize, q: usize) -> bool {
+        let (Some(a), Some(b)) = (self.instructions(p), self.instructions(q)) else {
+            return false;
+        };
+        self.entries[p].maps == self.entries[q].maps
+            && skeleton(a).count() == skeleton(b).count()
+            && skeleton(a)
+                .zip(skeleton(b))
+                .all(|((x, _), (y, _))| same_kind(x, y))
     }
 
     fn push(&mut self, i: Instr) -> Result<(), CapacityError> {
@@ -257,6 +427,14 @@ impl<const P: usize, const I: usize> BatchBank<P, I> {
         let e = self.entries.get(index)?;
         self.instrs
             .get(e.first as usize..(e.first + e.len) as usize)
+    }
+
+    /// The first policy with the same shape as policy `index` (the same instructions but for their
+    /// numbers, and the same action maps); a fleet whose policies share one shape needs no
+    /// grouping.
+    pub fn shape_of(&self, index: usize) -> Option<usize> {
+        let (shape, _) = *self.shape_of.get(index)?;
+        Some(self.shapes.get(shape as usize)?.first_policy as usize)
     }
 
     /// The position of the policy of context `id`, if any (the first, as `PolicyBank::select`).
@@ -345,7 +523,7 @@ impl<const P: usize, const I: usize> BatchBank<P, I> {
         while start < n {
             let m = LANES.min(n - start);
             let lanes = Lanes::Range(start, m);
-            self.run_block(entry, &mut block, obs, n, lanes, out, status, mode);
+            self.run_block(entry, &mut block, obs, n, lanes, None, out, status, mode);
             start += m;
         }
     }
@@ -408,6 +586,9 @@ impl<const P: usize, const I: usize> BatchBank<P, I> {
         let n = contexts.len();
         let (policy_of, order) = scratch.split_at_mut(n);
         let mut counts = [0u32; P];
+        // The shape every robot's policy has, while they all have one (`u16::MAX`: none yet).
+        let mut shape = Some(u16::MAX);
+        let mut unknown = false;
         // The last context looked up, remembered: fleets often hold runs of the same context.
         let mut last = (u32::MAX, None);
         for (p, &c) in policy_of.iter_mut().zip(contexts) {
@@ -417,10 +598,19 @@ impl<const P: usize, const I: usize> BatchBank<P, I> {
             *p = match last.1 {
                 Some(k) => {
                     counts[k] += 1;
+                    let s = self.shape_of.get(k).map_or(u16::MAX - 1, |&(s, _)| s);
+                    shape = shape.filter(|&t| t == u16::MAX || t == s).map(|_| s);
                     k as u32
                 }
-                None => u32::MAX,
+                None => {
+                    unknown = true;
+                    u32::MAX
+                }
             };
+        }
+        if let Some(s) = shape.filter(|&s| s < u16::MAX - 1) {
+            self.fleet_one_shape(s as usize, policy_of, unknown, obs, out, status, mode);
+            return;
         }
         let mut next = [0u32; P];
         let mut offset = 0u32;
@@ -444,14 +634,79 @@ impl<const P: usize, const I: usize> BatchBank<P, I> {
             let robots = &order[begin..begin + count as usize];
             for chunk in robots.chunks(LANES) {
                 let lanes = Lanes::Index(chunk);
-                self.run_block(&entry, &mut block, obs, n, lanes, out, status, mode);
+                self.run_block(&entry, &mut block, obs, n, lanes, None, out, status, mode);
             }
             begin += count as usize;
         }
     }
 
+    /// A fleet whose robots' policies all have shape `shape`: blocks of consecutive robots, each
+    /// lane reading the numbers of its own policy (robots of unknown contexts are left out of
+    /// their block and get `NoSuchPolicy`).
+    #[allow(clippy::too_many_arguments)]
+    #[inline(always)]
+    fn fleet_one_shape(
+        &self,
+        shape: usize,
+        policy_of: &[u32],
+        unknown: bool,
+        obs: &[f32],
+        out: &mut [f32],
+        status: &mut [Result<(), EvalError>],
+        mode: Mode,
+    ) {
+        let n = policy_of.len();
+        let sh = self.shapes[shape];
+        // The shape's padded instructions, with the first policy's action maps (shared).
+        let entry = Entry {
+            first: sh.first,
+            len: sh.len,
+            ..self.entries[sh.first_policy as usize]
+        };
+        let base_of = |p: u32| self.shape_of.get(p as usize).map_or(0, |&(_, b)| b);
+        let mut block = Block::new();
+        let mut bases = [0u32; LANES];
+        let mut known = [0u32; LANES];
+        let mut start = 0;
+        while start < n {
+            let m = LANES.min(n - start);
+            let robots = &policy_of[start..start + m];
+            let lanes = if !unknown || robots.iter().all(|&p| p != u32::MAX) {
+                for (base, &p) in bases.iter_mut().zip(robots) {
+                    *base = base_of(p);
+                }
+                Lanes::Range(start, m)
+            } else {
+                let mut k = 0;
+                for (i, &p) in robots.iter().enumerate() {
+                    if p == u32::MAX {
+                        status[start + i] = Err(EvalError::NoSuchPolicy);
+                    } else {
+                        known[k] = (start + i) as u32;
+                        bases[k] = base_of(p);
+                        k += 1;
+                    }
+                }
+                Lanes::Index(&known[..k])
+            };
+            self.run_block(
+                &entry,
+                &mut block,
+                obs,
+                n,
+                lanes,
+                Some(&bases),
+                out,
+                status,
+                mode,
+            );
+            start += m;
+        }
+    }
+
     /// Evaluates one block: gathers the robots `lanes` (of the struct of arrays of `n` robots),
-    /// runs the policy's instructions, checks and scatters the actions.
+    /// runs the policy's instructions (with `bases`: a shape's instructions, each lane reading its
+    /// own policy's numbers), checks and scatters the actions.
     #[allow(clippy::too_many_arguments)]
     #[inline(always)]
     fn run_block(
@@ -461,6 +716,7 @@ impl<const P: usize, const I: usize> BatchBank<P, I> {
         obs: &[f32],
         n: usize,
         lanes: Lanes<'_>,
+        bases: Option<&[u32; LANES]>,
         out: &mut [f32],
         status: &mut [Result<(), EvalError>],
         mode: Mode,
@@ -486,10 +742,16 @@ impl<const P: usize, const I: usize> BatchBank<P, I> {
             // Lanes past the robots compute on zeros and are dropped.
             slot[m..].fill(0.0);
         }
-        let instrs = &self.instrs[entry.first as usize..(entry.first + entry.len) as usize];
-        match mode {
-            Mode::Exact => run_instrs::<false>(instrs, b),
-            Mode::Fast => run_instrs::<true>(instrs, b),
+        let range = entry.first as usize..(entry.first + entry.len) as usize;
+        match (mode, bases) {
+            (Mode::Exact, None) => run_instrs::<false>(&self.instrs[range], b),
+            (Mode::Fast, None) => run_instrs::<true>(&self.instrs[range], b),
+            (Mode::Exact, Some(bases)) => {
+                run_instrs_lanes::<false>(&self.shape_instrs[range], &self.shape_coefs, bases, b)
+            }
+            (Mode::Fast, Some(bases)) => {
+                run_instrs_lanes::<true>(&self.shape_instrs[range], &self.shape_coefs, bases, b)
+            }
         }
         let actions = &mut b.actions;
         for ((a, e), map) in actions
@@ -640,6 +902,63 @@ fn run_instrs<const FAST: bool>(instrs: &[Instr], b: &mut Block) {
                 let e = &mut b.exprs[dim as usize];
                 for (y, &a) in e.iter_mut().zip(&b.acc) {
                     *y = a + bias;
+                }
+            }
+            Instr::Node { op, dst } => {
+                let [a0, a1, a2] = &b.args;
+                let y = &mut b.slots[dst as usize];
+                apply_block::<FAST>(op, a0, a1, a2, y);
+            }
+        }
+    }
+}
+
+/// [`run_instrs`] where lane `l` reads the numbers of the instructions that start at
+/// `bases[l]` in `coefs` (a policy of the same shape as `instrs`).
+// Lane loops over several arrays read clearest by index.
+#[allow(clippy::needless_range_loop)]
+#[inline(always)]
+fn run_instrs_lanes<const FAST: bool>(
+    instrs: &[Instr],
+    coefs: &[f32],
+    bases: &[u32; LANES],
+    b: &mut Block,
+) {
+    let mut c = [0.0f32; LANES];
+    let Some(last) = coefs.len().checked_sub(1) else {
+        return;
+    };
+    for (j, ins) in instrs.iter().enumerate() {
+        if !matches!(ins, Instr::Node { .. }) {
+            // Every base + j is in range (the layout was built so); the `min` lets the compiler
+            // see that too and emit a vector gather without bounds checks.
+            for (c, &base) in c.iter_mut().zip(bases) {
+                *c = coefs[(base as usize + j).min(last)];
+            }
+        }
+        match *ins {
+            Instr::Init(_) => b.acc = c,
+            Instr::Term { src, .. } => {
+                let x = &b.slots[src as usize];
+                for l in 0..LANES {
+                    b.acc[l] += c[l] * x[l];
+                }
+            }
+            Instr::Const(_) => {
+                for l in 0..LANES {
+                    b.acc[l] += c[l];
+                }
+            }
+            Instr::Arg { k, .. } => {
+                let arg = &mut b.args[k as usize];
+                for l in 0..LANES {
+                    arg[l] = b.acc[l] + c[l];
+                }
+            }
+            Instr::Out { dim, .. } => {
+                let e = &mut b.exprs[dim as usize];
+                for l in 0..LANES {
+                    e[l] = b.acc[l] + c[l];
                 }
             }
             Instr::Node { op, dst } => {

@@ -347,3 +347,97 @@ fn fast_mode_error_on_the_committed_banks_report() {
         );
     }
 }
+
+#[test]
+fn a_fleet_of_one_shape_reads_each_robots_own_numbers() {
+    // Every policy with the same mask and different weights: one shape, so the fleet runs in
+    // robot order with per-lane numbers. Unknown contexts are sprinkled in.
+    let arch = Arch::new(ArchKind::Arranged0, 4).unwrap();
+    let mut rng = Rng(31);
+    let template = random_net(&arch, &mut rng, 0.04, 2.0);
+    let mut bank = Box::new(Bank::new(arch, 1).unwrap());
+    for p in 0..6u32 {
+        let mut net = random_net(&arch, &mut rng, 0.04, 2.0);
+        net.m.clone_from(&template.m);
+        bank.push_compiled(&arch, ctx(40 + p), &[net.params()], &[ActionMap::UNIT])
+            .unwrap();
+    }
+    let batch = Batch::new(&*bank).unwrap();
+    assert!((0..6).all(|p| batch.shape_of(p) == Some(0)), "one shape");
+    for robots in [1000, 3 * LANES + 7] {
+        let rows = observations(4, robots, &mut rng);
+        let obs = soa(&rows);
+        for unknown_every in [0usize, 37] {
+            let contexts: Vec<u32> = (0..robots)
+                .map(|i| {
+                    if unknown_every > 0 && i % unknown_every == 5 {
+                        7
+                    } else {
+                        40 + (i % 6) as u32
+                    }
+                })
+                .collect();
+            for mode in [Mode::Exact, Mode::Fast] {
+                let mut out = vec![7.0f32; robots];
+                let mut status = vec![Ok(()); robots];
+                let mut scratch = vec![0u32; 2 * robots];
+                batch
+                    .act_fleet(&contexts, &obs, &mut out, &mut status, &mut scratch, mode)
+                    .unwrap();
+                for (i, (row, &c)) in rows.iter().zip(&contexts).enumerate() {
+                    let mut a = [7.0f32];
+                    let r = bank.select(c).and_then(|p| p.act(row, &mut a));
+                    assert_eq!(status[i], r, "robot {i} {mode:?}");
+                    if mode == Mode::Exact {
+                        assert_eq!(out[i].to_bits(), a[0].to_bits(), "robot {i}");
+                    } else if r.is_ok() {
+                        assert!((out[i] - a[0]).abs() < 1e-4, "robot {i}");
+                    } else {
+                        assert_eq!(out[i], 7.0, "robot {i} untouched");
+                    }
+                }
+            }
+        }
+    }
+}
+
+#[test]
+fn the_trained_banks_fleet_is_one_padded_shape_and_bit_exact() {
+    // Its ten policies differ in how many folded constants they sum (0, 1 or 2): one shape,
+    // the constants padded with -0.0, every robot still bit-identical to `act`.
+    let blob = std::fs::read(concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/../csp-embedded/banks/trained-cartpole.bin"
+    ))
+    .unwrap();
+    let bank = Box::new(PolicyBank::<16, 8192>::decode(&blob).unwrap());
+    let batch = Box::new(BatchBank::<16, 65536>::new(&*bank).unwrap());
+    assert!((0..bank.len()).all(|p| batch.shape_of(p) == Some(0)));
+    let mut rng = Rng(43);
+    let robots = 2000;
+    let rows = observations(4, robots, &mut rng);
+    let obs = soa(&rows);
+    let ids: Vec<u32> = bank.iter().map(|p| p.context().id).collect();
+    let contexts: Vec<u32> = (0..robots)
+        .map(|i| ids[(i * 3 + i / 7) % ids.len()])
+        .collect();
+    let mut out = vec![7.0f32; robots];
+    let mut status = vec![Ok(()); robots];
+    let mut scratch = vec![0u32; 2 * robots];
+    batch
+        .act_fleet(
+            &contexts,
+            &obs,
+            &mut out,
+            &mut status,
+            &mut scratch,
+            Mode::Exact,
+        )
+        .unwrap();
+    for (i, (row, &c)) in rows.iter().zip(&contexts).enumerate() {
+        let mut a = [7.0f32];
+        let r = bank.select(c).unwrap().act(row, &mut a);
+        assert_eq!(status[i], r, "robot {i}");
+        assert_eq!(out[i].to_bits(), a[0].to_bits(), "robot {i}");
+    }
+}
