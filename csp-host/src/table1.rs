@@ -63,12 +63,33 @@ pub struct BatchMs {
     pub mixed: f64,
 }
 
-/// The batch API's capacity on the host: every program of any bank the host exports.
-pub type HostBatch = BatchBank<128, { 1 << 16 }>;
+/// The batch API's capacity on the host: every program of any bank the host exports (a
+/// `HostBank`'s pools of 8192 give at most 8192 terms, two instructions per unit and one per
+/// node: 32,768 instructions).
+pub type HostBatch = BatchBank<128, { 1 << 15 }>;
 
 /// Times the batch API over `robots` robots with observations `obs` (robot-major, as `act`
 /// takes them).
 fn bench_batch(
+    bank: &HostBank,
+    obs: &[f32],
+    robots: usize,
+    reps: usize,
+) -> Result<BatchMs, String> {
+    // The batch bank (about 700 KB) is built on the stack before it is boxed, more than once in
+    // a debug build: give it a thread with room.
+    std::thread::scope(|scope| {
+        std::thread::Builder::new()
+            .name("bench-batch".into())
+            .stack_size(64 << 20)
+            .spawn_scoped(scope, || bench_batch_on(bank, obs, robots, reps))
+            .map_err(|e| format!("spawn: {e}"))?
+            .join()
+            .map_err(|_| "the batch benchmark panicked".to_string())?
+    })
+}
+
+fn bench_batch_on(
     bank: &HostBank,
     obs: &[f32],
     robots: usize,
