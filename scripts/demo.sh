@@ -18,9 +18,9 @@
 #
 # DEMO_SET="key=value ..." passes extra `--set key=value` options to `csp train` (space
 # separated; `csp train --help`), for example a smoke test that trains for seconds:
-#   DEMO_SET="num_iterations=2 num_train_steps_per_itr=20 num_initial_steps=200 num_steps_prior=100
-#     num_extra_rl_steps_posterior=100 num_steps_per_eval=200 q_hidden=32,32 encoder_hidden=32,32
-#     csp_context_hidden=16 csp_std_hidden=16" bash scripts/demo.sh
+#   DEMO_SET="schedule.num_iterations=2 schedule.num_train_steps_per_itr=20 collect.num_initial_steps=200 collect.num_steps_prior=100
+#     collect.num_extra_rl_steps_posterior=100 eval.num_steps_per_eval=200 sac.q_hidden=32,32 encoder.hidden=32,32
+#     csp.context_hidden=16 csp.std_hidden=16" bash scripts/demo.sh
 #
 # The firmware links for QEMU's mps2-an386 capped to a realistic part when the bank fits it, and
 # with the board's whole memory otherwise (scripts/bank-to-device.sh; the summary says which).

@@ -10,7 +10,8 @@
 # appends one row to docs/results/learning-check.csv:
 #   env,seed,iterations,random_return,first_test_return,best_test_return,final_test_return,wall_seconds
 # The MuJoCo envs are built with `--features mujoco` (after scripts/setup-mujoco.sh). Takes
-# minutes per env on 2 cores (the README lists the measured times); not part of the CI.
+# minutes per env on 2 cores (docs/results/README.md, section 3, lists the measured times); not
+# part of the CI.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 env=${1:?usage: bash scripts/learning-check.sh ENV [SEED]}

@@ -66,7 +66,7 @@ fn read_run(dir: &Path) -> Result<Run, CompareError> {
         }
     }
     Ok(Run {
-        policy: cfg.policy,
+        policy: cfg.policy.to_string(),
         seed: cfg.seed,
         points,
         wall_seconds: wall,

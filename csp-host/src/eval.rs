@@ -1,11 +1,12 @@
-//! `csp eval`: the evaluation protocol on a run's checkpoint, per test task, with the LQR oracle
+//! `csp eval`: the evaluation protocol on a run's agent, per test task, with the LQR oracle
 //! beside it where the env has one.
 
 use crate::config::RunConfig;
 use crate::nn::rng::seeded;
 use crate::pearl::protocol::{TaskEval, evaluate_tasks};
+use crate::policies::PolicyKind;
 use crate::policies::lqr::LqrOracle;
-use crate::train::{TrainError, Trainer, eval_config};
+use crate::train::{LoadedAgent, RunDir, TrainError, evaluate_agent};
 use std::path::Path;
 
 /// The evaluation of one run.
@@ -13,7 +14,7 @@ use std::path::Path;
 pub struct RunEval {
     /// The run's configuration.
     pub config: RunConfig,
-    /// Iterations the checkpoint has done.
+    /// Iterations the agent was trained.
     pub iteration: usize,
     /// Per test task.
     pub tasks: Vec<TaskEval>,
@@ -39,37 +40,45 @@ fn mean(v: &[TaskEval]) -> f64 {
     v.iter().map(TaskEval::mean).sum::<f64>() / v.len().max(1) as f64
 }
 
-/// Evaluates the checkpoint in `dir` on its test tasks. `num_evals` overrides the runs per task.
+/// Evaluates the agent in `dir` on its test tasks. `num_evals` overrides the runs per task.
 pub fn evaluate_run(dir: &Path, num_evals: Option<usize>) -> Result<RunEval, TrainError> {
-    let mut t = Trainer::load(dir)?;
+    let LoadedAgent {
+        mut cfg,
+        mut env,
+        iteration,
+        mut agent,
+    } = LoadedAgent::load(&RunDir::open(dir))?;
     if let Some(n) = num_evals {
-        t.cfg.train.num_evals = n.max(1);
+        cfg.train.eval.num_evals = n.max(1);
     }
-    let (tasks, _) = t.evaluate(u64::MAX, false)?;
+    let (tasks, _) = evaluate_agent(&cfg, env.as_mut(), &mut agent, u64::MAX, false)?;
     let task_names = tasks
         .iter()
-        .map(|e| t.env.tasks()[e.task].to_string())
+        .map(|e| env.tasks()[e.task].to_string())
         .collect();
-    let lqr = if t.cfg.policy != "lqr" && LqrOracle::supports(&t.cfg.env) {
-        let ecfg = eval_config(&t.cfg.train);
+    let lqr = if cfg.policy != PolicyKind::Lqr && LqrOracle::supports(&cfg.env) {
+        let t = &cfg.train;
+        let protocol = t
+            .eval
+            .protocol(t.collect.max_path_length, t.encoder.use_next_obs_in_context);
         let mut oracle = LqrOracle::new();
         let idx: Vec<usize> = tasks.iter().map(|e| e.task).collect();
-        let mut rng = seeded(t.cfg.seed, u64::MAX);
+        let mut rng = seeded(cfg.seed, u64::MAX);
         Some(evaluate_tasks(
-            t.env.as_mut(),
+            env.as_mut(),
             &idx,
             &mut oracle,
             None,
-            t.cfg.train.latent_dim,
-            &ecfg,
+            t.encoder.latent_dim,
+            &protocol,
             &mut rng,
         )?)
     } else {
         None
     };
     Ok(RunEval {
-        config: t.cfg.clone(),
-        iteration: t.iteration,
+        config: cfg,
+        iteration,
         tasks,
         task_names,
         lqr,

@@ -1,7 +1,7 @@
 //! `csp export`: from a trained CSP agent to a policy bank, one compiled policy per task.
 //!
 //! For each chosen task the agent collects context exactly as the evaluation protocol does
-//! (csp-reference.md 7): trajectories with deterministic actions, z resampled from the current
+//! (docs/design.md section 11): trajectories with deterministic actions, z resampled from the current
 //! belief after each, until `num_exp_traj_eval` trajectories are done; then the posterior is
 //! inferred from the whole online context and z is sampled from it. The generator and selector
 //! give the coefficients and selection probabilities for that z, and a mask is chosen:
@@ -20,8 +20,9 @@ use crate::nn::{infer_device, tensor2, to_vec};
 use crate::pearl::buffer::Batch;
 use crate::pearl::encoder::Belief;
 use crate::pearl::sampler::rollout;
+use crate::policies::Actor;
 use crate::policies::csp::{CspPolicy, Generated, MaskMode};
-use crate::train::{TrainError, Trainer};
+use crate::train::{CspAgent, RunDir, TrainError};
 use csp_core::bank::{ActionMap, PolicyRef};
 use rand::RngCore;
 use std::path::Path;
@@ -82,9 +83,6 @@ pub enum ExportError {
     /// Building the bank failed.
     #[error(transparent)]
     Bank(#[from] BankError),
-    /// The run's policy is not CSP.
-    #[error("run uses policy `{0}`; only `csp` runs export to a symbolic policy bank")]
-    NotCsp(String),
     /// An env failure.
     #[error(transparent)]
     Env(#[from] crate::envs::EnvError),
@@ -179,56 +177,44 @@ pub fn export_run(
     episodes: usize,
     seed: u64,
 ) -> Result<(Box<HostBank>, ExportReport), ExportError> {
-    let mut trainer = Trainer::load(dir)?;
-    if trainer.cfg.policy != "csp" {
-        return Err(ExportError::NotCsp(trainer.cfg.policy.clone()));
-    }
-    let t = trainer.cfg.train.clone();
-    let ntrain = trainer.env.num_train_tasks();
-    let ntasks = trainer.env.tasks().len();
+    let CspAgent {
+        cfg,
+        mut env,
+        policy: mut csp,
+        nets,
+    } = CspAgent::load(&RunDir::open(dir))?;
+    let t = cfg.train.clone();
+    let max_path_length = t.collect.max_path_length;
+    let ntrain = env.num_train_tasks();
+    let ntasks = env.tasks().len();
     let indices: Vec<usize> = match tasks {
         TaskSet::Test => (ntrain..ntasks).collect(),
         TaskSet::Train => (0..ntrain).collect(),
         TaskSet::All => (0..ntasks).collect(),
     };
     let mut rng = seeded(seed, 0xE9_0127);
-    let maps = action_maps(trainer.env.as_ref());
+    let maps = action_maps(env.as_ref());
     let mut entries_data: Vec<(usize, Vec<f32>, Generated, Vec<bool>)> = Vec::new();
     let mut rows = Vec::new();
-    let sac = trainer
-        .sac
-        .as_ref()
-        .ok_or_else(|| ExportError::NotCsp("untrained".into()))?;
-    let encoder = sac.encoder.clone();
-    let qf = sac.qf.clone();
+    let (encoder, qf) = (&nets.encoder, &nets.qf);
     let episodes = episodes.max(1);
     for &task in &indices {
-        trainer.env.set_task(task)?;
-        let task_def = trainer.env.tasks()[task].clone();
-        let policy = trainer.policy.as_mut();
+        env.set_task(task)?;
+        let task_def = env.tasks()[task].clone();
         // Collect context as the protocol does, with the agent itself.
-        let (z, context) = posterior_sample(trainer.env.as_mut(), policy, &encoder, &t, &mut rng)?;
+        let (z, context) = posterior_sample(env.as_mut(), &mut csp, encoder, &t, &mut rng)?;
         // The full agent on the posterior z.
         let mut agent = 0.0;
         for _ in 0..episodes {
-            policy.set_rollout_z(&z, &mut rng);
-            agent += rollout(
-                trainer.env.as_mut(),
-                policy,
-                t.max_path_length,
-                true,
-                &mut rng,
-            )
-            .map_err(TrainError::from)?
-            .ret;
+            csp.set_rollout_z(&z, &mut rng);
+            agent += rollout(env.as_mut(), &mut csp, max_path_length, true, &mut rng)
+                .map_err(TrainError::from)?
+                .ret;
         }
-        let csp = policy
-            .as_csp()
-            .ok_or_else(|| ExportError::NotCsp(trainer.cfg.policy.clone()))?;
         let g = csp.generate(&z);
         let masks: Vec<Vec<bool>> = choices
             .iter()
-            .map(|c| choose_mask(csp, &g, *c, &context.obs, &z, &qf, &mut rng))
+            .map(|c| choose_mask(&csp, &g, *c, &context.obs, &z, qf, &mut rng))
             .collect();
         let values: Vec<f32> = task_def.params.iter().map(|(_, v)| *v as f32).collect();
         let mut exported = Vec::new();
@@ -247,7 +233,7 @@ pub fn export_run(
             let p = bank.policy(0).expect("one policy");
             let mut r = 0.0;
             for _ in 0..episodes {
-                r += run_compiled(trainer.env.as_mut(), &p, t.max_path_length, rng.next_u64())?;
+                r += run_compiled(env.as_mut(), &p, max_path_length, rng.next_u64())?;
             }
             exported.push(r / episodes as f64);
         }
@@ -272,10 +258,6 @@ pub fn export_run(
             masks.into_iter().next().unwrap_or_default(),
         ));
     }
-    let csp = trainer
-        .policy
-        .as_csp()
-        .ok_or_else(|| ExportError::NotCsp(trainer.cfg.policy.clone()))?;
     let entries: Vec<BankEntry<'_>> = entries_data
         .iter()
         .map(|(task, values, g, mask)| BankEntry {
@@ -309,20 +291,21 @@ pub fn export_run(
 /// infers the posterior from the whole online context and samples z from it.
 fn posterior_sample(
     env: &mut dyn MetaEnv,
-    policy: &mut dyn crate::policies::Policy,
+    policy: &mut dyn Actor,
     encoder: &crate::pearl::encoder::ContextEncoder,
     t: &crate::config::TrainConfig,
     rng: &mut Rng,
 ) -> Result<(Vec<f32>, Batch), ExportError> {
-    let prior = Belief::prior(t.latent_dim);
+    let prior = Belief::prior(t.encoder.latent_dim);
     policy.set_rollout_z(&prior.sample(rng), rng);
     let mut context = Batch::default();
-    for _ in 0..t.num_exp_traj_eval {
-        let path = rollout(env, policy, t.max_path_length, true, rng).map_err(TrainError::from)?;
+    for _ in 0..t.eval.num_exp_traj_eval {
+        let path =
+            rollout(env, policy, t.collect.max_path_length, true, rng).map_err(TrainError::from)?;
         path.transitions.iter().for_each(|tr| context.push(tr));
         policy.set_rollout_z(&prior.sample(rng), rng);
     }
-    let posterior = encoder.belief(&context.context_rows(t.use_next_obs_in_context));
+    let posterior = encoder.belief(&context.context_rows(t.encoder.use_next_obs_in_context));
     Ok((posterior.sample(rng), context))
 }
 
@@ -333,21 +316,21 @@ fn critic_score(
     mask: &[bool],
     states: &[f32],
     z: &[f32],
-    qf: &crate::nn::TwinMlp,
+    qf: &crate::nn::Ensemble,
 ) -> f64 {
-    let n = csp.config().obs_dim;
+    let n = csp.sizes().obs_dim;
     let rows = states.len() / n;
     if rows == 0 {
         return 0.0;
     }
-    let mut x = Vec::with_capacity(rows * (n + csp.config().action_dim + z.len()));
+    let mut x = Vec::with_capacity(rows * (n + csp.sizes().action_dim + z.len()));
     for s in states.chunks(n) {
         x.extend_from_slice(s);
         x.extend(csp.symbolic_means(g, mask, s).iter().map(|m| m.tanh()));
         x.extend_from_slice(z);
     }
     let cols = x.len() / rows;
-    let q = to_vec(qf.forward_const(tensor2(x, rows, cols, &infer_device())));
+    let q = to_vec(qf.forward_shared(tensor2(x, rows, cols, &infer_device()), true));
     let (q1, q2) = q.split_at(rows);
     q1.iter()
         .zip(q2)
@@ -362,7 +345,7 @@ fn choose_mask(
     choice: MaskChoice,
     states: &[f32],
     z: &[f32],
-    qf: &crate::nn::TwinMlp,
+    qf: &crate::nn::Ensemble,
     rng: &mut Rng,
 ) -> Vec<bool> {
     match choice {
@@ -501,18 +484,16 @@ pub fn sweep(
     choice: MaskChoice,
     seed: u64,
 ) -> Result<Vec<SweepPoint>, ExportError> {
-    let mut trainer = Trainer::load(dir)?;
-    if trainer.cfg.policy != "csp" {
-        return Err(ExportError::NotCsp(trainer.cfg.policy.clone()));
-    }
-    let t = trainer.cfg.train.clone();
-    let spec = crate::envs::env_spec(&trainer.cfg.env)?;
-    let sac = trainer
-        .sac
-        .as_ref()
-        .ok_or_else(|| ExportError::NotCsp("untrained".into()))?;
-    let (encoder, qf) = (sac.encoder.clone(), sac.qf.clone());
-    let maps = action_maps(trainer.env.as_ref());
+    let CspAgent {
+        cfg,
+        mut env,
+        policy: mut csp,
+        nets,
+    } = CspAgent::load(&RunDir::open(dir))?;
+    let t = cfg.train.clone();
+    let spec = crate::envs::env_spec(&cfg.env)?;
+    let (encoder, qf) = (&nets.encoder, &nets.qf);
+    let maps = action_maps(env.as_ref());
     let mut rng = seeded(seed, 0x5EE9);
     let mut points = Vec::new();
     for &yv in &y.values {
@@ -521,15 +502,10 @@ pub fn sweep(
             obj.insert(x.name.clone(), xv.into());
             obj.insert(y.name.clone(), yv.into());
             let task = spec.task_from_json(&serde_json::Value::Object(obj))?;
-            trainer.env.set_task_params(&task)?;
-            let policy = trainer.policy.as_mut();
-            let (z, context) =
-                posterior_sample(trainer.env.as_mut(), policy, &encoder, &t, &mut rng)?;
-            let csp = policy
-                .as_csp()
-                .ok_or_else(|| ExportError::NotCsp(trainer.cfg.policy.clone()))?;
+            env.set_task_params(&task)?;
+            let (z, context) = posterior_sample(env.as_mut(), &mut csp, encoder, &t, &mut rng)?;
             let g = csp.generate(&z);
-            let mask = choose_mask(csp, &g, choice, &context.obs, &z, &qf, &mut rng);
+            let mask = choose_mask(&csp, &g, choice, &context.obs, &z, qf, &mut rng);
             let bank = build_bank(
                 csp.arch(),
                 &maps,

@@ -2,22 +2,24 @@
 //! per step for a batch of simulated robots, for CSP (the compiled bank), PEARL (an MLP on
 //! `[s, z]` at the paper's size) and Hyper (the generated primary network only).
 //!
-//! FLOP conventions (decisions.md): CSP counts the additions, multiplications and divisions of
-//! the compiled formula (transcendental calls reported apart); PEARL counts `300(n+5) + 2*300^2 +
-//! 300*A + 900` (the fit of the paper's numbers: the mean head's multiply-adds as one FLOP each,
-//! plus 900 element-wise operations); Hyper counts the generated `n -> H -> A` mean path the same
-//! way, `H(n + A) + 2H + A`. Times are the median of repeated passes over all robots, each robot
-//! with its own observation. CSP runs four ways: per robot through `PolicyRef::act` (exactly
-//! what the device runs), and through csp-core's batch API ([`csp_core::batch`]) in exact mode
-//! (bit-identical to `act`), in fast mode (vectorised kernels), and in fast mode for a fleet whose
-//! robots are spread over all of the bank's contexts. Hyper runs per robot in plain Rust, PEARL as
-//! batched matrix products on burn's CPU backend.
+//! FLOP conventions (docs/design.md section 14): CSP counts the additions, multiplications and
+//! divisions of the compiled formula (transcendental calls reported apart); PEARL counts
+//! `300(n+5) + 2*300^2 + 300*A + 900` (the fit of the paper's numbers: the mean head's
+//! multiply-adds as one FLOP each, plus 900 element-wise operations); Hyper counts the generated
+//! `n -> H -> A` mean path the same way, `H(n + A) + 2H + A`. Times are the median of repeated
+//! passes over all robots, each robot with its own observation. CSP runs four ways: per robot
+//! through `PolicyRef::act` (exactly what the device runs), and through csp-core's batch API
+//! ([`csp_core::batch`]) in exact mode (bit-identical to `act`), in fast mode (vectorised
+//! kernels), and in fast mode for a fleet whose robots are spread over all of the bank's
+//! contexts. Hyper runs per robot in plain Rust, PEARL as batched matrix products on burn's CPU
+//! backend.
 
 use crate::bank::HostBank;
 use crate::envs::env_specs;
 use crate::nn::rng::{normals, seeded};
 use crate::nn::{Mlp, MlpInit, infer_device, tensor2, to_vec};
-use crate::policies::hyper::{HyperConfig, HyperPolicy};
+use crate::policies::PolicySizes;
+use crate::policies::hyper::HyperConfig;
 use csp_core::EvalError;
 use csp_core::batch::{BatchBank, Mode};
 use std::time::Instant;
@@ -226,14 +228,16 @@ pub fn bench_env(
 
     // Hyper: each robot's generated primary network (generated once per z, not timed).
     let h = 256;
-    let hyper = HyperPolicy::new(
-        HyperConfig {
+    let hyper = HyperConfig {
+        primary_hidden: h,
+        hidden: 256,
+        blocks: 2,
+    }
+    .init(
+        PolicySizes {
             obs_dim: n,
             action_dim: a,
             latent_dim: l,
-            primary_hidden: h,
-            hyper_hidden: 256,
-            blocks: 2,
         },
         &mut rng,
         &device,

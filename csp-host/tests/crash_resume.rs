@@ -8,7 +8,7 @@ mod common;
 
 use common::metrics_without_wall;
 use csp_host::config::RunConfig;
-use csp_host::train::Trainer;
+use csp_host::train::{LoadedAgent, RunDir, Trainer};
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
@@ -16,20 +16,20 @@ use std::time::{Duration, Instant};
 /// Seconds-long run with a checkpoint every iteration, so kills land between, during and after
 /// checkpoint writes.
 const TINY: &[&str] = &[
-    "num_iterations=10",
-    "num_initial_steps=200",
-    "num_tasks_sample=2",
-    "num_steps_prior=100",
-    "num_extra_rl_steps_posterior=100",
-    "num_train_steps_per_itr=40",
-    "meta_batch=4",
-    "batch_size=32",
-    "embedding_batch_size=16",
-    "policy_hidden=16,16",
-    "q_hidden=32,32",
-    "encoder_hidden=16",
-    "eval_every=2",
-    "checkpoint_every=1",
+    "schedule.num_iterations=10",
+    "collect.num_initial_steps=200",
+    "collect.num_tasks_sample=2",
+    "collect.num_steps_prior=100",
+    "collect.num_extra_rl_steps_posterior=100",
+    "schedule.num_train_steps_per_itr=40",
+    "schedule.meta_batch=4",
+    "schedule.batch_size=32",
+    "encoder.embedding_batch_size=16",
+    "pearl.hidden=16,16",
+    "sac.q_hidden=32,32",
+    "encoder.hidden=16",
+    "eval.every=2",
+    "schedule.checkpoint_every=1",
 ];
 
 fn tmp(name: &str) -> PathBuf {
@@ -98,7 +98,12 @@ fn assert_files_whole(dir: &Path) -> usize {
                 }
             }
             "checkpoint.bin" => {
-                Trainer::load(dir).unwrap_or_else(|e| panic!("checkpoint does not load: {e}"));
+                Trainer::load(&RunDir::open(dir))
+                    .unwrap_or_else(|e| panic!("checkpoint does not load: {e}"));
+            }
+            "agent.bin" => {
+                LoadedAgent::load(&RunDir::open(dir))
+                    .unwrap_or_else(|e| panic!("agent.bin does not load: {e}"));
             }
             "curve.png" => {
                 assert!(bytes.starts_with(b"\x89PNG"), "curve.png header");
@@ -224,12 +229,12 @@ fn sigkill_at_random_moments_then_resume_gives_the_uninterrupted_result() {
         want,
         "same metrics as the uninterrupted run"
     );
-    let a = Trainer::load(&reference).unwrap();
-    let b = Trainer::load(&dir).unwrap();
-    assert_eq!(a.policy.snapshot(), b.policy.snapshot(), "same policy");
+    let a = Trainer::load(&RunDir::open(&reference)).unwrap();
+    let b = Trainer::load(&RunDir::open(&dir)).unwrap();
+    assert_eq!(a.agent.state(), b.agent.state(), "same policy");
     assert_eq!(
-        a.sac.as_ref().unwrap().state(),
-        b.sac.as_ref().unwrap().state(),
+        a.state.sac.as_ref().unwrap().state(),
+        b.state.sac.as_ref().unwrap().state(),
         "same critics and encoder"
     );
     for d in [reference, dir] {

@@ -4,9 +4,10 @@
 //! `Policy::act`), and the env rejects every NaN action with an error. The compiled CSP policies
 //! (csp-core, the generated code, the firmware) have their own tests: they return errors.
 
-use csp_host::config::{RunConfig, TrainConfig};
+use csp_host::config::TrainConfig;
 use csp_host::envs::{EnvError, make_env};
 use csp_host::nn::rng::seeded;
+use csp_host::policies::{PolicyKind, PolicySizes};
 use csp_host::train::build_policy;
 
 #[test]
@@ -22,21 +23,19 @@ fn hostile_observations_never_panic_and_nan_actions_are_rejected_by_the_env() {
         1e10,
     ];
     let mut nan_actions = 0;
-    for policy in ["pearl", "hyper", "csp"] {
+    for policy in [PolicyKind::Pearl, PolicyKind::Hyper, PolicyKind::Csp] {
         let train = TrainConfig::resolve(env_id, "quick", &[]).unwrap();
-        let cfg = RunConfig {
-            env: env_id.into(),
-            policy: policy.into(),
-            preset: "quick".into(),
-            seed: 0,
-            overrides: vec![],
-            train,
-        };
         let mut env = make_env(env_id, 0).unwrap();
-        let (n, a) = (env.obs_dim(), env.action_dim());
+        let sizes = PolicySizes {
+            obs_dim: env.obs_dim(),
+            action_dim: env.action_dim(),
+            latent_dim: train.encoder.latent_dim,
+        };
+        let (n, a) = (sizes.obs_dim, sizes.action_dim);
         let mut rng = seeded(1, 1);
         let device = csp_host::nn::infer_device();
-        let mut p = build_policy(&cfg, n, a, &mut rng, &device).unwrap();
+        let mut any = build_policy(policy, env_id, &train, sizes, &mut rng, &device).unwrap();
+        let p = any.actor();
         p.set_rollout_z(&[0.1, -0.2, 0.3, 0.0, 0.5], &mut rng);
         for &h in &hostile {
             for slot in 0..n {

@@ -5,7 +5,7 @@ mod common;
 use common::{TINY, metrics_without_wall};
 use csp_host::envs::make_env;
 use csp_host::nn::rng::seeded;
-use csp_host::train::Trainer;
+use csp_host::train::{RunDir, Trainer};
 use rand::Rng as _;
 use std::path::{Path, PathBuf};
 use std::process::Command;
@@ -96,12 +96,12 @@ fn tiny_run_writes_its_files_and_resume_continues_to_the_same_result() {
         .output()
         .unwrap());
     assert_eq!(metrics_without_wall(&split2), m);
-    let a = Trainer::load(&full).unwrap();
-    let b = Trainer::load(&split2).unwrap();
-    assert_eq!(a.policy.snapshot(), b.policy.snapshot());
+    let a = Trainer::load(&RunDir::open(&full)).unwrap();
+    let b = Trainer::load(&RunDir::open(&split2)).unwrap();
+    assert_eq!(a.agent.state(), b.agent.state());
     assert_eq!(
-        a.sac.as_ref().unwrap().state(),
-        b.sac.as_ref().unwrap().state()
+        a.state.sac.as_ref().unwrap().state(),
+        b.state.sac.as_ref().unwrap().state()
     );
     assert_eq!(metrics_without_wall(&split), m, "same seed, same result");
     for d in [full, split, split2] {
@@ -155,7 +155,11 @@ fn a_short_run_beats_a_random_policy() {
         "--out",
     ])
     .arg(&out);
-    for s in ["num_iterations=5", "eval_every=5", "checkpoint_every=5"] {
+    for s in [
+        "schedule.num_iterations=5",
+        "eval.every=5",
+        "schedule.checkpoint_every=5",
+    ] {
         c.args(["--set", s]);
     }
     ok(&c.output().unwrap());
@@ -187,7 +191,7 @@ fn errors_name_the_problem() {
     let o = csp()
         .args(["train", "--env", "cartpole-fl-ood", "--out"])
         .arg(&out)
-        .args(["--set", "soft_target_tau=0"])
+        .args(["--set", "sac.soft_target_tau=0"])
         .output()
         .unwrap();
     assert!(!o.status.success());

@@ -56,12 +56,17 @@ fn same_seed_same_bytes() {
         bytes(&a.join("formulas.tsv")),
         bytes(&b.join("formulas.tsv"))
     );
-    let ta = csp_host::train::Trainer::load(&a).unwrap();
-    let tb = csp_host::train::Trainer::load(&b).unwrap();
-    assert_eq!(ta.policy.snapshot(), tb.policy.snapshot(), "same networks");
     assert_eq!(
-        ta.sac.as_ref().unwrap().state(),
-        tb.sac.as_ref().unwrap().state(),
+        bytes(&a.join("agent.bin")),
+        bytes(&b.join("agent.bin")),
+        "same saved agent"
+    );
+    let ta = csp_host::train::Trainer::load(&csp_host::train::RunDir::open(a.as_path())).unwrap();
+    let tb = csp_host::train::Trainer::load(&csp_host::train::RunDir::open(b.as_path())).unwrap();
+    assert_eq!(ta.agent.state(), tb.agent.state(), "same networks");
+    assert_eq!(
+        ta.state.sac.as_ref().unwrap().state(),
+        tb.state.sac.as_ref().unwrap().state(),
         "same critics and encoder"
     );
 

@@ -2,7 +2,7 @@
 
 use super::CliResult;
 use crate::eval::evaluate_run;
-use crate::train::{Progress, TrainOptions, Trainer, start};
+use crate::train::{Progress, RunDir, TrainOptions, Trainer, start};
 use clap::Args;
 use indicatif::{ProgressBar, ProgressStyle};
 use std::path::PathBuf;
@@ -13,14 +13,22 @@ Examples:
   csp train --env cartpole-fl-ood --policy pearl --preset quick --seed 0 --out runs/pearl-s0
   csp train --env cartpole-fl-ood --policy lqr --seed 0 --out runs/lqr-s0
   csp train --env cartpole-fl-ood --policy pearl --out runs/tiny \\
-      --set num_iterations=3 --set num_train_steps_per_itr=20 --set q_hidden=32,32
+      --set schedule.num_iterations=3 --set schedule.num_train_steps_per_itr=20 \\
+      --set sac.q_hidden=32,32
+  csp train --env cartpole-fl-ood --policy csp --set csp.spls=0.05 --set sac.reward_scale=1 \\
+      --out runs/csp-sparse
   csp train --resume runs/pearl-s0
 
 Files written into --out: config.toml (resolved configuration), metrics.csv (one row per
 iteration: iteration, env steps, wall seconds, test return, train return, each loss term),
 formulas.tsv (csp: the formula of a test task at each evaluation), curve.png and curve.svg (test
-return against env steps), checkpoint.bin (everything a resumed run needs to continue to the same
-result). Every file is written atomically (temporary file, then rename): a killed run loses at most
+return against env steps), agent.bin (policy, encoder and critics: what export, eval and sweep
+read), checkpoint.bin (the agent plus everything a resumed run needs to continue to the same
+result: optimisers, replay buffers, RNG positions).
+
+Configuration: a preset (csp-host/presets/<env>/<preset>.toml) overrides the paper's defaults,
+and every --set overrides one value of a section: schedule, collect, eval, encoder, sac, pearl,
+csp, hyper. config.toml of a run lists every section with its resolved values. Every file is written atomically (temporary file, then rename): a killed run loses at most
 the iterations since its last checkpoint, and `--resume` continues it.";
 
 /// Arguments of `csp train`.
@@ -45,9 +53,10 @@ pub struct TrainArgs {
     /// Run folder.
     #[arg(long, value_name = "DIR", required_unless_present = "resume")]
     out: Option<PathBuf>,
-    /// Override one configuration value, e.g. `--set meta_batch=4` or `--set q_hidden=64,64`.
-    /// Repeatable; an unknown key or an out-of-range value is an error that lists the choices.
-    #[arg(long = "set", value_name = "KEY=VALUE")]
+    /// Override one configuration value as SECTION.KEY=VALUE, e.g. `--set schedule.meta_batch=4`,
+    /// `--set sac.q_hidden=64,64` or `--set csp.arch=arch1`. Repeatable; an unknown key or an
+    /// out-of-range value is an error that lists the choices.
+    #[arg(long = "set", value_name = "SECTION.KEY=VALUE")]
     set: Vec<String>,
     /// Overwrite an existing run folder.
     #[arg(long)]
@@ -82,7 +91,10 @@ pub struct EvalArgs {
 /// Runs `csp train`.
 pub fn train(args: TrainArgs) -> CliResult {
     let (mut trainer, dir) = match &args.resume {
-        Some(dir) => (Trainer::resume(dir)?, dir.clone()),
+        Some(dir) => {
+            let dir = RunDir::open(dir);
+            (Trainer::resume(&dir)?, dir)
+        }
         None => {
             let opts = TrainOptions {
                 env: args.env.clone().expect("clap requires --env"),
@@ -93,7 +105,7 @@ pub fn train(args: TrainArgs) -> CliResult {
                 out: args.out.clone().expect("clap requires --out"),
                 force: args.force,
             };
-            (start(&opts)?, opts.out)
+            start(&opts)?
         }
     };
     let total = trainer.total_iterations() as u64;
@@ -108,7 +120,7 @@ pub fn train(args: TrainArgs) -> CliResult {
         )
         .expect("valid template"),
     );
-    bar.set_position(trainer.iteration as u64);
+    bar.set_position(trainer.state.iteration as u64);
     let mut report = |p: &Progress| {
         bar.set_position(p.done as u64);
         let ret = p
@@ -122,12 +134,17 @@ pub fn train(args: TrainArgs) -> CliResult {
     };
     trainer.run(&dir, args.stop_after, &mut report)?;
     bar.finish();
-    let last = trainer.metrics.iter().rev().find_map(|r| r.test_return);
+    let last = trainer
+        .state
+        .metrics
+        .iter()
+        .rev()
+        .find_map(|r| r.test_return);
     outln!(
         "{}: {} iterations, {} env steps, test return {}",
-        dir.display(),
-        trainer.iteration,
-        trainer.env_steps,
+        dir.path().display(),
+        trainer.state.iteration,
+        trainer.state.env_steps,
         last.map(|r| format!("{r:.2}"))
             .unwrap_or_else(|| "-".into())
     )?;
@@ -143,7 +160,11 @@ pub fn eval(args: EvalArgs) -> CliResult {
         r.config.policy,
         r.config.seed,
         r.iteration,
-        r.config.train.num_evals.max(args.num_evals.unwrap_or(0))
+        r.config
+            .train
+            .eval
+            .num_evals
+            .max(args.num_evals.unwrap_or(0))
     )?;
     let has_lqr = r.lqr.is_some();
     outln!(

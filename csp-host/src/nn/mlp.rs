@@ -1,4 +1,4 @@
-//! Multi-layer perceptrons with ReLU and the rlkit initialisation (csp-reference.md 5.1).
+//! Multi-layer perceptrons with ReLU and the rlkit initialisation (docs/design.md section 10).
 
 use super::rng::Rng;
 use super::{Device, Param, Parameters, Tensor, activation};
@@ -37,7 +37,7 @@ fn uniform(rng: &mut Rng, n: usize, bound: f32) -> Vec<f32> {
     (0..n).map(|_| rng.random_range(-bound..bound)).collect()
 }
 
-fn layer_init(
+pub(super) fn layer_init(
     rng: &mut Rng,
     fan_in: usize,
     fan_out: usize,
@@ -185,115 +185,6 @@ impl Mlp {
 }
 
 impl Parameters for Mlp {
-    fn params(&self) -> Vec<&Param> {
-        self.weights
-            .iter()
-            .zip(&self.biases)
-            .flat_map(|(w, b)| [w, b])
-            .collect()
-    }
-    fn params_mut(&mut self) -> Vec<&mut Param> {
-        self.weights
-            .iter_mut()
-            .zip(self.biases.iter_mut())
-            .flat_map(|(w, b)| [w, b])
-            .collect()
-    }
-}
-
-/// Two MLPs of the same shape evaluated as one batched product per layer (SAC's twin critics).
-///
-/// Layer `l` holds weights `[2, in, out]` and biases `[2, 1, out]`; member `k`'s values are those
-/// an [`Mlp`] would get from the same random stream (member 0 is drawn completely first).
-#[derive(Clone, Debug)]
-pub struct TwinMlp {
-    sizes: Vec<usize>,
-    weights: Vec<Param>,
-    biases: Vec<Param>,
-}
-
-impl TwinMlp {
-    /// Two independently initialised MLPs (ReLU between layers, none after the last).
-    pub fn new(name: &str, sizes: &[usize], init: MlpInit, rng: &mut Rng, device: &Device) -> Self {
-        assert!(sizes.len() >= 2, "an MLP needs input and output sizes");
-        let n = sizes.len() - 1;
-        let mut members: Vec<Vec<(Vec<f32>, Vec<f32>)>> = Vec::new();
-        for _ in 0..2 {
-            members.push(
-                (0..n)
-                    .map(|l| layer_init(rng, sizes[l], sizes[l + 1], l + 1 == n, init))
-                    .collect(),
-            );
-        }
-        let mut weights = Vec::new();
-        let mut biases = Vec::new();
-        for l in 0..n {
-            let w: Vec<f32> = members
-                .iter()
-                .flat_map(|m| m[l].0.iter().copied())
-                .collect();
-            let b: Vec<f32> = members
-                .iter()
-                .flat_map(|m| m[l].1.iter().copied())
-                .collect();
-            weights.push(Param::new(
-                format!("{name}.w{l}"),
-                vec![2, sizes[l], sizes[l + 1]],
-                w,
-                device,
-            ));
-            biases.push(Param::new(
-                format!("{name}.b{l}"),
-                vec![2, 1, sizes[l + 1]],
-                b,
-                device,
-            ));
-        }
-        Self {
-            sizes: sizes.to_vec(),
-            weights,
-            biases,
-        }
-    }
-
-    /// Layer sizes, input first.
-    pub fn sizes(&self) -> &[usize] {
-        &self.sizes
-    }
-
-    /// Training forward of both members on the same input `x: [N, in]`: output `[2, N, out]`.
-    pub fn forward(&self, x: Tensor<2>) -> Tensor<3> {
-        self.run(x, false)
-    }
-
-    /// Both members with constant weights (frozen critics, targets): output `[2, N, out]`.
-    pub fn forward_const(&self, x: Tensor<2>) -> Tensor<3> {
-        self.run(x, true)
-    }
-
-    fn run(&self, x: Tensor<2>, constant: bool) -> Tensor<3> {
-        let n = self.weights.len();
-        let [rows, cols] = x.dims();
-        let mut h: Tensor<3> = x.reshape([1, rows, cols]);
-        for l in 0..n {
-            let (w, b) = if constant {
-                (
-                    self.weights[l].val_const::<3>(),
-                    self.biases[l].val_const::<3>(),
-                )
-            } else {
-                (self.weights[l].val::<3>(), self.biases[l].val::<3>())
-            };
-            h = h.matmul(w) + b;
-            if l + 1 < n {
-                h = activation::relu(h);
-            }
-        }
-        h
-    }
-}
-
-impl Parameters for TwinMlp {
     fn params(&self) -> Vec<&Param> {
         self.weights
             .iter()

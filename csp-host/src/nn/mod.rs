@@ -19,11 +19,13 @@
 //! critics, rollouts and the frozen critics of the policy loss use that.
 
 mod adam;
+mod ensemble;
 mod mlp;
 pub mod rng;
 
 pub use adam::{Adam, AdamConfig, AdamState};
-pub use mlp::{Mlp, MlpInit, TwinMlp};
+pub use ensemble::Ensemble;
+pub use mlp::{Mlp, MlpInit};
 
 /// A tensor of rank `D` (float, on whatever device it was created on).
 pub type Tensor<const D: usize> = burn::tensor::Tensor<D>;
@@ -321,8 +323,9 @@ mod grad_tests {
     fn input_gradient_through_constant_weights() {
         let dev = train_device();
         let mut r = rng::seeded(0, 0);
-        let m = TwinMlp::new(
+        let m = Ensemble::rlkit(
             "q",
+            2,
             &[3, 8, 1],
             MlpInit {
                 last_w: 0.5,
@@ -333,11 +336,16 @@ mod grad_tests {
         );
         let xv = vec![0.3f32, -0.2, 0.5];
         let x = tensor2(xv.clone(), 1, 3, &dev).require_grad();
-        let out = m.forward_const(x.clone()).sum();
+        let out = m.forward_shared(x.clone(), true).sum();
         let g = out.backward();
         let gx = to_vec(x.grad(&g).expect("input gradient"));
         assert!(m.params().iter().all(|p| p.grad(&g).is_none()));
-        let f = |v: Vec<f32>| to_vec(m.forward_const(tensor2(v, 1, 3, &infer_device())).sum())[0];
+        let f = |v: Vec<f32>| {
+            to_vec(
+                m.forward_shared(tensor2(v, 1, 3, &infer_device()), true)
+                    .sum(),
+            )[0]
+        };
         for i in 0..3 {
             let (mut a, mut b) = (xv.clone(), xv.clone());
             a[i] += 1e-3;

@@ -1,4 +1,4 @@
-//! Per-task replay buffers (csp-reference.md 5.1): fixed capacity, ring overwrite, uniform
+//! Per-task replay buffers (docs/design.md section 10): fixed capacity, ring overwrite, uniform
 //! minibatches with replacement.
 
 use crate::nn::rng::Rng;

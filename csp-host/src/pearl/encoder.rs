@@ -1,4 +1,4 @@
-//! PEARL's context encoder with the product-of-Gaussians posterior (csp-reference.md 5.1).
+//! PEARL's context encoder with the product-of-Gaussians posterior (docs/design.md section 10).
 //!
 //! Each context transition `c_i` gives a Gaussian factor `N(mu_i, var_i)` with
 //! `var_i = max(softplus(raw_i), 1e-7)`; the posterior over the latent `z` is their product,
@@ -12,6 +12,61 @@ use crate::nn::{
 
 /// Lower clamp of each factor's variance.
 pub const MIN_VAR: f32 = 1e-7;
+
+/// Section `[encoder]`: PEARL's context encoder, its KL term and its context minibatch.
+#[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct EncoderConfig {
+    /// Latent size L.
+    pub latent_dim: usize,
+    /// Hidden sizes of the encoder.
+    pub hidden: Vec<usize>,
+    /// Learning rate of the encoder.
+    pub lr: f32,
+    /// Weight of the KL term of the encoder loss.
+    pub kl_lambda: f32,
+    /// Context transitions per task per posterior.
+    pub embedding_batch_size: usize,
+    /// Context rows include the next observation.
+    pub use_next_obs_in_context: bool,
+}
+
+impl Default for EncoderConfig {
+    /// PEARL's: L = 5, 200 x 3, lr 3e-4, KL weight 0.1, 100 context rows with `s'`.
+    fn default() -> Self {
+        Self {
+            latent_dim: 5,
+            hidden: vec![200, 200, 200],
+            lr: 3e-4,
+            kl_lambda: 0.1,
+            embedding_batch_size: 100,
+            use_next_obs_in_context: true,
+        }
+    }
+}
+
+impl EncoderConfig {
+    /// The encoder's input size for an env of `obs_dim` and `action_dim`: `[s, a, r]` or
+    /// `[s, a, r, s']`.
+    pub fn context_dim(&self, obs_dim: usize, action_dim: usize) -> usize {
+        if self.use_next_obs_in_context {
+            2 * obs_dim + action_dim + 1
+        } else {
+            obs_dim + action_dim + 1
+        }
+    }
+
+    /// Checks every value's range.
+    pub fn validate(&self) -> Result<(), crate::config::ConfigError> {
+        use crate::config::check;
+        check::positive("encoder.latent_dim", self.latent_dim)?;
+        check::sizes("encoder.hidden", &self.hidden)?;
+        check::real("encoder.lr", self.lr, "> 0", self.lr > 0.0)?;
+        let k = self.kl_lambda;
+        check::real("encoder.kl_lambda", k, ">= 0", k >= 0.0)?;
+        check::positive("encoder.embedding_batch_size", self.embedding_batch_size)
+    }
+}
 
 /// The encoder network and its latent size.
 #[derive(Clone, Debug)]

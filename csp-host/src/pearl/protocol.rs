@@ -1,4 +1,4 @@
-//! The evaluation protocol of the authors' `_do_eval` (csp-reference.md 7).
+//! The evaluation protocol of the authors' `_do_eval` (docs/design.md section 11).
 //!
 //! Per task and run: start from the prior with an empty online context; roll out whole
 //! trajectories with deterministic actions until at least `num_steps_per_eval` steps, appending
@@ -12,11 +12,65 @@ use super::encoder::{Belief, ContextEncoder};
 use super::sampler::rollout;
 use crate::envs::{EnvError, MetaEnv};
 use crate::nn::rng::Rng;
-use crate::policies::{Policy, PolicyError};
+use crate::policies::{Actor, PolicyError};
 
-/// Settings of the protocol.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+/// Section `[eval]`: how often and how much the trainer evaluates.
+#[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(default, deny_unknown_fields)]
 pub struct EvalConfig {
+    /// Runs per task.
+    pub num_evals: usize,
+    /// Steps per run (whole trajectories until at least this many).
+    pub num_steps_per_eval: usize,
+    /// Trajectories on the prior before the posterior is used.
+    pub num_exp_traj_eval: usize,
+    /// Random train tasks evaluated for the train-return column (0 skips it).
+    pub train_tasks: usize,
+    /// Evaluate every this many iterations (and at the last).
+    pub every: usize,
+}
+
+impl Default for EvalConfig {
+    /// The authors': 2 runs of 600 steps, 2 exploration trajectories, every iteration, with 10
+    /// train tasks.
+    fn default() -> Self {
+        Self {
+            num_evals: 2,
+            num_steps_per_eval: 600,
+            num_exp_traj_eval: 2,
+            train_tasks: 10,
+            every: 1,
+        }
+    }
+}
+
+impl EvalConfig {
+    /// The protocol for trajectories of at most `max_path_length` steps, deterministic actions
+    /// (the authors' setting) and context rows as the encoder reads them.
+    pub fn protocol(&self, max_path_length: usize, use_next_obs_in_context: bool) -> Protocol {
+        Protocol {
+            num_evals: self.num_evals,
+            num_steps_per_eval: self.num_steps_per_eval,
+            num_exp_traj_eval: self.num_exp_traj_eval,
+            max_path_length,
+            deterministic: true,
+            use_next_obs_in_context,
+        }
+    }
+
+    /// Checks every value's range.
+    pub fn validate(&self) -> Result<(), crate::config::ConfigError> {
+        use crate::config::check;
+        check::positive("eval.num_evals", self.num_evals)?;
+        check::positive("eval.num_steps_per_eval", self.num_steps_per_eval)?;
+        check::positive("eval.num_exp_traj_eval", self.num_exp_traj_eval)?;
+        check::positive("eval.every", self.every)
+    }
+}
+
+/// Settings of one protocol run.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Protocol {
     /// Runs per task.
     pub num_evals: usize,
     /// Steps per run (whole trajectories until at least this many).
@@ -66,10 +120,10 @@ impl TaskEval {
 pub fn evaluate_task(
     env: &mut dyn MetaEnv,
     task: usize,
-    policy: &mut dyn Policy,
+    policy: &mut dyn Actor,
     encoder: Option<&ContextEncoder>,
     latent_dim: usize,
-    cfg: &EvalConfig,
+    cfg: &Protocol,
     rng: &mut Rng,
 ) -> Result<TaskEval, EvalError> {
     env.set_task(task)?;
@@ -113,10 +167,10 @@ pub fn evaluate_task(
 pub fn evaluate_tasks(
     env: &mut dyn MetaEnv,
     tasks: &[usize],
-    policy: &mut dyn Policy,
+    policy: &mut dyn Actor,
     encoder: Option<&ContextEncoder>,
     latent_dim: usize,
-    cfg: &EvalConfig,
+    cfg: &Protocol,
     rng: &mut Rng,
 ) -> Result<Vec<TaskEval>, EvalError> {
     tasks

@@ -1,4 +1,4 @@
-//! Rollouts and PEARL's data-collection schedule (csp-reference.md 5.2).
+//! Rollouts and PEARL's data-collection schedule (docs/design.md section 5.1).
 //!
 //! `collect` reproduces rlkit's `collect_data`: the belief starts at the prior, whole
 //! trajectories run until at least the requested number of steps (so it overshoots), z is
@@ -10,8 +10,57 @@ use super::buffer::{MultiTaskBuffer, Transition};
 use super::encoder::{Belief, ContextEncoder};
 use crate::envs::{EnvError, MetaEnv};
 use crate::nn::rng::Rng;
-use crate::policies::Policy;
+use crate::policies::Actor;
 use rand::RngCore;
+
+/// Section `[collect]`: PEARL's data collection per iteration (rlkit's names).
+#[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct CollectConfig {
+    /// Steps collected on every train task at iteration 0 (prior z, both buffers).
+    pub num_initial_steps: usize,
+    /// Train tasks visited for data collection per iteration (with replacement).
+    pub num_tasks_sample: usize,
+    /// Steps per visited task with z from the prior, into both buffers.
+    pub num_steps_prior: usize,
+    /// Steps per visited task with z from the posterior, RL buffer only.
+    pub num_extra_rl_steps_posterior: usize,
+    /// Trajectory length limit.
+    pub max_path_length: usize,
+}
+
+impl Default for CollectConfig {
+    /// The authors' CartPole, Hopper, Walker2d and IDP values.
+    fn default() -> Self {
+        Self {
+            num_initial_steps: 2000,
+            num_tasks_sample: 5,
+            num_steps_prior: 400,
+            num_extra_rl_steps_posterior: 600,
+            max_path_length: 200,
+        }
+    }
+}
+
+impl CollectConfig {
+    /// Checks every value's range.
+    pub fn validate(&self) -> Result<(), crate::config::ConfigError> {
+        use crate::config::check;
+        check::positive("collect.max_path_length", self.max_path_length)?;
+        check::holds(
+            "collect.num_initial_steps",
+            0,
+            "at least 1 when num_steps_prior is 0 (the buffers would stay empty)",
+            self.num_initial_steps > 0 || self.num_steps_prior > 0,
+        )?;
+        check::holds(
+            "collect.num_steps_prior",
+            0,
+            "at least 1 when num_extra_rl_steps_posterior > 0 (posterior context comes from it)",
+            self.num_extra_rl_steps_posterior == 0 || self.num_steps_prior > 0,
+        )
+    }
+}
 
 /// One trajectory.
 #[derive(Clone, Debug, Default, PartialEq)]
@@ -38,7 +87,7 @@ impl Path {
 /// latent. The env is reset with a seed drawn from `rng`; actions are clipped to `[-1, 1]`.
 pub fn rollout(
     env: &mut dyn MetaEnv,
-    policy: &mut dyn Policy,
+    policy: &mut dyn Actor,
     max_path_length: usize,
     deterministic: bool,
     rng: &mut Rng,
@@ -96,7 +145,7 @@ pub struct CollectSizes {
 pub fn collect(
     env: &mut dyn MetaEnv,
     task: usize,
-    policy: &mut dyn Policy,
+    policy: &mut dyn Actor,
     encoder: &ContextEncoder,
     rl_buffer: &mut MultiTaskBuffer,
     enc_buffer: &mut MultiTaskBuffer,

@@ -10,28 +10,47 @@
 //! `1 / sqrt(fan_in)` of the primary layer it feeds (a hyperfan-style init), so the generated
 //! layers start with the variance of an ordinary fan-in initialisation.
 
-use super::{Policy, PolicyOutput, tanh_gaussian_log_prob};
+use super::{Actor, PolicyKind, PolicyOutput, PolicySizes, TrainPolicy, tanh_gaussian_log_prob};
+use crate::config::{ConfigError, check};
 use crate::nn::rng::{Rng, normals};
 use crate::nn::{Device, Param, Parameters, Tensor, activation, tensor3};
 use rand::Rng as _;
 
 pub use super::{LOG_STD_MAX, LOG_STD_MIN};
 
-/// Sizes of [`HyperPolicy`].
-#[derive(Clone, Debug, PartialEq)]
+/// Section `[hyper]`: the sizes of [`HyperPolicy`] (the project's own; the paper gives none).
+#[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(default, deny_unknown_fields)]
 pub struct HyperConfig {
-    /// Observation size n.
-    pub obs_dim: usize,
-    /// Action size A.
-    pub action_dim: usize,
-    /// Latent size L.
-    pub latent_dim: usize,
     /// Width of the primary network's hidden layer H.
     pub primary_hidden: usize,
     /// Width of the hypernetwork's residual trunk R.
-    pub hyper_hidden: usize,
+    pub hidden: usize,
     /// Residual blocks K.
     pub blocks: usize,
+}
+
+impl Default for HyperConfig {
+    fn default() -> Self {
+        Self {
+            primary_hidden: 256,
+            hidden: 256,
+            blocks: 2,
+        }
+    }
+}
+
+impl HyperConfig {
+    /// A freshly initialised policy of `sizes` (see [`HyperPolicy::new`]).
+    pub fn init(&self, sizes: PolicySizes, rng: &mut Rng, device: &Device) -> HyperPolicy {
+        HyperPolicy::new(self.clone(), sizes, rng, device)
+    }
+
+    /// Checks every value's range.
+    pub fn validate(&self) -> Result<(), ConfigError> {
+        check::positive("hyper.primary_hidden", self.primary_hidden)?;
+        check::positive("hyper.hidden", self.hidden)
+    }
 }
 
 #[derive(Clone, Debug)]
@@ -93,6 +112,7 @@ pub struct PrimaryNet {
 #[derive(Clone, Debug)]
 pub struct HyperPolicy {
     cfg: HyperConfig,
+    sizes: PolicySizes,
     input: Linear,
     blocks: Vec<(Linear, Linear)>,
     heads: [Linear; 4],
@@ -102,14 +122,14 @@ pub struct HyperPolicy {
 
 impl HyperPolicy {
     /// A freshly initialised policy.
-    pub fn new(cfg: HyperConfig, rng: &mut Rng, device: &Device) -> Self {
+    pub fn new(cfg: HyperConfig, sizes: PolicySizes, rng: &mut Rng, device: &Device) -> Self {
         let (n, h, a2, r) = (
-            cfg.obs_dim,
+            sizes.obs_dim,
             cfg.primary_hidden,
-            2 * cfg.action_dim,
-            cfg.hyper_hidden,
+            2 * sizes.action_dim,
+            cfg.hidden,
         );
-        let input = Linear::new("hyper.in", cfg.latent_dim, r, rng, device);
+        let input = Linear::new("hyper.in", sizes.latent_dim, r, rng, device);
         let blocks = (0..cfg.blocks)
             .map(|k| {
                 (
@@ -131,8 +151,9 @@ impl HyperPolicy {
                 w2: Vec::new(),
                 b2: Vec::new(),
             },
-            rollout_z: vec![0.0; cfg.latent_dim],
+            rollout_z: vec![0.0; sizes.latent_dim],
             cfg,
+            sizes,
             input,
             blocks,
             heads,
@@ -143,7 +164,7 @@ impl HyperPolicy {
 
     /// Output scale of each head: `1 / sqrt(fan_in)` of the primary layer it feeds.
     fn head_scales(&self) -> [f32; 4] {
-        let s1 = 1.0 / (self.cfg.obs_dim as f32).sqrt();
+        let s1 = 1.0 / (self.sizes.obs_dim as f32).sqrt();
         let s2 = 1.0 / (self.cfg.primary_hidden as f32).sqrt();
         [s1, s1, s2 * 0.1, s2 * 0.1]
     }
@@ -184,7 +205,7 @@ impl HyperPolicy {
     /// Runs the generated primary network on one observation: `(mean, log_std)`.
     pub fn primary_forward(&self, net: &PrimaryNet, obs: &[f32]) -> (Vec<f32>, Vec<f32>) {
         let h_dim = self.cfg.primary_hidden;
-        let a = self.cfg.action_dim;
+        let a = self.sizes.action_dim;
         let mut h = net.b1.clone();
         for (i, &x) in obs.iter().enumerate() {
             for (o, &w) in h.iter_mut().zip(&net.w1[i * h_dim..(i + 1) * h_dim]) {
@@ -209,7 +230,7 @@ impl HyperPolicy {
     /// `(mean, log_std)` as `[T, B, A]` for `obs: [T, B, n]`, `z: [T, L]`.
     fn heads(&self, obs: Tensor<3>, z: Tensor<2>, constant: bool) -> (Tensor<3>, Tensor<3>) {
         let [t, _, n] = obs.dims();
-        let (h, a) = (self.cfg.primary_hidden, self.cfg.action_dim);
+        let (h, a) = (self.cfg.primary_hidden, self.sizes.action_dim);
         let trunk = self.trunk(z, constant);
         let s = self.head_scales();
         let generated = |i: usize| {
@@ -236,7 +257,7 @@ impl HyperPolicy {
         rng: &mut Rng,
     ) -> (Tensor<3>, Tensor<3>, Tensor<3>) {
         let [t, b, _] = obs.dims();
-        let a = self.cfg.action_dim;
+        let a = self.sizes.action_dim;
         let device = obs.device();
         let (mean, log_std) = self.heads(obs, z, constant);
         let eps = tensor3(normals(rng, t * b * a), [t, b, a], &device);
@@ -270,11 +291,31 @@ impl Parameters for HyperPolicy {
     }
 }
 
-impl Policy for HyperPolicy {
-    fn kind(&self) -> &'static str {
-        "hyper"
+impl Actor for HyperPolicy {
+    fn kind(&self) -> PolicyKind {
+        PolicyKind::Hyper
     }
 
+    fn set_rollout_z(&mut self, z: &[f32], _rng: &mut Rng) {
+        assert_eq!(z.len(), self.sizes.latent_dim, "latent size");
+        // Regenerated only when z changes: inference then runs the primary network alone.
+        if z != self.rollout_z.as_slice() {
+            self.rollout_z = z.to_vec();
+            self.primary = self.generate(z);
+        }
+    }
+
+    fn act(&mut self, obs: &[f32], deterministic: bool, rng: &mut Rng) -> Vec<f32> {
+        let (mean, log_std) = self.primary_forward(&self.primary, obs);
+        if deterministic {
+            return mean.iter().map(|m| m.tanh()).collect();
+        }
+        // log_std is already clamped; clamping again changes nothing.
+        super::sample_tanh_gaussian(&mean, &log_std, rng)
+    }
+}
+
+impl TrainPolicy for HyperPolicy {
     fn forward_train(&mut self, obs: Tensor<3>, z: Tensor<2>, rng: &mut Rng) -> PolicyOutput {
         let (action, pre_tanh, log_prob) = self.sample(obs, z.detach(), false, rng);
         PolicyOutput {
@@ -295,24 +336,6 @@ impl Policy for HyperPolicy {
         let (action, _, log_prob) = self.sample(obs.inner(), z.inner(), true, rng);
         (action, log_prob)
     }
-
-    fn set_rollout_z(&mut self, z: &[f32], _rng: &mut Rng) {
-        assert_eq!(z.len(), self.cfg.latent_dim, "latent size");
-        // Regenerated only when z changes: inference then runs the primary network alone.
-        if z != self.rollout_z.as_slice() {
-            self.rollout_z = z.to_vec();
-            self.primary = self.generate(z);
-        }
-    }
-
-    fn act(&mut self, obs: &[f32], deterministic: bool, rng: &mut Rng) -> Vec<f32> {
-        let (mean, log_std) = self.primary_forward(&self.primary, obs);
-        if deterministic {
-            return mean.iter().map(|m| m.tanh()).collect();
-        }
-        // log_std is already clamped; clamping again changes nothing.
-        super::sample_tanh_gaussian(&mean, &log_std, rng)
-    }
 }
 
 #[cfg(test)]
@@ -324,14 +347,16 @@ mod tests {
     #[test]
     fn tensor_path_matches_generated_primary_network() {
         let cfg = HyperConfig {
+            primary_hidden: 16,
+            hidden: 32,
+            blocks: 2,
+        };
+        let sizes = PolicySizes {
             obs_dim: 4,
             action_dim: 2,
             latent_dim: 5,
-            primary_hidden: 16,
-            hyper_hidden: 32,
-            blocks: 2,
         };
-        let mut p = HyperPolicy::new(cfg, &mut seeded(0, 0), &train_device());
+        let mut p = cfg.init(sizes, &mut seeded(0, 0), &train_device());
         let dev = train_device();
         let z = vec![0.1f32, -0.3, 0.2, 0.0, 0.4];
         let obs = vec![0.05f32, -0.1, 0.02, 0.3, 0.5, 0.4, -0.2, 0.1];

@@ -2,11 +2,10 @@
 //! [`crate::lqr::LqrPolicy`]. It is not trained; evaluation runs it with the same protocol as the
 //! learned policies (its latent is ignored).
 
-use super::{Policy, PolicyError, PolicyOutput};
+use super::{Actor, PolicyError, PolicyKind};
 use crate::envs::Task;
 use crate::lqr::LqrPolicy;
 use crate::nn::rng::Rng;
-use crate::nn::{Param, Parameters, Tensor};
 
 /// LQR on the current task's physics (`cartpole-fl-ood` only).
 #[derive(Clone, Debug, Default)]
@@ -26,39 +25,9 @@ impl LqrOracle {
     }
 }
 
-impl Parameters for LqrOracle {
-    fn params(&self) -> Vec<&Param> {
-        Vec::new()
-    }
-    fn params_mut(&mut self) -> Vec<&mut Param> {
-        Vec::new()
-    }
-}
-
-impl Policy for LqrOracle {
-    fn kind(&self) -> &'static str {
-        "lqr"
-    }
-
-    fn trainable(&self) -> bool {
-        false
-    }
-
-    /// # Panics
-    /// Always: the oracle is not trained.
-    fn forward_train(&mut self, _obs: Tensor<3>, _z: Tensor<2>, _rng: &mut Rng) -> PolicyOutput {
-        panic!("the LQR oracle is not trained")
-    }
-
-    /// # Panics
-    /// Always: the oracle is not trained.
-    fn forward_target(
-        &mut self,
-        _obs: Tensor<3>,
-        _z: Tensor<2>,
-        _rng: &mut Rng,
-    ) -> (Tensor<3>, Tensor<3>) {
-        panic!("the LQR oracle is not trained")
+impl Actor for LqrOracle {
+    fn kind(&self) -> PolicyKind {
+        PolicyKind::Lqr
     }
 
     fn set_rollout_z(&mut self, _z: &[f32], _rng: &mut Rng) {}

@@ -1,22 +1,31 @@
 //! Policies the trainer can meta-train or evaluate, behind one interface.
 //!
-//! A [`Policy`] maps an observation and a task latent `z` to an action in `[-1, 1]^A`. It has two
-//! paths:
-//! - the **training path** on tensors ([`Policy::forward_train`] with autograd for the policy
-//!   loss, [`Policy::forward_target`] without gradients for the critic target), batched as
+//! A policy maps an observation and a task latent `z` to an action in `[-1, 1]^A`. It has two
+//! paths, one trait each:
+//! - the **training path** [`TrainPolicy`] on tensors ([`TrainPolicy::forward_train`] with
+//!   autograd for the policy loss, [`TrainPolicy::forward_target`] without gradients for the
+//!   critic target), batched as
 //!   `[T, B, n]` observations with one latent per task `[T, L]`, so that a policy that generates
 //!   its weights from `z` (CSP's symbolic network, a hypernetwork) does that once per task;
-//! - the **rollout path** on plain slices ([`Policy::set_rollout_z`] once per latent sample, then
-//!   [`Policy::act`] per step), which is where CSP regenerates its coefficients and samples its
-//!   Bernoulli mask.
+//! - the **rollout path** [`Actor`] on plain slices ([`Actor::set_rollout_z`] once per latent
+//!   sample, then [`Actor::act`] per step), which is where CSP regenerates its coefficients and
+//!   samples its Bernoulli mask.
 //!
-//! Policies that are not trained (the LQR oracle) return `false` from [`Policy::trainable`] and
-//! only implement the rollout path; evaluation runs them with the same protocol.
+//! Policies that are not trained (the LQR oracle) implement only [`Actor`]; evaluation runs
+//! them with the same protocol. [`AnyPolicy`] holds one policy of any kind.
 
+mod any;
 pub mod csp;
 pub mod hyper;
 pub mod lqr;
 pub mod pearl_mlp;
+mod tanh_gaussian;
+
+pub use any::{AnyPolicy, PolicyKind};
+pub use tanh_gaussian::{
+    LOG_STD_MAX, LOG_STD_MIN, sample_tanh_gaussian, tanh_gaussian_log_prob,
+    tanh_gaussian_log_prob_row,
+};
 
 use crate::envs::Task;
 use crate::nn::rng::Rng;
@@ -37,7 +46,7 @@ pub struct PolicyOutput {
     /// Number of sample blocks (1 for an ordinary stochastic policy).
     pub samples: usize,
     /// Extra terms added to the policy loss, already weighted, as one-element tensors with their
-    /// graph. Names must match [`Policy::extra_loss_names`], in order.
+    /// graph, in [`TrainPolicy::loss_terms`] order.
     pub extra_losses: Vec<Tensor<1>>,
 }
 
@@ -58,20 +67,51 @@ pub enum PolicyError {
     State(#[from] crate::nn::NnError),
 }
 
-/// The interface between the trainer/evaluator and a policy (see the module docs).
-pub trait Policy: Parameters + Send {
-    /// The kind, as the CLI names it (`pearl`, `lqr`, `csp`, `hyper`).
-    fn kind(&self) -> &'static str;
+/// The sizes a policy is built for.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+pub struct PolicySizes {
+    /// Observation size n.
+    pub obs_dim: usize,
+    /// Action size A.
+    pub action_dim: usize,
+    /// Latent size L.
+    pub latent_dim: usize,
+}
 
-    /// Whether the trainer optimises this policy. Untrained policies (LQR) are only evaluated.
-    fn trainable(&self) -> bool {
-        true
+/// The rollout path: what collection, evaluation and export need of a policy.
+pub trait Actor: Send {
+    /// The kind.
+    fn kind(&self) -> PolicyKind;
+
+    /// A new latent sample for the following steps (once per trajectory or posterior update).
+    /// CSP regenerates its coefficients and samples its mask here.
+    fn set_rollout_z(&mut self, z: &[f32], rng: &mut Rng);
+
+    /// The episode runs on `task` from now on. Only oracle policies (LQR) read it; learned
+    /// policies must not.
+    fn set_rollout_task(&mut self, task: &Task) -> Result<(), PolicyError> {
+        let _ = task;
+        Ok(())
     }
 
+    /// The action for `obs` under the current rollout latent. `deterministic` gives
+    /// `tanh(mean)`; otherwise a sample, with noise from `rng`.
+    ///
+    /// Hostile observations never panic. Huge finite values give a finite action in `[-1, 1]`
+    /// (the networks saturate through tanh) or, where they overflow, NaN; NaN or infinite values
+    /// give NaN for the neural policies (IEEE propagation) and 0 for CSP, whose formula rejects
+    /// them. Every env rejects a NaN action (`EnvError::NonFiniteAction`), so training or
+    /// evaluation stops with that error rather than learning from garbage. The deployed,
+    /// compiled policies return errors instead (`csp_core::EvalError`).
+    fn act(&mut self, obs: &[f32], deterministic: bool, rng: &mut Rng) -> Vec<f32>;
+}
+
+/// The training path: what the SAC step and the checkpoint need of a policy it optimises.
+pub trait TrainPolicy: Actor + Parameters {
     /// Reparameterised forward for the policy loss, with autograd.
     ///
     /// `obs: [T, B, n]`, `z: [T, L]` (already detached from the encoder). Noise is drawn from
-    /// `rng`; schedules (CSP's temperature) follow [`Policy::begin_iteration`].
+    /// `rng`; schedules (CSP's temperature) follow [`TrainPolicy::begin_iteration`].
     fn forward_train(&mut self, obs: Tensor<3>, z: Tensor<2>, rng: &mut Rng) -> PolicyOutput;
 
     /// Sampled action and its log-probability for the critic target, without gradients:
@@ -83,10 +123,10 @@ pub trait Policy: Parameters + Send {
         rng: &mut Rng,
     ) -> (Tensor<3>, Tensor<3>);
 
-    /// Names of the extra policy-loss terms [`PolicyOutput::extra_losses`] carries (metrics
-    /// columns; must not change during a run).
-    fn extra_loss_names(&self) -> Vec<&'static str> {
-        Vec::new()
+    /// Names of the extra policy-loss terms [`PolicyOutput::extra_losses`] carries, in order
+    /// (metrics columns; fixed for a run).
+    fn loss_terms(&self) -> &'static [&'static str] {
+        &[]
     }
 
     /// Global gradient-norm clip for the policy's Adam step (`None` = no clipping).
@@ -99,101 +139,14 @@ pub trait Policy: Parameters + Send {
         let _ = iteration;
     }
 
-    /// Rollout path: a new latent sample for the following steps (once per trajectory or
-    /// posterior update). CSP regenerates its coefficients and samples its mask here.
-    fn set_rollout_z(&mut self, z: &[f32], rng: &mut Rng);
-
-    /// Rollout path: the episode runs on `task` from now on. Only oracle policies (LQR) read it;
-    /// learned policies must not.
-    fn set_rollout_task(&mut self, task: &Task) -> Result<(), PolicyError> {
-        let _ = task;
-        Ok(())
-    }
-
-    /// Rollout path: the action for `obs` under the current rollout latent. `deterministic`
-    /// gives `tanh(mean)`; otherwise a sample, with noise from `rng`.
-    ///
-    /// Hostile observations never panic. Huge finite values give a finite action in `[-1, 1]`
-    /// (the networks saturate through tanh) or, where they overflow, NaN; NaN or infinite values
-    /// give NaN for the neural policies (IEEE propagation) and 0 for CSP, whose formula rejects
-    /// them. Every env rejects a NaN action (`EnvError::NonFiniteAction`), so training or
-    /// evaluation stops with that error rather than learning from garbage. The deployed,
-    /// compiled policies return errors instead (`csp_core::EvalError`).
-    fn act(&mut self, obs: &[f32], deterministic: bool, rng: &mut Rng) -> Vec<f32>;
-
-    /// Extra state beyond the parameters that a checkpoint must keep (none by default).
+    /// Extra state beyond the parameters that a saved agent must keep (none by default).
     fn extra_state(&self) -> Vec<u8> {
         Vec::new()
     }
 
-    /// Restores [`Policy::extra_state`].
+    /// Restores [`TrainPolicy::extra_state`].
     fn load_extra_state(&mut self, bytes: &[u8]) -> Result<(), PolicyError> {
         let _ = bytes;
         Ok(())
     }
-
-    /// The policy as CSP, for exporting symbolic policies (`None` for other kinds).
-    fn as_csp(&self) -> Option<&csp::CspPolicy> {
-        None
-    }
-
-    /// Extra per-iteration metrics of the current rollout state, as (column name, value); the
-    /// names must not change during a run. CSP reports its mean selected paths per action dim.
-    fn rollout_metrics(&self) -> Vec<(&'static str, f64)> {
-        Vec::new()
-    }
-
-    /// The current rollout policy as a readable formula, where the policy has one (CSP).
-    fn rollout_formula(&self, input_names: &[&str]) -> Option<String> {
-        let _ = input_names;
-        None
-    }
 }
-
-/// Lower clamp of a policy's log standard deviation (rlkit's).
-pub const LOG_STD_MIN: f32 = -20.0;
-/// Upper clamp of a policy's log standard deviation (rlkit's).
-pub const LOG_STD_MAX: f32 = 2.0;
-
-/// A rollout action of a tanh-Gaussian policy: `tanh(mean + exp(clamp(log_std)) * eps)` per
-/// dimension, with `eps` standard normal from `rng` (one draw per dimension, in order).
-pub fn sample_tanh_gaussian(mean: &[f32], log_std: &[f32], rng: &mut Rng) -> Vec<f32> {
-    let eps = crate::nn::rng::normals(rng, mean.len());
-    mean.iter()
-        .zip(log_std)
-        .zip(&eps)
-        .map(|((m, ls), e)| (m + ls.clamp(LOG_STD_MIN, LOG_STD_MAX).exp() * e).tanh())
-        .collect()
-}
-
-/// The log-density of a tanh-squashed diagonal Gaussian at pre-tanh `u`, summed over the last
-/// axis: `sum[log N(u; mean, std) - log(1 - tanh(u)^2 + 1e-6)]`, shape `[.., .., 1]`.
-pub fn tanh_gaussian_log_prob(
-    u: Tensor<3>,
-    mean: Tensor<3>,
-    log_std: Tensor<3>,
-    action: Tensor<3>,
-) -> Tensor<3> {
-    let half_log_2pi = 0.5 * (2.0 * std::f32::consts::PI).ln();
-    let z = (u - mean) * log_std.clone().neg().exp();
-    let log_n = z.powi_scalar(2).mul_scalar(-0.5) - log_std - half_log_2pi;
-    let corr = action.powi_scalar(2).neg().add_scalar(1.0 + 1e-6).log();
-    (log_n - corr).sum_dim(2)
-}
-
-/// `log N(u; mean, std) - log(1 - tanh(u)^2 + 1e-6)` summed, for plain slices (tests, rollouts).
-pub fn tanh_gaussian_log_prob_row(u: &[f32], mean: &[f32], log_std: &[f32]) -> f32 {
-    let half_log_2pi = 0.5 * (2.0 * std::f32::consts::PI).ln();
-    u.iter()
-        .zip(mean)
-        .zip(log_std)
-        .map(|((&u, &m), &ls)| {
-            let z = (u - m) / ls.exp();
-            let a = u.tanh();
-            -0.5 * z * z - ls - half_log_2pi - (1.0 - a * a + 1e-6).ln()
-        })
-        .sum()
-}
-
-/// The policy kinds the CLI knows.
-pub const KINDS: &[&str] = &["pearl", "csp", "hyper", "lqr"];

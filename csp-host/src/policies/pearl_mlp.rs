@@ -1,26 +1,22 @@
 //! PEARL's policy: a tanh-Gaussian MLP on `[s, z]` (rlkit `TanhGaussianPolicy`,
-//! csp-reference.md section 10).
+//! docs/design.md section 15).
 //!
 //! Trunk `[n + L] -> 300 -> 300 -> 300` with ReLU (rlkit init), a mean head and a log-std head
 //! (weights and biases `U(±1e-3)`), `log std` clamped to `[-20, 2]`, action `tanh(u)` with
 //! `u = mean + std * eps`. The policy loss adds PEARL's regularisers
 //! `mean_reg * mean(mean^2) + std_reg * mean(log_std^2)` (PEARL's defaults 1e-3 each).
 
-use super::{Policy, PolicyOutput, tanh_gaussian_log_prob};
+use super::{Actor, PolicyKind, PolicyOutput, PolicySizes, TrainPolicy, tanh_gaussian_log_prob};
+use crate::config::{ConfigError, check};
 use crate::nn::rng::{Rng, normals};
 use crate::nn::{Device, Mlp, MlpInit, Param, Parameters, Tensor, tensor3};
 
 pub use super::{LOG_STD_MAX, LOG_STD_MIN};
 
-/// Sizes and regularisers of [`PearlMlpPolicy`].
-#[derive(Clone, Debug, PartialEq)]
+/// Section `[pearl]`: the trunk and regularisers of [`PearlMlpPolicy`].
+#[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(default, deny_unknown_fields)]
 pub struct PearlMlpConfig {
-    /// Observation size n.
-    pub obs_dim: usize,
-    /// Action size A.
-    pub action_dim: usize,
-    /// Latent size L.
-    pub latent_dim: usize,
     /// Hidden sizes of the trunk.
     pub hidden: Vec<usize>,
     /// Weight of `mean(mean^2)`.
@@ -29,10 +25,41 @@ pub struct PearlMlpConfig {
     pub std_reg: f32,
 }
 
+impl Default for PearlMlpConfig {
+    /// PEARL's: 300 x 3, regularisers 1e-3 each.
+    fn default() -> Self {
+        Self {
+            hidden: vec![300, 300, 300],
+            mean_reg: 1e-3,
+            std_reg: 1e-3,
+        }
+    }
+}
+
+impl PearlMlpConfig {
+    /// A freshly initialised policy of `sizes` (see [`PearlMlpPolicy::new`]).
+    pub fn init(&self, sizes: PolicySizes, rng: &mut Rng, device: &Device) -> PearlMlpPolicy {
+        PearlMlpPolicy::new(self.clone(), sizes, rng, device)
+    }
+
+    /// Checks every value's range.
+    pub fn validate(&self) -> Result<(), ConfigError> {
+        check::sizes("pearl.hidden", &self.hidden)?;
+        check::real(
+            "pearl.mean_reg",
+            self.mean_reg,
+            ">= 0",
+            self.mean_reg >= 0.0,
+        )?;
+        check::real("pearl.std_reg", self.std_reg, ">= 0", self.std_reg >= 0.0)
+    }
+}
+
 /// The tanh-Gaussian MLP policy.
 #[derive(Clone, Debug)]
 pub struct PearlMlpPolicy {
     cfg: PearlMlpConfig,
+    sizes: PolicySizes,
     trunk: Mlp,
     head: Mlp,
     rollout_z: Vec<f32>,
@@ -40,22 +67,23 @@ pub struct PearlMlpPolicy {
 
 impl PearlMlpPolicy {
     /// A freshly initialised policy.
-    pub fn new(cfg: PearlMlpConfig, rng: &mut Rng, device: &Device) -> Self {
-        let mut sizes = vec![cfg.obs_dim + cfg.latent_dim];
-        sizes.extend_from_slice(&cfg.hidden);
-        let trunk = Mlp::new("policy.trunk", &sizes, true, MlpInit::RLKIT, rng, device);
-        let last = *sizes.last().expect("sizes is not empty");
+    pub fn new(cfg: PearlMlpConfig, sizes: PolicySizes, rng: &mut Rng, device: &Device) -> Self {
+        let mut layers = vec![sizes.obs_dim + sizes.latent_dim];
+        layers.extend_from_slice(&cfg.hidden);
+        let trunk = Mlp::new("policy.trunk", &layers, true, MlpInit::RLKIT, rng, device);
+        let last = *layers.last().expect("layers is not empty");
         let head = Mlp::new(
             "policy.head",
-            &[last, 2 * cfg.action_dim],
+            &[last, 2 * sizes.action_dim],
             false,
             MlpInit::POLICY_HEAD,
             rng,
             device,
         );
-        let rollout_z = vec![0.0; cfg.latent_dim];
+        let rollout_z = vec![0.0; sizes.latent_dim];
         Self {
             cfg,
+            sizes,
             trunk,
             head,
             rollout_z,
@@ -70,8 +98,8 @@ impl PearlMlpPolicy {
     /// `(mean, log_std)` of `[T * B, A]` for `obs: [T, B, n]`, `z: [T, L]`.
     fn heads(&self, obs: Tensor<3>, z: Tensor<2>, constant: bool) -> (Tensor<2>, Tensor<2>) {
         let [t, b, n] = obs.dims();
-        let l = self.cfg.latent_dim;
-        let a = self.cfg.action_dim;
+        let l = self.sizes.latent_dim;
+        let a = self.sizes.action_dim;
         let z: Tensor<3> = z.reshape([t, 1, l]).expand([t, b, l]);
         let x: Tensor<2> = Tensor::cat(vec![obs, z], 2).reshape([t * b, n + l]);
         let out = if constant {
@@ -92,7 +120,7 @@ impl PearlMlpPolicy {
         rng: &mut Rng,
     ) -> (Tensor<3>, Tensor<3>, Tensor<3>, Tensor<2>, Tensor<2>) {
         let [t, b, _] = obs.dims();
-        let a = self.cfg.action_dim;
+        let a = self.sizes.action_dim;
         let device = obs.device();
         let (mean, log_std) = self.heads(obs, z, constant);
         let mean3: Tensor<3> = mean.clone().reshape([t, b, a]);
@@ -118,11 +146,29 @@ impl Parameters for PearlMlpPolicy {
     }
 }
 
-impl Policy for PearlMlpPolicy {
-    fn kind(&self) -> &'static str {
-        "pearl"
+impl Actor for PearlMlpPolicy {
+    fn kind(&self) -> PolicyKind {
+        PolicyKind::Pearl
     }
 
+    fn set_rollout_z(&mut self, z: &[f32], _rng: &mut Rng) {
+        assert_eq!(z.len(), self.sizes.latent_dim, "latent size");
+        self.rollout_z = z.to_vec();
+    }
+
+    fn act(&mut self, obs: &[f32], deterministic: bool, rng: &mut Rng) -> Vec<f32> {
+        let mut x = obs.to_vec();
+        x.extend_from_slice(&self.rollout_z);
+        let out = self.head.forward_row(&self.trunk.forward_row(&x));
+        let a = self.sizes.action_dim;
+        if deterministic {
+            return out[..a].iter().map(|m| m.tanh()).collect();
+        }
+        super::sample_tanh_gaussian(&out[..a], &out[a..2 * a], rng)
+    }
+}
+
+impl TrainPolicy for PearlMlpPolicy {
     fn forward_train(&mut self, obs: Tensor<3>, z: Tensor<2>, rng: &mut Rng) -> PolicyOutput {
         let (action, pre_tanh, log_prob, mean, log_std) = self.sample(obs, z, false, rng);
         let extra_losses = vec![
@@ -148,24 +194,8 @@ impl Policy for PearlMlpPolicy {
         (action, log_prob)
     }
 
-    fn extra_loss_names(&self) -> Vec<&'static str> {
-        vec!["policy_mean_reg", "policy_std_reg"]
-    }
-
-    fn set_rollout_z(&mut self, z: &[f32], _rng: &mut Rng) {
-        assert_eq!(z.len(), self.cfg.latent_dim, "latent size");
-        self.rollout_z = z.to_vec();
-    }
-
-    fn act(&mut self, obs: &[f32], deterministic: bool, rng: &mut Rng) -> Vec<f32> {
-        let mut x = obs.to_vec();
-        x.extend_from_slice(&self.rollout_z);
-        let out = self.head.forward_row(&self.trunk.forward_row(&x));
-        let a = self.cfg.action_dim;
-        if deterministic {
-            return out[..a].iter().map(|m| m.tanh()).collect();
-        }
-        super::sample_tanh_gaussian(&out[..a], &out[a..2 * a], rng)
+    fn loss_terms(&self) -> &'static [&'static str] {
+        &["policy_mean_reg", "policy_std_reg"]
     }
 }
 
@@ -178,14 +208,15 @@ mod tests {
 
     fn small() -> PearlMlpPolicy {
         let cfg = PearlMlpConfig {
+            hidden: vec![8, 8],
+            ..Default::default()
+        };
+        let sizes = PolicySizes {
             obs_dim: 3,
             action_dim: 2,
             latent_dim: 2,
-            hidden: vec![8, 8],
-            mean_reg: 1e-3,
-            std_reg: 1e-3,
         };
-        PearlMlpPolicy::new(cfg, &mut seeded(0, 0), &train_device())
+        cfg.init(sizes, &mut seeded(0, 0), &train_device())
     }
 
     #[test]

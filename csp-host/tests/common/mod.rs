@@ -5,20 +5,20 @@ use std::path::Path;
 
 /// Settings that make a run take seconds.
 pub const TINY: &[&str] = &[
-    "num_iterations=4",
-    "num_initial_steps=200",
-    "num_tasks_sample=2",
-    "num_steps_prior=100",
-    "num_extra_rl_steps_posterior=100",
-    "num_train_steps_per_itr=30",
-    "meta_batch=4",
-    "batch_size=32",
-    "embedding_batch_size=16",
-    "policy_hidden=16,16",
-    "q_hidden=32,32",
-    "encoder_hidden=16",
-    "eval_every=2",
-    "checkpoint_every=2",
+    "schedule.num_iterations=4",
+    "collect.num_initial_steps=200",
+    "collect.num_tasks_sample=2",
+    "collect.num_steps_prior=100",
+    "collect.num_extra_rl_steps_posterior=100",
+    "schedule.num_train_steps_per_itr=30",
+    "schedule.meta_batch=4",
+    "schedule.batch_size=32",
+    "encoder.embedding_batch_size=16",
+    "pearl.hidden=16,16",
+    "sac.q_hidden=32,32",
+    "encoder.hidden=16",
+    "eval.every=2",
+    "schedule.checkpoint_every=2",
 ];
 
 /// metrics.csv without the wall-clock column (the only one that depends on timing), one string

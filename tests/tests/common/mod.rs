@@ -6,16 +6,16 @@ use std::process::{Command, Output};
 
 /// Training options that make a run of a few seconds (two iterations, small networks).
 pub const TINY: &[&str] = &[
-    "num_iterations=2",
-    "num_train_steps_per_itr=20",
-    "num_initial_steps=200",
-    "num_steps_prior=100",
-    "num_extra_rl_steps_posterior=100",
-    "num_steps_per_eval=200",
-    "q_hidden=32,32",
-    "encoder_hidden=32,32",
-    "csp_context_hidden=16",
-    "csp_std_hidden=16",
+    "schedule.num_iterations=2",
+    "schedule.num_train_steps_per_itr=20",
+    "collect.num_initial_steps=200",
+    "collect.num_steps_prior=100",
+    "collect.num_extra_rl_steps_posterior=100",
+    "eval.num_steps_per_eval=200",
+    "sac.q_hidden=32,32",
+    "encoder.hidden=32,32",
+    "csp.context_hidden=16",
+    "csp.std_hidden=16",
 ];
 
 /// The `csp` command line (this crate's copy of the CLI binary).

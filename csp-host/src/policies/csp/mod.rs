@@ -2,7 +2,7 @@
 //! the task latent z, produce the coefficients and the mask of a densely connected symbolic
 //! network whose output is the policy's mean; a small neural net gives the exploration noise.
 //!
-//! As the authors ship it (csp-reference.md sections 3 and 4):
+//! As the authors ship it (docs/design.md sections 5.2 and 7 to 9):
 //! - three ensembles with one member per action dimension, each `5 -> 64 -> 64 -> out` on a
 //!   detached z: `constw` (W weights), `constb` (B biases, never masked), `score` (W logits, last
 //!   bias 3, so about 95% of the paths start on);
@@ -18,15 +18,14 @@
 //! The rollout path evaluates the network with csp-core's masked dense evaluation, so the host
 //! acts exactly as the exported, compiled policy does on a device.
 
-pub mod ensemble;
 pub mod symbolic;
 
-use super::{Policy, PolicyOutput, tanh_gaussian_log_prob};
+use super::{Actor, PolicyKind, PolicyOutput, PolicySizes, TrainPolicy, tanh_gaussian_log_prob};
+use crate::config::{ConfigError, check};
 use crate::nn::rng::{Rng, normals, uniforms};
-use crate::nn::{Device, Param, Parameters, Tensor, activation, tensor3, to_vec};
+use crate::nn::{Device, Ensemble, Param, Parameters, Tensor, activation, tensor3, to_vec};
 use csp_core::arch::{Arch, ArchKind};
 use csp_core::dense::{NetworkParams, evaluate};
-use ensemble::Ensemble;
 use rand::Rng as _;
 
 pub use super::{LOG_STD_MAX, LOG_STD_MIN};
@@ -45,16 +44,13 @@ pub enum Selector {
     L1,
 }
 
-/// Every setting of [`CspPolicy`].
-#[derive(Clone, Debug, PartialEq)]
+/// Section `[csp]`: every setting of [`CspPolicy`] (the authors' values by default).
+#[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(default, deny_unknown_fields)]
 pub struct CspConfig {
-    /// Observation size n.
-    pub obs_dim: usize,
-    /// Action size A.
-    pub action_dim: usize,
-    /// Latent size L.
-    pub latent_dim: usize,
-    /// Symbolic-network layout.
+    /// Symbolic-network layout (`arch0`, `arch1`, or the ablations `dense`, `plain`, `tanh`,
+    /// `relu`).
+    #[serde(with = "arch_name")]
     pub arch: ArchKind,
     /// Hidden width of the generator and selector MLPs (64).
     pub context_hidden: usize,
@@ -86,13 +82,10 @@ pub struct CspConfig {
     pub l1_max_scale: f32,
 }
 
-impl CspConfig {
-    /// The authors' settings (README launch line) for an env of the given sizes.
-    pub fn paper(obs_dim: usize, action_dim: usize, latent_dim: usize) -> Self {
+impl Default for CspConfig {
+    /// The authors' settings (their README's launch line).
+    fn default() -> Self {
         Self {
-            obs_dim,
-            action_dim,
-            latent_dim,
             arch: ArchKind::Arranged0,
             context_hidden: 64,
             std_hidden: 64,
@@ -109,6 +102,54 @@ impl CspConfig {
             selector: Selector::Path,
             l1_max_scale: 0.1,
         }
+    }
+}
+
+impl CspConfig {
+    /// A freshly initialised policy of `sizes` (see [`CspPolicy::new`]).
+    pub fn init(&self, sizes: PolicySizes, rng: &mut Rng, device: &Device) -> CspPolicy {
+        CspPolicy::new(self.clone(), sizes, rng, device)
+    }
+
+    /// Checks every value's range.
+    pub fn validate(&self) -> Result<(), ConfigError> {
+        check::positive("csp.hard_epoch", self.hard_epoch)?;
+        check::positive("csp.sample_num", self.sample_num)?;
+        check::positive("csp.context_hidden", self.context_hidden)?;
+        check::positive("csp.std_hidden", self.std_hidden)?;
+        let t = self.final_temp;
+        check::real("csp.final_temp", t, "in (0, 1]", t > 0.0 && t <= 1.0)?;
+        let r = self.target_ratio;
+        check::real("csp.target_ratio", r, "in [0, 1]", (0.0..=1.0).contains(&r))?;
+        for (key, v) in [
+            ("csp.spls", self.spls),
+            ("csp.constrain_scale", self.constrain_scale),
+            ("csp.penalty_scale", self.penalty_scale),
+            ("csp.l1_scale", self.l1_scale),
+            ("csp.l1_max_scale", self.l1_max_scale),
+        ] {
+            check::real(key, v, ">= 0", v >= 0.0)?;
+        }
+        let g = self.grad_norm;
+        check::real("csp.grad_norm", g, "> 0", g > 0.0)
+    }
+}
+
+/// `ArchKind` by its name in `config.toml` (`arch0`, `arch1`, `dense`, ...).
+mod arch_name {
+    use csp_core::arch::ArchKind;
+    use serde::{Deserialize, Deserializer, Serializer, de::Error};
+
+    pub fn serialize<S: Serializer>(a: &ArchKind, s: S) -> Result<S::Ok, S::Error> {
+        s.serialize_str(a.name())
+    }
+
+    pub fn deserialize<'de, D: Deserializer<'de>>(d: D) -> Result<ArchKind, D::Error> {
+        let name = String::deserialize(d)?;
+        ArchKind::from_name(&name).ok_or_else(|| {
+            let valid: Vec<&str> = ArchKind::ALL.iter().map(|k| k.name()).collect();
+            D::Error::custom(format!("one of {}", valid.join(", ")))
+        })
     }
 }
 
@@ -150,6 +191,7 @@ pub enum MaskMode {
 #[derive(Clone, Debug)]
 pub struct CspPolicy {
     cfg: CspConfig,
+    sizes: PolicySizes,
     arch: Arch,
     constw: Ensemble,
     constb: Ensemble,
@@ -166,12 +208,12 @@ impl CspPolicy {
     ///
     /// # Panics
     /// If the observation size does not fit csp-core's capacities (32 values).
-    pub fn new(cfg: CspConfig, rng: &mut Rng, device: &Device) -> Self {
-        let arch = Arch::new(cfg.arch, cfg.obs_dim).expect("observation size fits csp-core");
+    pub fn new(cfg: CspConfig, sizes: PolicySizes, rng: &mut Rng, device: &Device) -> Self {
+        let arch = Arch::new(cfg.arch, sizes.obs_dim).expect("observation size fits csp-core");
         let (w, b) = (arch.num_weights(), arch.num_biases());
         let h = cfg.context_hidden;
-        let a = cfg.action_dim;
-        let l = cfg.latent_dim;
+        let a = sizes.action_dim;
+        let l = sizes.latent_dim;
         let constw = Ensemble::new("csp.constw", a, &[l, h, h, w], None, rng, device);
         let constb = Ensemble::new("csp.constb", a, &[l, h, h, b], None, rng, device);
         let score = Ensemble::new("csp.score", a, &[l, h, h, w], Some(3.0), rng, device);
@@ -179,7 +221,7 @@ impl CspPolicy {
         let std_net = Ensemble::new(
             "csp.std",
             1,
-            &[cfg.obs_dim + l, sh, sh, sh, a],
+            &[sizes.obs_dim + l, sh, sh, sh, a],
             None,
             rng,
             device,
@@ -187,6 +229,7 @@ impl CspPolicy {
         let rollout_z = vec![0.0; l];
         let mut p = Self {
             cfg,
+            sizes,
             arch,
             constw,
             constb,
@@ -211,6 +254,11 @@ impl CspPolicy {
         &self.cfg
     }
 
+    /// The sizes it was built for.
+    pub fn sizes(&self) -> PolicySizes {
+        self.sizes
+    }
+
     /// The symbolic-network architecture (observation size included).
     pub fn arch(&self) -> &Arch {
         &self.arch
@@ -228,7 +276,7 @@ impl CspPolicy {
             probs: Vec::new(),
             biases: Vec::new(),
         };
-        for m in 0..self.cfg.action_dim {
+        for m in 0..self.sizes.action_dim {
             g.weights.extend(self.constw.forward_row(m, z));
             g.biases.extend(self.constb.forward_row(m, z));
             match self.cfg.selector {
@@ -270,7 +318,7 @@ impl CspPolicy {
     /// Mean selected paths per action dimension of the current rollout mask (Table 2's count).
     pub fn rollout_selected_paths(&self) -> f64 {
         let w = self.arch.num_weights();
-        let total: usize = (0..self.cfg.action_dim)
+        let total: usize = (0..self.sizes.action_dim)
             .map(|a| {
                 csp_core::compile::selected_paths(
                     &self.arch,
@@ -279,12 +327,12 @@ impl CspPolicy {
                 .unwrap_or(0)
             })
             .sum();
-        total as f64 / self.cfg.action_dim as f64
+        total as f64 / self.sizes.action_dim as f64
     }
 
     /// The compiled formula of generated coefficients under a mask, one line per action dim.
     pub fn formula(&self, g: &Generated, mask: &[bool], input_names: &[&str]) -> String {
-        let maps = vec![csp_core::bank::ActionMap::UNIT; self.cfg.action_dim];
+        let maps = vec![csp_core::bank::ActionMap::UNIT; self.sizes.action_dim];
         let entry = crate::bank::BankEntry {
             id: 0,
             values: &[],
@@ -295,7 +343,7 @@ impl CspPolicy {
         match crate::bank::build_bank(&self.arch, &maps, &[entry]) {
             Ok(bank) => {
                 let p = bank.policy(0).expect("one policy");
-                (0..self.cfg.action_dim)
+                (0..self.sizes.action_dim)
                     .filter_map(|d| p.expression(d, input_names).map(|e| format!("a{d} = {e}")))
                     .collect::<Vec<_>>()
                     .join("; ")
@@ -307,7 +355,7 @@ impl CspPolicy {
     /// Pre-squash means of `obs` under generated coefficients and a mask, via csp-core.
     pub fn symbolic_means(&self, g: &Generated, mask: &[bool], obs: &[f32]) -> Vec<f32> {
         let (w, b) = (self.arch.num_weights(), self.arch.num_biases());
-        (0..self.cfg.action_dim)
+        (0..self.sizes.action_dim)
             .map(|a| {
                 let p = NetworkParams {
                     weights: &g.weights[a * w..(a + 1) * w],
@@ -323,7 +371,7 @@ impl CspPolicy {
     /// Generator outputs for `z: [T, L]` as `[A, T, W]`, `[A, T, B]`, `[A, T, W]` logits.
     fn generator_outputs(&self, z: Tensor<2>, constant: bool) -> (Tensor<3>, Tensor<3>, Tensor<3>) {
         let [t, l] = z.dims();
-        let a = self.cfg.action_dim;
+        let a = self.sizes.action_dim;
         let ze: Tensor<3> = z.reshape([1, t, l]).expand([a, t, l]);
         let w = self.constw.forward(ze.clone(), constant);
         let b = self.constb.forward(ze.clone(), constant);
@@ -352,7 +400,7 @@ impl CspPolicy {
         let [t, bsz, n] = obs.dims();
         let [s, a, _, w] = mask.dims();
         let bn = self.arch.num_biases();
-        let l = self.cfg.latent_dim;
+        let l = self.sizes.latent_dim;
         // Networks ordered (sample, task, action dim).
         let w_eff: Tensor<2> = (w_g.unsqueeze_dim::<4>(0) * mask)
             .permute([0, 2, 1, 3])
@@ -406,14 +454,47 @@ impl Parameters for CspPolicy {
     }
 }
 
-impl Policy for CspPolicy {
-    fn kind(&self) -> &'static str {
-        "csp"
+impl CspPolicy {
+    /// Per-iteration metrics of the current rollout policy, as (column name, value): its mean
+    /// selected paths per action dimension.
+    pub fn rollout_metrics(&self) -> Vec<(&'static str, f64)> {
+        vec![("csp_selected_paths", self.rollout_selected_paths())]
     }
 
+    /// The current rollout policy as a readable formula.
+    pub fn rollout_formula(&self, input_names: &[&str]) -> String {
+        self.formula(&self.rollout, &self.rollout_mask, input_names)
+    }
+}
+
+impl Actor for CspPolicy {
+    fn kind(&self) -> PolicyKind {
+        PolicyKind::Csp
+    }
+
+    fn set_rollout_z(&mut self, z: &[f32], rng: &mut Rng) {
+        assert_eq!(z.len(), self.sizes.latent_dim, "latent size");
+        self.rollout_z = z.to_vec();
+        self.rollout = self.generate(z);
+        self.rollout_mask = self.make_mask(&self.rollout, MaskMode::Bernoulli, rng);
+    }
+
+    fn act(&mut self, obs: &[f32], deterministic: bool, rng: &mut Rng) -> Vec<f32> {
+        let means = self.symbolic_means(&self.rollout, &self.rollout_mask, obs);
+        if deterministic {
+            return means.iter().map(|m| m.tanh()).collect();
+        }
+        let mut x = obs.to_vec();
+        x.extend_from_slice(&self.rollout_z);
+        let log_std = self.std_net.forward_row(0, &x);
+        super::sample_tanh_gaussian(&means, &log_std, rng)
+    }
+}
+
+impl TrainPolicy for CspPolicy {
     fn forward_train(&mut self, obs: Tensor<3>, z: Tensor<2>, rng: &mut Rng) -> PolicyOutput {
         let [t, bsz, _] = obs.dims();
-        let a = self.cfg.action_dim;
+        let a = self.sizes.action_dim;
         let w = self.arch.num_weights();
         let s = self.cfg.sample_num.max(1);
         let device = obs.device();
@@ -516,7 +597,7 @@ impl Policy for CspPolicy {
         let obs = obs.inner();
         let z = z.inner();
         let [t, bsz, _] = obs.dims();
-        let a = self.cfg.action_dim;
+        let a = self.sizes.action_dim;
         let w = self.arch.num_weights();
         let device = obs.device();
         let (w_g, b_g, logits) = self.generator_outputs(z.clone(), true);
@@ -538,8 +619,8 @@ impl Policy for CspPolicy {
         (action, log_prob)
     }
 
-    fn extra_loss_names(&self) -> Vec<&'static str> {
-        vec!["csp_select", "csp_constrain", "csp_penalty", "csp_l1"]
+    fn loss_terms(&self) -> &'static [&'static str] {
+        &["csp_select", "csp_constrain", "csp_penalty", "csp_l1"]
     }
 
     fn grad_clip(&self) -> Option<f32> {
@@ -548,36 +629,6 @@ impl Policy for CspPolicy {
 
     fn begin_iteration(&mut self, iteration: usize) {
         self.iteration = iteration;
-    }
-
-    fn set_rollout_z(&mut self, z: &[f32], rng: &mut Rng) {
-        assert_eq!(z.len(), self.cfg.latent_dim, "latent size");
-        self.rollout_z = z.to_vec();
-        self.rollout = self.generate(z);
-        self.rollout_mask = self.make_mask(&self.rollout, MaskMode::Bernoulli, rng);
-    }
-
-    fn act(&mut self, obs: &[f32], deterministic: bool, rng: &mut Rng) -> Vec<f32> {
-        let means = self.symbolic_means(&self.rollout, &self.rollout_mask, obs);
-        if deterministic {
-            return means.iter().map(|m| m.tanh()).collect();
-        }
-        let mut x = obs.to_vec();
-        x.extend_from_slice(&self.rollout_z);
-        let log_std = self.std_net.forward_row(0, &x);
-        super::sample_tanh_gaussian(&means, &log_std, rng)
-    }
-
-    fn as_csp(&self) -> Option<&CspPolicy> {
-        Some(self)
-    }
-
-    fn rollout_metrics(&self) -> Vec<(&'static str, f64)> {
-        vec![("csp_selected_paths", self.rollout_selected_paths())]
-    }
-
-    fn rollout_formula(&self, input_names: &[&str]) -> Option<String> {
-        Some(self.formula(&self.rollout, &self.rollout_mask, input_names))
     }
 
     fn extra_state(&self) -> Vec<u8> {

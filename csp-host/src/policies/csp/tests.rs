@@ -3,12 +3,22 @@ use crate::nn::rng::seeded;
 use crate::nn::{infer_device, tensor2, to_scalar, train_device};
 use csp_core::dense::evaluate_trace;
 
+fn sizes(obs_dim: usize, action_dim: usize) -> PolicySizes {
+    PolicySizes {
+        obs_dim,
+        action_dim,
+        latent_dim: 5,
+    }
+}
+
 fn small(arch: ArchKind) -> CspPolicy {
-    let mut cfg = CspConfig::paper(4, 2, 5);
-    cfg.arch = arch;
-    cfg.context_hidden = 16;
-    cfg.std_hidden = 8;
-    CspPolicy::new(cfg, &mut seeded(0, 0), &train_device())
+    let cfg = CspConfig {
+        arch,
+        context_hidden: 16,
+        std_hidden: 8,
+        ..Default::default()
+    };
+    cfg.init(sizes(4, 2), &mut seeded(0, 0), &train_device())
 }
 
 #[test]
@@ -68,7 +78,7 @@ fn autograd_forward_equals_csp_core() {
                     pen += t.penalty as f64;
                     let g = got[k * rows + r];
                     // Matrix products sum in another order than csp-core's input-order sum; the
-                    // stacked mul/div/exp layers amplify that rounding (csp-reference.md 13.3).
+                    // stacked mul/div/exp layers amplify that rounding (docs/design.md section 17).
                     let tol = 1e-3 * t.output.abs().max(1.0);
                     assert!(
                         (g - t.output).abs() <= tol,
@@ -99,7 +109,7 @@ fn training_forward_has_the_right_shapes_and_gradients() {
     assert_eq!(out.samples, 2);
     assert_eq!(out.action.dims(), [2 * t, b, 2]);
     assert_eq!(out.log_prob.dims(), [2 * t, b, 1]);
-    assert_eq!(out.extra_losses.len(), p.extra_loss_names().len());
+    assert_eq!(out.extra_losses.len(), p.loss_terms().len());
     let mut loss = out.log_prob.mean() + out.action.sum().mul_scalar(0.1);
     for e in out.extra_losses {
         loss = loss + e;
@@ -150,11 +160,13 @@ fn rollout_acts_through_csp_core() {
 
 #[test]
 fn l1_ablation_prunes_after_hard_epoch() {
-    let mut cfg = CspConfig::paper(4, 1, 5);
-    cfg.selector = Selector::L1;
-    cfg.context_hidden = 8;
-    cfg.hard_epoch = 2;
-    let mut p = CspPolicy::new(cfg, &mut seeded(0, 0), &train_device());
+    let cfg = CspConfig {
+        selector: Selector::L1,
+        context_hidden: 8,
+        hard_epoch: 2,
+        ..Default::default()
+    };
+    let mut p = cfg.init(sizes(4, 1), &mut seeded(0, 0), &train_device());
     let mut rng = seeded(1, 1);
     p.set_rollout_z(&[0.0; 5], &mut rng);
     assert!(p.rollout_policy().1.iter().all(|m| *m));

@@ -1,15 +1,15 @@
-//! Ensembles of small MLPs, one independent member per action dimension (the authors'
-//! `EnsembleMLP`): the parameter generator, the bias generator and the path selector are each one
-//! ensemble over z, and the neural log-std net is an ensemble of one member.
+//! Ensembles of independent MLPs of one shape, evaluated together as one batched product per
+//! layer: SAC's twin critics are a two-member ensemble on a shared input; CSP's parameter
+//! generator, bias generator and path selector are ensembles with one member per action
+//! dimension (the authors' `EnsembleMLP`), and its log-std net is an ensemble of one member.
 
-use crate::nn::rng::Rng;
-use crate::nn::{Device, Param, Parameters, Tensor, activation};
+use super::mlp::{MlpInit, layer_init};
+use super::rng::Rng;
+use super::{Device, Param, Parameters, Tensor, activation};
 use rand::Rng as _;
 
 /// `M` independent MLPs `in -> hidden... -> out` with ReLU between layers, evaluated together as
-/// batched matrix products. Every layer starts `U(±1/sqrt(in))` for weights and biases (the
-/// authors' ensemble init and PyTorch's default `Linear` init); the last bias can be overridden
-/// (the selector's starts at 3).
+/// batched matrix products: layer `l` holds weights `[M, in, out]` and biases `[M, 1, out]`.
 #[derive(Clone, Debug)]
 pub struct Ensemble {
     members: usize,
@@ -19,7 +19,10 @@ pub struct Ensemble {
 }
 
 impl Ensemble {
-    /// A new ensemble; `last_bias` sets every last-layer bias to a constant.
+    /// A new ensemble initialised as the authors' `EnsembleMLP`: every layer `U(±1/sqrt(in))`
+    /// for weights and biases (PyTorch's default `Linear` init), drawn layer by layer for all
+    /// members; `last_bias` sets every last-layer bias to a constant (the selector's starts
+    /// at 3).
     pub fn new(
         name: &str,
         members: usize,
@@ -64,12 +67,70 @@ impl Ensemble {
         }
     }
 
+    /// A new ensemble whose member `k` gets the values an [`super::Mlp`] with `init` would get
+    /// from the same random stream, member 0 drawn completely first (rlkit's critics).
+    pub fn rlkit(
+        name: &str,
+        members: usize,
+        sizes: &[usize],
+        init: MlpInit,
+        rng: &mut Rng,
+        device: &Device,
+    ) -> Self {
+        let layers = sizes.len() - 1;
+        let drawn: Vec<Vec<(Vec<f32>, Vec<f32>)>> = (0..members)
+            .map(|_| {
+                (0..layers)
+                    .map(|l| layer_init(rng, sizes[l], sizes[l + 1], l + 1 == layers, init))
+                    .collect()
+            })
+            .collect();
+        let mut weights = Vec::new();
+        let mut biases = Vec::new();
+        for l in 0..layers {
+            let w = drawn.iter().flat_map(|m| m[l].0.iter().copied()).collect();
+            let b = drawn.iter().flat_map(|m| m[l].1.iter().copied()).collect();
+            let (fan_in, fan_out) = (sizes[l], sizes[l + 1]);
+            weights.push(Param::new(
+                format!("{name}.w{l}"),
+                vec![members, fan_in, fan_out],
+                w,
+                device,
+            ));
+            biases.push(Param::new(
+                format!("{name}.b{l}"),
+                vec![members, 1, fan_out],
+                b,
+                device,
+            ));
+        }
+        Self {
+            members,
+            sizes: sizes.to_vec(),
+            weights,
+            biases,
+        }
+    }
+
+    /// Layer sizes, input first.
+    pub fn sizes(&self) -> &[usize] {
+        &self.sizes
+    }
+
+    /// Every member on the same input `x: [N, in]`: output `[M, N, out]` (the input broadcasts
+    /// over the members, so it is not copied).
+    pub fn forward_shared(&self, x: Tensor<2>, constant: bool) -> Tensor<3> {
+        let [rows, cols] = x.dims();
+        self.forward(x.reshape([1, rows, cols]), constant)
+    }
+
     /// Output size of each member.
     pub fn out_dim(&self) -> usize {
         *self.sizes.last().unwrap_or(&0)
     }
 
-    /// Batched forward: `x: [M, R, in] -> [M, R, out]`; `constant` holds the weights fixed.
+    /// Batched forward: `x: [M, R, in]` (or `[1, R, in]`, shared) `-> [M, R, out]`; `constant`
+    /// holds the weights fixed (frozen critics, targets).
     pub fn forward(&self, mut x: Tensor<3>, constant: bool) -> Tensor<3> {
         let n = self.weights.len();
         for l in 0..n {
