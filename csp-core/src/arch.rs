@@ -10,11 +10,18 @@
 //! The output is `w_out · x_out + b_out`, with `x_out` the dense input after the last layer (dense)
 //! or the last layer's outputs (plain).
 //!
-//! Flat layout (csp-reference.md section 2.3): the weight vector is `[W_1, ..., W_L, w_out]`, each
+//! Flat layout (docs/design.md): the weight vector is `[W_1, ..., W_L, w_out]`, each
 //! block row-major as (unit, input); the bias vector is `[b_1, ..., b_L, b_out]`. Input order is
 //! `[s_0..s_{n-1}, layer-1 outputs, layer-2 outputs, ...]`.
+//!
+//! [`Arch::layers`], [`Arch::output_layer`] and [`Layer::nodes`] walk this layout: every
+//! evaluator, the compiler and the trainer take from them which units feed which operator, which
+//! slot each operator writes and where each layer's weights and biases lie, so the layout is
+//! derived in one place.
 
 use crate::ops::Op;
+use core::iter::FusedIterator;
+use core::ops::Range;
 use serde::{Deserialize, Serialize};
 
 /// Largest observation size an architecture accepts.
@@ -290,7 +297,192 @@ impl Arch {
     pub fn num_biases(&self) -> usize {
         self.bias_offset(self.num_layers() + 1)
     }
+
+    /// Layer `l` with its offsets: an operator layer for `l < num_layers()`, the output layer for
+    /// `l == num_layers()`, `None` beyond.
+    pub fn layer(&self, l: usize) -> Option<Layer> {
+        (l <= self.num_layers()).then(|| self.layer_at(l))
+    }
+
+    /// The operator layers in order (the output layer not included; see [`Arch::output_layer`]).
+    pub fn layers(&self) -> Layers {
+        Layers {
+            arch: *self,
+            next: 0..self.num_layers(),
+        }
+    }
+
+    /// The output layer: one unit, no operators, after every operator layer.
+    pub fn output_layer(&self) -> Layer {
+        self.layer_at(self.num_layers())
+    }
+
+    // `l <= num_layers()`: built from the per-layer functions above, so both views agree.
+    fn layer_at(&self, l: usize) -> Layer {
+        let first_op = self.outputs_before(l);
+        Layer {
+            index: l,
+            // The output layer has no operators: its one unit is the network output.
+            ops: self.kind.layers().get(l).copied().unwrap_or(&[]),
+            units: self.layer_units(l),
+            input_dim: self.layer_input_dim(l),
+            first_input_slot: self.input_slot(l, 0),
+            weight_offset: self.weight_offset(l),
+            bias_offset: self.bias_offset(l),
+            first_op,
+            first_output_slot: self.n_inputs() + first_op,
+        }
+    }
 }
+
+/// One layer of an [`Arch`] with where its parameters and values lie.
+///
+/// Unit `k` of the layer is `h_k = Σ_j W[weight_row(k)][j] · v[input_slot(j)] + b[bias_index(k)]`
+/// over the value slots `v` of one evaluation; its operators ([`Layer::nodes`]) consume the units
+/// in order and write consecutive slots from `first_output_slot`.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Layer {
+    /// Layer number: `0..num_layers()` for operator layers, `num_layers()` for the output layer.
+    pub index: usize,
+    /// The operators in order; empty for the output layer.
+    pub ops: &'static [Op],
+    /// Linear units `U_l`: the operators' arities summed, 1 for the output layer.
+    pub units: usize,
+    /// Input size `D_l`.
+    pub input_dim: usize,
+    /// Value slot of input 0; the inputs are the `input_dim` consecutive slots from here.
+    pub first_input_slot: usize,
+    /// Offset of the layer's weight block (row-major as (unit, input)) in the flat weight vector.
+    pub weight_offset: usize,
+    /// Offset of the layer's biases in the flat bias vector.
+    pub bias_offset: usize,
+    /// Global index (over all layers) of the layer's first operator.
+    pub first_op: usize,
+    /// Value slot the first operator writes (`n_inputs() + first_op`).
+    pub first_output_slot: usize,
+}
+
+impl Layer {
+    /// Whether this is the output layer.
+    pub const fn is_output(&self) -> bool {
+        self.ops.is_empty()
+    }
+
+    /// The value slots of the layer's inputs, input 0 first.
+    pub const fn input_slots(&self) -> Range<usize> {
+        self.first_input_slot..self.first_input_slot + self.input_dim
+    }
+
+    /// Value slot of input `j`.
+    pub const fn input_slot(&self, j: usize) -> usize {
+        self.first_input_slot + j
+    }
+
+    /// Indices in the flat weight vector of unit `k`'s weights, input 0 first.
+    pub const fn weight_row(&self, k: usize) -> Range<usize> {
+        let start = self.weight_offset + k * self.input_dim;
+        start..start + self.input_dim
+    }
+
+    /// Index in the flat bias vector of unit `k`'s bias.
+    pub const fn bias_index(&self, k: usize) -> usize {
+        self.bias_offset + k
+    }
+
+    /// The layer's operators in order, each with its units and output slot.
+    pub fn nodes(&self) -> Nodes {
+        Nodes {
+            ops: self.ops,
+            next: 0,
+            unit: 0,
+            first_op: self.first_op,
+            first_output_slot: self.first_output_slot,
+        }
+    }
+}
+
+/// One operator of a [`Layer`]: which of the layer's units it consumes and where its value goes.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Node {
+    /// The operator.
+    pub op: Op,
+    /// Global operator index over all layers, layer order (the value slot less `n_inputs()`).
+    pub index: usize,
+    /// The layer's unit holding the first argument; the `op.arity()` arguments are consecutive.
+    pub first_unit: usize,
+    /// Value slot the operator writes.
+    pub output_slot: usize,
+}
+
+impl Node {
+    /// The layer's units holding the arguments, in argument order.
+    pub const fn units(&self) -> Range<usize> {
+        self.first_unit..self.first_unit + self.op.arity()
+    }
+}
+
+/// Iterator over an architecture's operator layers ([`Arch::layers`]), either way round.
+#[derive(Clone, Debug)]
+pub struct Layers {
+    arch: Arch,
+    next: Range<usize>,
+}
+
+impl Iterator for Layers {
+    type Item = Layer;
+
+    fn next(&mut self) -> Option<Layer> {
+        self.next.next().map(|l| self.arch.layer_at(l))
+    }
+
+    fn size_hint(&self) -> (usize, Option<usize>) {
+        self.next.size_hint()
+    }
+}
+
+impl DoubleEndedIterator for Layers {
+    fn next_back(&mut self) -> Option<Layer> {
+        self.next.next_back().map(|l| self.arch.layer_at(l))
+    }
+}
+
+impl ExactSizeIterator for Layers {}
+impl FusedIterator for Layers {}
+
+/// Iterator over a layer's operators ([`Layer::nodes`]).
+#[derive(Clone, Debug)]
+pub struct Nodes {
+    ops: &'static [Op],
+    next: usize,
+    unit: usize,
+    first_op: usize,
+    first_output_slot: usize,
+}
+
+impl Iterator for Nodes {
+    type Item = Node;
+
+    fn next(&mut self) -> Option<Node> {
+        let op = *self.ops.get(self.next)?;
+        let node = Node {
+            op,
+            index: self.first_op + self.next,
+            first_unit: self.unit,
+            output_slot: self.first_output_slot + self.next,
+        };
+        self.next += 1;
+        self.unit += op.arity();
+        Some(node)
+    }
+
+    fn size_hint(&self) -> (usize, Option<usize>) {
+        let left = self.ops.len().saturating_sub(self.next);
+        (left, Some(left))
+    }
+}
+
+impl ExactSizeIterator for Nodes {}
+impl FusedIterator for Nodes {}
 
 #[cfg(test)]
 mod tests {
@@ -315,7 +507,7 @@ mod tests {
 
     #[test]
     fn hopper_offsets() {
-        // csp-reference.md 2.3, n = 11.
+        // docs/design.md, n = 11.
         let a = Arch::new(ArchKind::Arranged0, 11).unwrap();
         let offs: [usize; 7] = core::array::from_fn(|l| a.weight_offset(l));
         assert_eq!(offs, [0, 66, 150, 252, 412, 580, 772]);
@@ -340,6 +532,104 @@ mod tests {
         assert_eq!(p.layer_input_dim(6), 8);
         assert_eq!(p.input_slot(1, 0), 4);
         assert_eq!(p.input_slot(6, 0), 4 + p.outputs_before(5));
+    }
+
+    fn all_layers(a: &Arch) -> impl Iterator<Item = Layer> {
+        a.layers().chain(core::iter::once(a.output_layer()))
+    }
+
+    #[test]
+    fn layers_agree_with_the_offset_functions() {
+        for kind in ArchKind::ALL {
+            for n in [1usize, 2, 4, 11, 17, MAX_INPUTS] {
+                let a = Arch::new(kind, n).unwrap();
+                assert_eq!(a.layers().len(), a.num_layers());
+                for (l, layer) in all_layers(&a).enumerate() {
+                    assert_eq!(a.layer(l), Some(layer));
+                    assert_eq!(layer.index, l);
+                    assert_eq!(layer.is_output(), l == a.num_layers());
+                    let ops: &[Op] = if l == a.num_layers() {
+                        &[]
+                    } else {
+                        a.layer_ops(l)
+                    };
+                    assert_eq!(layer.ops, ops);
+                    assert_eq!(layer.units, a.layer_units(l));
+                    assert_eq!(layer.input_dim, a.layer_input_dim(l));
+                    assert_eq!(layer.weight_offset, a.weight_offset(l));
+                    assert_eq!(layer.bias_offset, a.bias_offset(l));
+                    assert_eq!(layer.first_op, a.outputs_before(l));
+                    assert_eq!(layer.first_output_slot, n + a.outputs_before(l));
+                    assert_eq!(layer.input_slots().len(), layer.input_dim);
+                    for (j, s) in layer.input_slots().enumerate() {
+                        assert_eq!(s, a.input_slot(l, j));
+                        assert_eq!(layer.input_slot(j), s);
+                    }
+                    for k in 0..layer.units {
+                        let row = layer.weight_row(k);
+                        assert_eq!(row.start, a.weight_offset(l) + k * a.layer_input_dim(l));
+                        assert_eq!(row.len(), layer.input_dim);
+                        assert_eq!(layer.bias_index(k), a.bias_offset(l) + k);
+                    }
+                }
+                assert_eq!(a.layer(a.num_layers()), Some(a.output_layer()));
+                assert_eq!(a.layer(a.num_layers() + 1), None);
+            }
+        }
+    }
+
+    #[test]
+    fn layers_tile_the_flat_vectors_and_nodes_the_slots() {
+        for kind in ArchKind::ALL {
+            for n in [1usize, 3, 8, MAX_INPUTS] {
+                let a = Arch::new(kind, n).unwrap();
+                let (mut w, mut b, mut slot, mut op) = (0, 0, n, 0);
+                for layer in all_layers(&a) {
+                    // Inputs are slots already written: observations or earlier outputs.
+                    assert!(layer.input_slots().end <= layer.first_output_slot);
+                    for k in 0..layer.units {
+                        assert_eq!(layer.weight_row(k).start, w);
+                        w = layer.weight_row(k).end;
+                        assert_eq!(layer.bias_index(k), b);
+                        b += 1;
+                    }
+                    let mut unit = 0;
+                    assert_eq!(layer.nodes().len(), layer.ops.len());
+                    for (i, node) in layer.nodes().enumerate() {
+                        assert_eq!(node.op, layer.ops[i]);
+                        assert_eq!(node.output_slot, slot, "output slots are consecutive");
+                        assert_eq!(node.index, op);
+                        assert_eq!(node.output_slot - n, node.index);
+                        assert_eq!(node.first_unit, unit, "units are consumed in order");
+                        assert_eq!(node.units().len(), node.op.arity());
+                        unit = node.units().end;
+                        slot += 1;
+                        op += 1;
+                    }
+                    if !layer.is_output() {
+                        assert_eq!(unit, layer.units, "the operators use every unit");
+                    }
+                    assert!(layer.units <= MAX_LAYER_UNITS);
+                }
+                assert_eq!(
+                    (w, b, slot, op),
+                    (a.num_weights(), a.num_biases(), a.num_slots(), a.num_ops())
+                );
+            }
+        }
+    }
+
+    #[test]
+    fn layers_run_backwards() {
+        for kind in ArchKind::ALL {
+            let a = Arch::new(kind, 5).unwrap();
+            let mut back = a.layers().rev();
+            for layer in (0..a.num_layers()).rev() {
+                assert_eq!(back.next(), a.layer(layer));
+            }
+            assert_eq!(back.next(), None);
+            assert_eq!(a.output_layer().nodes().next(), None);
+        }
     }
 
     #[test]

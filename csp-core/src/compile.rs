@@ -1,6 +1,6 @@
 //! Live-path analysis and compilation of a masked network into a compact program.
 //!
-//! A **selected path** (csp-reference.md 8.2) is an active weight whose source is *alive* (some
+//! A **selected path** (docs/design.md) is an active weight whose source is *alive* (some
 //! chain of active weights connects it to an observation) and whose target unit *reaches the
 //! output* through active weights. Compilation keeps exactly those weights as terms. Everything
 //! else is either dead (dropped) or constant: a node that no observation reaches has a fixed
@@ -11,9 +11,9 @@
 //! their place in that order, and only the constants before the first live term are folded into
 //! the start value (which is exact, being the same additions in the same order).
 
-use crate::arch::{Arch, MAX_OPS, MAX_SLOTS};
+use crate::arch::{Arch, Layer, MAX_OPS, MAX_SLOTS};
 use crate::bank::{
-    ActionMap, CONST_SRC, Context, Node, PolicyBank, PolicyEntry, Program, Term, Unit,
+    self, ActionMap, CONST_SRC, Context, PolicyBank, PolicyEntry, Program, Term, Unit,
 };
 use crate::dense::{NetworkParams, evaluate_trace};
 use crate::error::{CapacityError, EvalError};
@@ -75,57 +75,58 @@ pub struct Liveness {
     pub selected_paths: usize,
 }
 
+/// The active weights of unit `k` of `layer` whose source slot is alive: `(weight index, slot)`
+/// in input order. The one definition of an edge that liveness, `valid_edges` and path counts
+/// share.
+fn live_inputs<'a>(
+    layer: &Layer,
+    k: usize,
+    mask: &'a [bool],
+    alive: &'a [bool; MAX_SLOTS],
+) -> impl Iterator<Item = (usize, usize)> + 'a {
+    layer
+        .weight_row(k)
+        .zip(layer.input_slots())
+        .filter(|&(i, s)| mask.get(i) == Some(&true) && alive.get(s) == Some(&true))
+}
+
 /// Live-path analysis of one action dimension's mask.
 pub fn liveness(arch: &Arch, mask: &[bool]) -> Result<Liveness, EvalError> {
     if mask.len() != arch.num_weights() {
         return Err(EvalError::ParamLength);
     }
     let n = arch.n_inputs();
-    let layers = arch.num_layers();
     let mut alive = [false; MAX_SLOTS];
     alive[..n].iter_mut().for_each(|a| *a = true);
     // Forward: an operator is alive when any of its units has an active weight from an alive slot.
-    for l in 0..layers {
-        let d = arch.layer_input_dim(l);
-        let w_off = arch.weight_offset(l);
-        let mut unit = 0;
-        for (i, op) in arch.layer_ops(l).iter().enumerate() {
-            let mut live = false;
-            for k in unit..unit + op.arity() {
-                let row = w_off + k * d;
-                live |= (0..d).any(|j| mask[row + j] && alive[arch.input_slot(l, j)]);
-            }
-            alive[n + arch.outputs_before(l) + i] = live;
-            unit += op.arity();
+    for layer in arch.layers() {
+        for node in layer.nodes() {
+            let live = node
+                .units()
+                .any(|k| live_inputs(&layer, k, mask, &alive).next().is_some());
+            alive[node.output_slot] = live;
         }
     }
     // Backward: the output unit is needed; a needed unit needs the alive nodes feeding it.
     let mut needed = [false; MAX_OPS];
     let mut paths = 0;
-    let mark = |l: usize, k: usize, needed: &mut [bool; MAX_OPS], paths: &mut usize| {
-        let d = arch.layer_input_dim(l);
-        let row = arch.weight_offset(l) + k * d;
-        for j in 0..d {
-            let s = arch.input_slot(l, j);
-            if mask[row + j] && alive[s] {
-                *paths += 1;
-                if s >= n {
-                    needed[s - n] = true;
-                }
+    let mark = |layer: &Layer, k: usize, needed: &mut [bool; MAX_OPS], paths: &mut usize| {
+        for (_, s) in live_inputs(layer, k, mask, &alive) {
+            *paths += 1;
+            if s >= n {
+                needed[s - n] = true;
             }
         }
     };
-    mark(layers, 0, &mut needed, &mut paths);
-    for l in (0..layers).rev() {
-        let base = arch.outputs_before(l);
-        let mut unit = 0;
-        for (i, op) in arch.layer_ops(l).iter().enumerate() {
-            if needed[base + i] {
-                for k in unit..unit + op.arity() {
-                    mark(l, k, &mut needed, &mut paths);
+    mark(&arch.output_layer(), 0, &mut needed, &mut paths);
+    for layer in arch.layers().rev() {
+        for node in layer.nodes() {
+            // Every later layer is marked already, and only later layers read this one.
+            if needed[node.index] {
+                for k in node.units() {
+                    mark(&layer, k, &mut needed, &mut paths);
                 }
             }
-            unit += op.arity();
         }
     }
     Ok(Liveness {
@@ -143,39 +144,20 @@ pub fn valid_edges(arch: &Arch, mask: &[bool], out: &mut [bool]) -> Result<usize
         return Err(EvalError::ParamLength);
     }
     out.iter_mut().for_each(|o| *o = false);
-    let layers = arch.num_layers();
     let mut count = 0;
-    for l in 0..=layers {
-        let d = arch.layer_input_dim(l);
-        let off = arch.weight_offset(l);
-        let mut unit = 0;
-        // The output layer is one unit, always needed; an operator's units are needed with it.
-        let groups: &[crate::ops::Op] = if l == layers { &[] } else { arch.layer_ops(l) };
-        let mut needed_units = [false; crate::arch::MAX_LAYER_UNITS];
-        if l == layers {
-            needed_units[0] = true;
-        } else {
-            let base = arch.outputs_before(l);
-            for (i, op) in groups.iter().enumerate() {
-                for flag in &mut needed_units[unit..unit + op.arity()] {
-                    *flag = live.needed[base + i];
-                }
-                unit += op.arity();
-            }
+    let mut mark = |layer: &Layer, k: usize| {
+        for (i, _) in live_inputs(layer, k, mask, &live.alive) {
+            out[i] = true;
+            count += 1;
         }
-        for (k, needed) in needed_units.iter().enumerate().take(arch.layer_units(l)) {
-            if !needed {
-                continue;
-            }
-            for j in 0..d {
-                let i = off + k * d + j;
-                if mask[i] && live.alive[arch.input_slot(l, j)] {
-                    out[i] = true;
-                    count += 1;
-                }
-            }
+    };
+    // The output unit is always needed; an operator's units are needed with it.
+    for layer in arch.layers() {
+        for node in layer.nodes().filter(|node| live.needed[node.index]) {
+            node.units().for_each(|k| mark(&layer, k));
         }
     }
+    mark(&arch.output_layer(), 0);
     Ok(count)
 }
 
@@ -256,7 +238,6 @@ impl<const P: usize, const N: usize> PolicyBank<P, N> {
         let zeros = [0.0f32; MAX_SLOTS];
         let consts = evaluate_trace(arch, net, &zeros[..arch.n_inputs()])?.slots;
         let n = arch.n_inputs();
-        let layers = arch.num_layers();
         // Compiled slot of each global slot (observations keep theirs).
         let mut slot_map = [u16::MAX; MAX_SLOTS];
         for (s, m) in slot_map.iter_mut().enumerate().take(n) {
@@ -264,30 +245,24 @@ impl<const P: usize, const N: usize> PolicyBank<P, N> {
         }
         let first_node = self.nodes.len() as u32;
         let mut n_nodes = 0u16;
-        for l in 0..layers {
-            let base = arch.outputs_before(l);
-            let mut unit = 0;
-            for (i, op) in arch.layer_ops(l).iter().enumerate() {
-                let g = base + i;
-                if live.needed[g] {
-                    let first_unit = self.units.len() as u32;
-                    for k in unit..unit + op.arity() {
-                        self.emit_unit(arch, net, &live, &consts, &slot_map, l, k)?;
-                    }
-                    self.nodes
-                        .push(Node {
-                            op: *op,
-                            first_unit,
-                        })
-                        .map_err(|_| CapacityError::Pool)?;
-                    slot_map[n + g] = (n + n_nodes as usize) as u16;
-                    n_nodes += 1;
+        for layer in arch.layers() {
+            for node in layer.nodes().filter(|node| live.needed[node.index]) {
+                let first_unit = self.units.len() as u32;
+                for k in node.units() {
+                    self.emit_unit(net, &live, &consts, &slot_map, &layer, k)?;
                 }
-                unit += op.arity();
+                self.nodes
+                    .push(bank::Node {
+                        op: node.op,
+                        first_unit,
+                    })
+                    .map_err(|_| CapacityError::Pool)?;
+                slot_map[node.output_slot] = (n + n_nodes as usize) as u16;
+                n_nodes += 1;
             }
         }
         let output_unit = self.units.len() as u32;
-        self.emit_unit(arch, net, &live, &consts, &slot_map, layers, 0)?;
+        self.emit_unit(net, &live, &consts, &slot_map, &arch.output_layer(), 0)?;
         Ok(Program {
             first_node,
             n_nodes,
@@ -296,28 +271,23 @@ impl<const P: usize, const N: usize> PolicyBank<P, N> {
         })
     }
 
-    #[allow(clippy::too_many_arguments)]
     fn emit_unit(
         &mut self,
-        arch: &Arch,
         net: &NetworkParams<'_>,
         live: &Liveness,
         consts: &[f32; MAX_SLOTS],
         slot_map: &[u16; MAX_SLOTS],
-        l: usize,
+        layer: &Layer,
         k: usize,
     ) -> Result<(), CompileError> {
-        let d = arch.layer_input_dim(l);
-        let row = arch.weight_offset(l) + k * d;
         let first_term = self.terms.len() as u32;
         let mut init = 0.0f32;
         let mut leading = true;
-        for j in 0..d {
-            if !net.mask[row + j] {
+        for (i, s) in layer.weight_row(k).zip(layer.input_slots()) {
+            if !net.mask[i] {
                 continue;
             }
-            let w = net.weights[row + j];
-            let s = arch.input_slot(l, j);
+            let w = net.weights[i];
             let term = if live.alive[s] {
                 leading = false;
                 Term {
@@ -346,7 +316,7 @@ impl<const P: usize, const N: usize> PolicyBank<P, N> {
                 init,
                 first_term,
                 n_terms,
-                bias: net.biases[arch.bias_offset(l) + k],
+                bias: net.biases[layer.bias_index(k)],
             })
             .map_err(|_| CapacityError::Pool)?;
         Ok(())

@@ -5,7 +5,7 @@
 //! adds its bias afterwards (no fused multiply-add). A masked-out weight contributes nothing (it is
 //! skipped, not multiplied by zero, so an infinite input behind a dead weight stays harmless).
 
-use crate::arch::{Arch, MAX_LAYER_UNITS, MAX_SLOTS};
+use crate::arch::{Arch, Layer, MAX_LAYER_UNITS, MAX_SLOTS};
 use crate::error::EvalError;
 
 /// The generated parameters of one action dimension's network.
@@ -26,7 +26,7 @@ pub struct Trace {
     pub slots: [f32; MAX_SLOTS],
     /// The network output (pre-squash mean).
     pub output: f32,
-    /// Sum over all operators of their penalty term for this input (csp-reference.md 1).
+    /// Sum over all operators of their penalty term for this input (docs/design.md).
     pub penalty: f32,
 }
 
@@ -66,45 +66,40 @@ pub fn evaluate_trace(
     slots[..n].copy_from_slice(obs);
     let mut penalty = 0.0f32;
     let mut units = [0.0f32; MAX_LAYER_UNITS];
-    let layers = arch.num_layers();
-    for l in 0..=layers {
-        let d = arch.layer_input_dim(l);
-        let u_count = arch.layer_units(l);
-        let w_off = arch.weight_offset(l);
-        let b_off = arch.bias_offset(l);
-        for (k, unit) in units.iter_mut().enumerate().take(u_count) {
-            let row = w_off + k * d;
-            let mut acc = 0.0f32;
-            for j in 0..d {
-                if params.mask[row + j] {
-                    acc += params.weights[row + j] * slots[arch.input_slot(l, j)];
-                }
-            }
-            *unit = acc + params.biases[b_off + k];
-        }
-        if l == layers {
-            return Ok(Trace {
-                slots,
-                output: units[0],
-                penalty,
-            });
-        }
-        let first_slot = n + arch.outputs_before(l);
-        let mut u = 0;
-        for (out_slot, op) in (first_slot..).zip(arch.layer_ops(l)) {
-            let args = &units[u..u + op.arity()];
-            slots[out_slot] = op.apply(args);
-            penalty += op.penalty(args);
-            u += op.arity();
+    for layer in arch.layers() {
+        linear(&layer, params, &slots, &mut units);
+        for node in layer.nodes() {
+            // `get`, not indexing, so no panic path: the layer always holds the node's units.
+            let args = units.get(node.units()).unwrap_or(&[]);
+            slots[node.output_slot] = node.op.apply(args);
+            penalty += node.op.penalty(args);
         }
     }
-    unreachable_output()
+    linear(&arch.output_layer(), params, &slots, &mut units);
+    Ok(Trace {
+        slots,
+        output: units[0],
+        penalty,
+    })
 }
 
-// The loop above always returns at the output layer; kept out of line so no panic path exists.
-#[cold]
-fn unreachable_output() -> Result<Trace, EvalError> {
-    Err(EvalError::ParamLength)
+/// The linear units of `layer` into `units[..layer.units]`: the masked products summed in input
+/// order from 0, then the bias.
+fn linear(
+    layer: &Layer,
+    params: &NetworkParams<'_>,
+    slots: &[f32; MAX_SLOTS],
+    units: &mut [f32; MAX_LAYER_UNITS],
+) {
+    for (k, unit) in units.iter_mut().enumerate().take(layer.units) {
+        let mut acc = 0.0f32;
+        for (i, s) in layer.weight_row(k).zip(layer.input_slots()) {
+            if params.mask[i] {
+                acc += params.weights[i] * slots[s];
+            }
+        }
+        *unit = acc + params.biases[layer.bias_index(k)];
+    }
 }
 
 /// Evaluates one action dimension's masked network: the pre-squash output.

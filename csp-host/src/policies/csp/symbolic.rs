@@ -7,7 +7,7 @@
 //! column slices. The operators and penalties are the forms of `csp_core::ops`.
 
 use crate::nn::{BoolTensor, Tensor, activation};
-use csp_core::arch::{Arch, Connectivity};
+use csp_core::arch::{Arch, Connectivity, Layer};
 use csp_core::ops::{self, Op};
 
 /// Output of one batched forward.
@@ -15,7 +15,7 @@ pub struct SymbolicOutput {
     /// The network output (pre-squash mean), `[N, B, 1]`.
     pub output: Tensor<3>,
     /// Sum over all operators of the mean over all `N x B` rows of their penalty terms
-    /// (csp-reference.md 1), a one-element tensor.
+    /// (docs/design.md), a one-element tensor.
     pub penalty: Tensor<1>,
 }
 
@@ -89,39 +89,35 @@ pub fn forward(
 ) -> SymbolicOutput {
     let [nets, _, _] = obs.dims();
     let device = obs.device();
-    let layers = arch.num_layers();
-    // Inputs of the dense structure: the observation, then each layer's outputs.
-    let mut parts: Vec<Tensor<3>> = vec![obs];
-    let mut last_out: Option<Tensor<3>> = None;
-    let mut penalty: Option<Tensor<1>> = None;
-    for l in 0..=layers {
-        let x = match arch.kind().connectivity() {
-            Connectivity::Dense => Tensor::cat(parts.clone(), 2),
-            Connectivity::Plain => last_out.clone().unwrap_or_else(|| parts[0].clone()),
-        };
-        let d = arch.layer_input_dim(l);
-        let u = arch.layer_units(l);
+    // `x [N, B, D_l] @ W_l^T + b_l`: the layer's units, read from its blocks of the flat vectors.
+    let linear = |layer: &Layer, x: Tensor<3>| {
+        let (d, u) = (layer.input_dim, layer.units);
         let wl: Tensor<3> = w
             .clone()
-            .narrow(1, arch.weight_offset(l), u * d)
+            .narrow(1, layer.weight_offset, u * d)
             .reshape([nets, u, d])
             .swap_dims(1, 2);
         let bl: Tensor<3> = b
             .clone()
-            .narrow(1, arch.bias_offset(l), u)
+            .narrow(1, layer.bias_offset, u)
             .reshape([nets, 1, u]);
-        let h = x.matmul(wl) + bl;
-        if l == layers {
-            let penalty = penalty.unwrap_or_else(|| Tensor::zeros([1], &device));
-            return SymbolicOutput { output: h, penalty };
-        }
+        x.matmul(wl) + bl
+    };
+    // Inputs of the dense structure: the observation, then each layer's outputs.
+    let mut parts: Vec<Tensor<3>> = vec![obs];
+    let mut last_out: Option<Tensor<3>> = None;
+    let input = |parts: &[Tensor<3>], last_out: Option<&Tensor<3>>| match arch.kind().connectivity()
+    {
+        Connectivity::Dense => Tensor::cat(parts.to_vec(), 2),
+        Connectivity::Plain => last_out.cloned().unwrap_or_else(|| parts[0].clone()),
+    };
+    let mut penalty: Option<Tensor<1>> = None;
+    for layer in arch.layers() {
+        let h = linear(&layer, input(&parts, last_out.as_ref()));
         let mut outs = Vec::new();
-        let mut k = 0;
-        for &op in arch.layer_ops(l) {
-            let args: Vec<Tensor<3>> = (0..op.arity())
-                .map(|i| h.clone().narrow(2, k + i, 1))
-                .collect();
-            let (o, pen) = apply(op, &args, with_penalty);
+        for node in layer.nodes() {
+            let args: Vec<Tensor<3>> = node.units().map(|k| h.clone().narrow(2, k, 1)).collect();
+            let (o, pen) = apply(node.op, &args, with_penalty);
             if let Some(p) = pen {
                 let p = p.mean();
                 penalty = Some(match penalty {
@@ -130,11 +126,12 @@ pub fn forward(
                 });
             }
             outs.push(o);
-            k += op.arity();
         }
         let o = Tensor::cat(outs, 2);
         parts.push(o.clone());
         last_out = Some(o);
     }
-    unreachable!("the loop returns at the output layer")
+    let output = linear(&arch.output_layer(), input(&parts, last_out.as_ref()));
+    let penalty = penalty.unwrap_or_else(|| Tensor::zeros([1], &device));
+    SymbolicOutput { output, penalty }
 }
