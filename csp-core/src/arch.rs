@@ -10,7 +10,7 @@
 //! The output is `w_out · x_out + b_out`, with `x_out` the dense input after the last layer (dense)
 //! or the last layer's outputs (plain).
 //!
-//! Flat layout (docs/design.md): the weight vector is `[W_1, ..., W_L, w_out]`, each
+//! Flat layout (docs/design.md section 2): the weight vector is `[W_1, ..., W_L, w_out]`, each
 //! block row-major as (unit, input); the bias vector is `[b_1, ..., b_L, b_out]`. Input order is
 //! `[s_0..s_{n-1}, layer-1 outputs, layer-2 outputs, ...]`.
 //!
@@ -507,7 +507,7 @@ mod tests {
 
     #[test]
     fn hopper_offsets() {
-        // docs/design.md, n = 11.
+        // docs/design.md section 2, n = 11.
         let a = Arch::new(ArchKind::Arranged0, 11).unwrap();
         let offs: [usize; 7] = core::array::from_fn(|l| a.weight_offset(l));
         assert_eq!(offs, [0, 66, 150, 252, 412, 580, 772]);

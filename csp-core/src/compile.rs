@@ -1,6 +1,6 @@
 //! Live-path analysis and compilation of a masked network into a compact program.
 //!
-//! A **selected path** (docs/design.md) is an active weight whose source is *alive* (some
+//! A **selected path** (docs/design.md section 13) is an active weight whose source is *alive* (some
 //! chain of active weights connects it to an observation) and whose target unit *reaches the
 //! output* through active weights. Compilation keeps exactly those weights as terms. Everything
 //! else is either dead (dropped) or constant: a node that no observation reaches has a fixed

@@ -26,7 +26,7 @@ pub struct Trace {
     pub slots: [f32; MAX_SLOTS],
     /// The network output (pre-squash mean).
     pub output: f32,
-    /// Sum over all operators of their penalty term for this input (docs/design.md).
+    /// Sum over all operators of their penalty term for this input (docs/design.md section 3).
     pub penalty: f32,
 }
 

@@ -15,7 +15,7 @@ pub struct SymbolicOutput {
     /// The network output (pre-squash mean), `[N, B, 1]`.
     pub output: Tensor<3>,
     /// Sum over all operators of the mean over all `N x B` rows of their penalty terms
-    /// (docs/design.md), a one-element tensor.
+    /// (docs/design.md section 3), a one-element tensor.
     pub penalty: Tensor<1>,
 }
 
