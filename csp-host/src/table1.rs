@@ -70,6 +70,14 @@ pub struct BatchMs {
 /// node: 32,768 instructions).
 pub type HostBatch = BatchBank<128, { 1 << 15 }>;
 
+/// Bytes `csp bench` holds for `robots` robots of an env with `n` observations and `a` actions:
+/// per robot its observation, latent and MLP input, the PEARL-sized MLP's activations
+/// (3 x 300, before and after ReLU), the batch API's transposed copies, contexts and scratch.
+pub fn bench_bytes(robots: usize, n: usize, a: usize) -> f64 {
+    let per_robot = 4.0 * (3.0 * n as f64 + 2.0 * 5.0 + 2.0 * 900.0 + 2.0 * a as f64) + 24.0;
+    robots as f64 * per_robot
+}
+
 /// Times the batch API over `robots` robots with observations `obs` (robot-major, as `act`
 /// takes them).
 fn bench_batch(

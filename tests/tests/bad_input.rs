@@ -343,6 +343,33 @@ fn every_subcommand_rejects_bad_input_by_name_and_changes_nothing() {
             1,
             &["meta_batch", "two"],
         ),
+        // Settings the machine cannot hold are refused before anything is allocated.
+        case(
+            &[
+                "train",
+                "--env",
+                cp,
+                "--out",
+                &out_dir,
+                "--set",
+                "schedule.meta_batch=100000000000",
+            ],
+            1,
+            &["schedule.meta_batch", "memory", "available"],
+        ),
+        case(
+            &[
+                "train",
+                "--env",
+                cp,
+                "--out",
+                &out_dir,
+                "--set",
+                "sac.q_hidden=100000,100000",
+            ],
+            1,
+            &["sac.q_hidden", "memory", "available"],
+        ),
         case(
             &["train", "--env", cp, "--out", &out_dir, "--set", "novalue"],
             1,
@@ -510,6 +537,11 @@ fn every_subcommand_rejects_bad_input_by_name_and_changes_nothing() {
             &["bench", "--bank", &bank_s, "--out", &out_dir],
             1,
             &["ENV=FILE"],
+        ),
+        case(
+            &["bench", "--robots", "99999999999", "--out", &out_dir],
+            1,
+            &["--robots", "99999999999", "memory", "available"],
         ),
         case(
             &["bench", "--robots", "0", "--out", &out_dir],

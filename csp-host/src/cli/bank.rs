@@ -369,6 +369,20 @@ pub fn bench(args: BenchArgs) -> CliResult {
             .map(|s| s.id.to_string())
             .collect(),
     };
+    for e in &envs {
+        let spec = env_spec(e)?;
+        let need = crate::table1::bench_bytes(args.robots, spec.obs_dim, spec.action_dim);
+        let memory = crate::train::memory::available_bytes();
+        if let Some(available) = memory.filter(|&m| need > m) {
+            return Err(format!(
+                "--robots {}: the benchmark of {e} needs about {} of memory, and this machine has {} available",
+                args.robots,
+                crate::train::memory::human(need),
+                crate::train::memory::human(available)
+            )
+            .into());
+        }
+    }
     let mut rows = Vec::new();
     for e in &envs {
         rows.push(crate::table1::bench_env(

@@ -15,6 +15,7 @@
 //! uninterrupted run.
 
 mod agent;
+pub mod memory;
 mod metrics;
 mod run_dir;
 mod state;
@@ -76,6 +77,20 @@ pub enum TrainError {
     /// A run of another policy where a CSP run is needed.
     #[error("run uses policy `{0}`; only `csp` runs export to a symbolic policy bank")]
     NotCsp(PolicyKind),
+    /// The configuration asks for more memory than the machine has.
+    #[error(
+        "the run needs about {need} of memory ({parts}) and this machine has {available} available; the largest part grows with `{keys}`"
+    )]
+    OutOfMemory {
+        /// The keys of the largest part.
+        keys: &'static str,
+        /// The estimate.
+        need: String,
+        /// The estimate by part.
+        parts: String,
+        /// What the machine has.
+        available: String,
+    },
     /// The run folder exists.
     #[error(
         "run folder {0} already exists and is not empty; pass --force to overwrite it or --resume to continue it"
@@ -196,6 +211,7 @@ impl Trainer {
         let device = train_device();
         let env = make_env(&cfg.env, cfg.seed)?;
         let (n, a) = (env.obs_dim(), env.action_dim());
+        check_memory(&cfg, n, a, env.num_train_tasks())?;
         let agent = Agent::new(&cfg, n, a, &device)?;
         let state = TrainState::new(&cfg.train, cfg.seed, &agent, env.num_train_tasks(), n, a);
         Ok(Self {
@@ -510,6 +526,26 @@ impl Trainer {
             self.write_outputs(dir)?;
         }
         Ok(())
+    }
+}
+
+/// Refuses a configuration whose [`memory::estimate`] exceeds the memory available, before
+/// anything is allocated.
+fn check_memory(cfg: &RunConfig, n: usize, a: usize, tasks: usize) -> Result<(), TrainError> {
+    let e = memory::estimate(cfg, n, a, tasks);
+    match memory::available_bytes() {
+        Some(available) if e.total() > available => Err(TrainError::OutOfMemory {
+            keys: e.largest_part_keys(cfg.policy),
+            need: memory::human(e.total()),
+            parts: format!(
+                "parameters {}, activations {}, replay buffers {}",
+                memory::human(e.parameters),
+                memory::human(e.activations),
+                memory::human(e.buffers)
+            ),
+            available: memory::human(available),
+        }),
+        _ => Ok(()),
     }
 }
 
