@@ -411,7 +411,7 @@ impl RunConfig {
             csp: t.csp,
             hyper: t.hyper,
         };
-        toml::to_string_pretty(&file).expect("config serialises")
+        toml::to_string(&file).expect("config serialises")
     }
 
     /// Parses `config.toml` (either format; see [`migrate_flat`]).

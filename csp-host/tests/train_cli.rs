@@ -303,3 +303,39 @@ fn lqr_is_evaluated_with_the_protocol_and_eval_prints_per_task_returns() {
     assert!(s.contains("mean"));
     let _ = std::fs::remove_dir_all(out);
 }
+
+#[test]
+fn config_prints_what_train_records() {
+    let o = csp()
+        .args(["config", "--env", "cartpole-fl-ood", "--policy", "csp"])
+        .args(["--set", "csp.spls=0.1", "--seed", "4"])
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let text = String::from_utf8(o.stdout).unwrap();
+    let cfg = csp_host::config::RunConfig::from_toml(&text).unwrap();
+    assert_eq!(cfg.train.csp.spls, 0.1);
+    assert_eq!(cfg.train.schedule.num_iterations, 60, "the quick preset");
+    assert_eq!(cfg.train.sac.discount, 0.99, "a default");
+    assert_eq!((cfg.seed, cfg.policy.name()), (4, "csp"));
+    assert!(
+        text.contains("[csp]\n") && text.contains("hidden = [64, 64]"),
+        "{text}"
+    );
+    let o = csp()
+        .args([
+            "config",
+            "--env",
+            "cartpole-fl-ood",
+            "--set",
+            "csp.arch=arch9",
+        ])
+        .output()
+        .unwrap();
+    assert!(!o.status.success());
+    let e = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        e.starts_with("error: ") && e.contains("csp.arch") && e.contains("arch1"),
+        "{e}"
+    );
+}

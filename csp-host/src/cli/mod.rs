@@ -43,7 +43,10 @@ enum Command {
     /// Meta-train a policy (PEARL + SAC) on an environment's train tasks, evaluating on its test
     /// tasks; or evaluate the LQR oracle with the same protocol.
     Train(train::TrainArgs),
-    /// Evaluate a run's checkpoint on its test tasks with the authors' protocol.
+    /// Print the resolved configuration of a run (preset over the paper's defaults, with --set
+    /// overrides): the config.toml `csp train` would write.
+    Config(train::ConfigArgs),
+    /// Evaluate a run's agent on its test tasks with the authors' protocol.
     Eval(train::EvalArgs),
     /// Export a trained CSP run as a policy bank: one compiled symbolic policy per task.
     Export(bank::ExportArgs),
@@ -68,6 +71,7 @@ pub fn run() -> ExitCode {
         Command::Envs(args) => env::envs(args),
         Command::Env(cmd) => env::run(cmd),
         Command::Train(args) => train::train(args),
+        Command::Config(args) => train::config(args),
         Command::Eval(args) => train::eval(args),
         Command::Export(args) => bank::export(args),
         Command::Show(args) => bank::show(args),

@@ -75,6 +75,50 @@ pub struct TrainArgs {
     quiet: bool,
 }
 
+/// Arguments of `csp config`.
+#[derive(Args)]
+#[command(after_help = "\
+Examples:
+  csp config --env cartpole-fl-ood                      # the quick preset, every value
+  csp config --env hopper-params --preset paper --policy csp
+  csp config --env cartpole-fl-ood --set csp.spls=0.1 --set sac.reward_scale=5
+
+The output is the config.toml that `csp train` with the same options would write into its run
+folder: the paper's defaults, the preset's values over them, then every --set in order.")]
+pub struct ConfigArgs {
+    /// Environment id (`csp envs` lists them).
+    #[arg(long, value_name = "ID")]
+    env: String,
+    /// Policy (as for `csp train`).
+    #[arg(long, default_value = "pearl")]
+    policy: String,
+    /// Preset: `quick` or `paper`.
+    #[arg(long, default_value = "quick")]
+    preset: String,
+    /// Seed.
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// Override one value as SECTION.KEY=VALUE (as for `csp train`).
+    #[arg(long = "set", value_name = "SECTION.KEY=VALUE")]
+    set: Vec<String>,
+}
+
+/// Runs `csp config`.
+pub fn config(args: ConfigArgs) -> CliResult {
+    crate::envs::env_spec(&args.env)?;
+    let cfg = crate::train::run_config(&TrainOptions {
+        env: args.env,
+        policy: args.policy,
+        preset: args.preset,
+        seed: args.seed,
+        overrides: args.set,
+        out: PathBuf::new(),
+        force: false,
+    })?;
+    out!("{}", cfg.to_toml())?;
+    Ok(())
+}
+
 /// Arguments of `csp eval`.
 #[derive(Args)]
 #[command(

@@ -576,21 +576,24 @@ fn sample_batch(t: &TrainConfig, s: &mut TrainState, ntrain: usize) -> StepBatch
     b
 }
 
-/// Prepares the run folder of `opts` (refusing to overwrite without `force`), writes
-/// `config.toml` and returns the fresh run. Nothing is written when the configuration is bad.
-pub fn start(opts: &TrainOptions) -> Result<(Trainer, RunDir), TrainError> {
+/// The configuration a run of `opts` records: the preset over the defaults, then the overrides.
+pub fn run_config(opts: &TrainOptions) -> Result<RunConfig, TrainError> {
     let policy = PolicyKind::from_name(&opts.policy)
         .ok_or_else(|| TrainError::UnknownPolicy(opts.policy.clone()))?;
-    let train = TrainConfig::resolve(&opts.env, &opts.preset, &opts.overrides)?;
-    let cfg = RunConfig {
+    Ok(RunConfig {
         env: opts.env.clone(),
         policy,
         preset: opts.preset.clone(),
         seed: opts.seed,
         overrides: opts.overrides.clone(),
-        train,
-    };
-    let trainer = Trainer::new(cfg)?;
+        train: TrainConfig::resolve(&opts.env, &opts.preset, &opts.overrides)?,
+    })
+}
+
+/// Prepares the run folder of `opts` (refusing to overwrite without `force`), writes
+/// `config.toml` and returns the fresh run. Nothing is written when the configuration is bad.
+pub fn start(opts: &TrainOptions) -> Result<(Trainer, RunDir), TrainError> {
+    let trainer = Trainer::new(run_config(opts)?)?;
     let dir = RunDir::create(&opts.out, opts.force)?;
     dir.write(CONFIG_FILE, trainer.cfg.to_toml().as_bytes())?;
     Ok((trainer, dir))
