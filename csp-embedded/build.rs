@@ -103,9 +103,6 @@ fn main() {
     fs::write(out.join("config.rs"), config).expect("write config.rs");
 }
 
-/// A host-side capacity for any bank the host exports (csp-host's `HostBank`).
-type AnyBank = csp_core::PolicyBank<128, 8192>;
-
 /// Decodes the blob on the host; returns csp-core's generated Rust for it and, when it decodes,
 /// the capacity it needs (policies, largest pool).
 fn decode_and_generate(blob: Vec<u8>) -> (String, Option<(usize, usize)>) {
@@ -113,7 +110,8 @@ fn decode_and_generate(blob: Vec<u8>) -> (String, Option<(usize, usize)>) {
     std::thread::Builder::new()
         .stack_size(64 << 20)
         .spawn(move || {
-            let mut bank = Box::new(AnyBank::empty());
+            // csp-host exports with this very capacity, so any exported bank decodes here.
+            let mut bank = Box::new(csp_core::bank::HostBank::empty());
             let mut generated = String::new();
             match bank.decode_into(&blob) {
                 Ok(()) => {

@@ -29,7 +29,7 @@ env_name=${3:-cartpole-fl-ood}
 csp=${CSP_BIN:-$root/target/release/csp}
 mfb=${MAKE_FIRMWARE_BANK_BIN:-$root/target/release/make-firmware-bank}
 [ -x "$csp" ] || (cd "$root" && cargo build --release -p csp-host --bin csp)
-[ -x "$mfb" ] || (cd "$root" && cargo build --release -p csp-tests --bin make-firmware-bank)
+[ -x "$mfb" ] || (cd "$root" && cargo build --release -p csp-tools --bin make-firmware-bank)
 
 echo "== show: the compiled formulas (long lines cut at 300 characters; in full in $out/formulas.txt)"
 "$csp" show "$bank" --env "$env_name" > "$out/formulas.txt"

@@ -39,7 +39,7 @@ bash scripts/setup.sh
 
 echo "== build (release): csp, make-firmware-bank"
 cargo build --release -p csp-host --bin csp
-cargo build --release -p csp-tests --bin make-firmware-bank
+cargo build --release -p csp-tools --bin make-firmware-bank
 
 echo "== train: CSP on cartpole-fl-ood, preset quick, seed 0 -> $run ${DEMO_SET:+(DEMO_SET: $DEMO_SET)}"
 log=$(mktemp)

@@ -38,6 +38,8 @@ fn soa(n: usize) -> Vec<f32> {
 fn random_bank(n: usize, a: usize, paths: usize) -> Box<Bank> {
     let arch = Arch::new(ArchKind::Arranged0, n).expect("arch 0");
     let mut bank = Box::new(Bank::new(arch, a).expect("sizes"));
+    // Its own xorshift, not csp-test-kit's SplitMix: the published figures
+    // (docs/results/batch-inference.md) were measured on exactly these banks.
     let mut s = 0x9E37_79B9_7F4A_7C15u64;
     let mut next = move || {
         s ^= s << 13;

@@ -154,6 +154,13 @@ pub struct PolicyBank<const P: usize, const N: usize> {
     pub(crate) terms: Vec<Term, N>,
 }
 
+/// The capacity of every bank the host builds, exports and reads: up to 128 policies sharing 8192
+/// entries per pool (about 430 KB, always boxed; a Walker-sized policy uses about 500 pool
+/// entries). It is declared here, beside the bank, so that whatever decodes an exported bank with
+/// csp-core alone (the firmware's build script, the test kit) uses the very capacity csp-host
+/// exports with.
+pub type HostBank = PolicyBank<128, 8192>;
+
 impl<const P: usize, const N: usize> PolicyBank<P, N> {
     /// An empty bank for policies of `arch` with `n_actions` action dimensions.
     pub fn new(arch: Arch, n_actions: usize) -> Result<Self, CapacityError> {

@@ -1,13 +1,11 @@
 //! The batch API against `PolicyRef::act`: exact mode bit for bit and error for error on random
 //! banks of every architecture, fast mode within the kernels' bound, fleets in mixed contexts.
 
-mod common;
-
-use common::{Rng, random_net};
 use csp_core::EvalError;
 use csp_core::arch::{Arch, ArchKind};
 use csp_core::bank::{ActionMap, Context, PolicyBank};
 use csp_core::batch::{BatchBank, LANES, Mode};
+use csp_test_kit::{SplitMix, random_net};
 
 type Bank = PolicyBank<8, 8192>;
 type Batch = BatchBank<8, 65536>;
@@ -27,7 +25,7 @@ fn random_bank(
     a: usize,
     policies: usize,
     density: f32,
-    rng: &mut Rng,
+    rng: &mut SplitMix,
 ) -> Box<Bank> {
     let arch = Arch::new(kind, n).unwrap();
     let mut bank = Box::new(Bank::new(arch, a).unwrap());
@@ -56,10 +54,10 @@ fn random_bank(
 
 /// Observations of `robots` robots (row `i` is robot `i`): ordinary values with, every few
 /// robots, a huge, NaN or infinite one.
-fn observations(n: usize, robots: usize, rng: &mut Rng) -> Vec<Vec<f32>> {
+fn observations(n: usize, robots: usize, rng: &mut SplitMix) -> Vec<Vec<f32>> {
     (0..robots)
         .map(|i| {
-            let mut o: Vec<f32> = (0..n).map(|_| rng.uniform(-3.0, 3.0)).collect();
+            let mut o: Vec<f32> = (0..n).map(|_| rng.uniform_f32(-3.0, 3.0)).collect();
             let j = i % n;
             match i % 11 {
                 3 => o[j] = 3e38,
@@ -110,7 +108,7 @@ fn batch_result(out: &[f32], robots: usize, a: usize) -> Vec<Vec<u32>> {
 
 #[test]
 fn exact_mode_is_act_bit_for_bit_on_every_architecture() {
-    let mut rng = Rng(2024);
+    let mut rng = SplitMix(2024);
     let mut robots_checked = 0;
     let mut errors_seen = 0;
     for kind in ArchKind::ALL {
@@ -147,14 +145,14 @@ fn exact_mode_is_act_bit_for_bit_on_every_architecture() {
 
 #[test]
 fn fast_mode_stays_within_the_kernels_error() {
-    let mut rng = Rng(77);
+    let mut rng = SplitMix(77);
     let mut worst = 0.0f32;
     for kind in ArchKind::ALL {
         let bank = random_bank(kind, 4, 1, 1, 0.02, &mut rng);
         let batch = Batch::new(&*bank).unwrap();
         let robots = 200;
         let rows: Vec<Vec<f32>> = (0..robots)
-            .map(|_| (0..4).map(|_| rng.uniform(-0.5, 0.5)).collect())
+            .map(|_| (0..4).map(|_| rng.uniform_f32(-0.5, 0.5)).collect())
             .collect();
         let obs = soa(&rows);
         let (mut exact, mut fast) = (vec![0.0f32; robots], vec![0.0f32; robots]);
@@ -177,7 +175,7 @@ fn fast_mode_stays_within_the_kernels_error() {
 
 #[test]
 fn a_fleet_in_mixed_contexts_acts_as_each_robots_policy() {
-    let mut rng = Rng(5);
+    let mut rng = SplitMix(5);
     let bank = random_bank(ArchKind::Arranged0, 4, 2, 6, 0.05, &mut rng);
     let batch = Batch::new(&*bank).unwrap();
     let robots = 1000;
@@ -251,7 +249,7 @@ fn a_fleet_in_mixed_contexts_acts_as_each_robots_policy() {
 
 #[test]
 fn wrong_shapes_are_errors_of_the_call() {
-    let mut rng = Rng(1);
+    let mut rng = SplitMix(1);
     let bank = random_bank(ArchKind::Arranged0, 4, 1, 1, 0.05, &mut rng);
     let batch = Batch::new(&*bank).unwrap();
     let mut out = vec![0.0f32; 10];
@@ -289,7 +287,7 @@ fn wrong_shapes_are_errors_of_the_call() {
 /// random observations (uniform in +-1 per value, a closed loop's range and beyond).
 fn committed_banks_worst_fast_error(robots: usize) -> Vec<(&'static str, f32)> {
     let dir = concat!(env!("CARGO_MANIFEST_DIR"), "/../csp-embedded/banks/");
-    let mut rng = Rng(0xFA57);
+    let mut rng = SplitMix(0xFA57);
     let mut worst = Vec::new();
     for name in [
         "trained-cartpole.bin",
@@ -309,7 +307,7 @@ fn committed_banks_worst_fast_error(robots: usize) -> Vec<(&'static str, f32)> {
         for index in 0..bank.len() {
             let mut done = 0;
             while done < robots {
-                let obs: Vec<f32> = (0..n * chunk).map(|_| rng.uniform(-1.0, 1.0)).collect();
+                let obs: Vec<f32> = (0..n * chunk).map(|_| rng.uniform_f32(-1.0, 1.0)).collect();
                 batch
                     .act(index, &obs, &mut exact, &mut se, Mode::Exact)
                     .unwrap();
@@ -353,7 +351,7 @@ fn a_fleet_of_one_shape_reads_each_robots_own_numbers() {
     // Every policy with the same mask and different weights: one shape, so the fleet runs in
     // robot order with per-lane numbers. Unknown contexts are sprinkled in.
     let arch = Arch::new(ArchKind::Arranged0, 4).unwrap();
-    let mut rng = Rng(31);
+    let mut rng = SplitMix(31);
     let template = random_net(&arch, &mut rng, 0.04, 2.0);
     let mut bank = Box::new(Bank::new(arch, 1).unwrap());
     for p in 0..6u32 {
@@ -413,7 +411,7 @@ fn the_trained_banks_fleet_is_one_padded_shape_and_bit_exact() {
     let bank = Box::new(PolicyBank::<16, 8192>::decode(&blob).unwrap());
     let batch = Box::new(BatchBank::<16, 65536>::new(&*bank).unwrap());
     assert!((0..bank.len()).all(|p| batch.shape_of(p) == Some(0)));
-    let mut rng = Rng(43);
+    let mut rng = SplitMix(43);
     let robots = 2000;
     let rows = observations(4, robots, &mut rng);
     let obs = soa(&rows);

@@ -1,17 +1,15 @@
 //! Blob round trips and rejection of corrupt or foreign bytes.
 
-mod common;
-
-use common::{Rng, random_net};
 use csp_core::arch::{Arch, ArchKind};
 use csp_core::bank::{ActionMap, Context, PolicyBank};
 use csp_core::blob::{BlobError, FORMAT_VERSION, crc32};
+use csp_test_kit::{SplitMix, random_net};
 
 type Bank = PolicyBank<8, 2048>;
 
 fn sample_bank() -> Bank {
     let arch = Arch::new(ArchKind::Arranged0, 4).unwrap();
-    let mut rng = Rng(3);
+    let mut rng = SplitMix(3);
     let mut bank = Bank::new(arch, 2).unwrap();
     for id in 0..4u32 {
         let a = random_net(&arch, &mut rng, 0.02, 1.0);
@@ -68,11 +66,11 @@ fn round_trip_is_exact() {
     assert_eq!(back.len(), bank.len());
     assert_eq!(back.pool_usage(), bank.pool_usage());
     assert_eq!(encode(&back), bytes, "re-encoding gives the same bytes");
-    let mut rng = Rng(9);
+    let mut rng = SplitMix(9);
     for (p, q) in bank.iter().zip(back.iter()) {
         assert_eq!(p.context(), q.context());
         for _ in 0..50 {
-            let obs: Vec<f32> = (0..4).map(|_| rng.uniform(-2.0, 2.0)).collect();
+            let obs: Vec<f32> = (0..4).map(|_| rng.uniform_f32(-2.0, 2.0)).collect();
             let (mut a, mut b) = ([0.0f32; 2], [0.0f32; 2]);
             p.act(&obs, &mut a).unwrap();
             q.act(&obs, &mut b).unwrap();
@@ -246,7 +244,7 @@ fn duplicate_context_ids_are_rejected() {
     let mut bank = sample_bank();
     let n = bank.len();
     let arch = Arch::new(ArchKind::Arranged0, 4).unwrap();
-    let mut rng = Rng(9);
+    let mut rng = SplitMix(9);
     let a = random_net(&arch, &mut rng, 0.02, 1.0);
     let b = random_net(&arch, &mut rng, 0.02, 1.0);
     let r = bank.push_compiled(

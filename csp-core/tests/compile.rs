@@ -1,13 +1,11 @@
 //! Compilation, formulas and cost counts against hand-computed values.
 
-mod common;
-
-use common::{OwnedNet, Rng, random_net};
 use csp_core::arch::{Arch, ArchKind};
 use csp_core::bank::{ActionMap, Context, PolicyBank};
 use csp_core::compile::selected_paths;
 use csp_core::cost::Cost;
 use csp_core::dense::evaluate;
+use csp_test_kit::{Net, SplitMix, random_net};
 
 const NAMES: [&str; 4] = ["x", "x_dot", "theta", "theta_dot"];
 
@@ -18,8 +16,8 @@ fn ctx(id: u32) -> Context {
     }
 }
 
-fn cartpole_net(arch: &Arch, c1: f32, c2: f32, b: f32) -> OwnedNet {
-    let mut net = OwnedNet::zeros(arch);
+fn cartpole_net(arch: &Arch, c1: f32, c2: f32, b: f32) -> Net {
+    let mut net = Net::zeros(arch);
     net.set(arch, 6, 0, 2, c1);
     net.set(arch, 6, 0, 3, c2);
     net.b[38] = b;
@@ -77,7 +75,7 @@ fn constant_branch_folds_and_keeps_bits() {
     // out = 2*theta + 3*cos(b4) + 0.5*x  where cos(b4) depends on no input: a constant term
     // between two live terms keeps its place in the sum.
     let arch = Arch::new(ArchKind::Arranged0, 4).unwrap();
-    let mut net = OwnedNet::zeros(&arch);
+    let mut net = Net::zeros(&arch);
     net.set(&arch, 6, 0, 0, 0.5); // x
     net.set(&arch, 6, 0, 2, 2.0); // theta
     let cos_slot = 4 + 9 + 5; // layer 4's first cos
@@ -109,7 +107,7 @@ fn constant_branch_folds_and_keeps_bits() {
 #[test]
 fn safe_forms_print_under_their_names() {
     let arch = Arch::new(ArchKind::Arranged0, 4).unwrap();
-    let mut net = OwnedNet::zeros(&arch);
+    let mut net = Net::zeros(&arch);
     net.set(&arch, 2, 0, 0, 1.0); // div numerator x
     net.set(&arch, 2, 1, 2, 1.0); // denominator theta
     net.set(&arch, 6, 0, 4 + 6, 1.0); // output reads div #0
@@ -140,7 +138,7 @@ fn safe_forms_print_under_their_names() {
 #[test]
 fn compiled_equals_dense_on_random_networks() {
     // Bit-identical: the compiled program sums the same terms in the same order.
-    let mut rng = Rng(42);
+    let mut rng = SplitMix(42);
     let mut checked = 0;
     for kind in ArchKind::ALL {
         for n in [1usize, 4, 11, 20] {
@@ -156,7 +154,7 @@ fn compiled_equals_dense_on_random_networks() {
                     selected_paths(&arch, &net.m).unwrap()
                 );
                 for _ in 0..20 {
-                    let obs: Vec<f32> = (0..n).map(|_| rng.uniform(-3.0, 3.0)).collect();
+                    let obs: Vec<f32> = (0..n).map(|_| rng.uniform_f32(-3.0, 3.0)).collect();
                     let dense = evaluate(&arch, &net.params(), &obs).unwrap();
                     let mut e = [0.0f32];
                     p.expressions(&obs, &mut e).unwrap();
@@ -179,7 +177,7 @@ fn cost_counts_the_operations_the_formula_prints() {
     // The counts are those of the printed formula in its definitions form (every node once):
     // each binary + or - is an addition, each * a multiplication, smul a multiplication, sdiv a
     // division, and ifelse's sigmoid blend 3 additions, 2 multiplications and 1 division.
-    let mut rng = Rng(99);
+    let mut rng = SplitMix(99);
     let mut checked = 0;
     for kind in ArchKind::ALL {
         for n in [1usize, 4, 9] {
@@ -217,7 +215,7 @@ fn cost_counts_the_operations_the_formula_prints() {
 #[test]
 fn capacity_errors_leave_the_bank_unchanged() {
     let arch = Arch::new(ArchKind::Arranged0, 4).unwrap();
-    let mut rng = Rng(7);
+    let mut rng = SplitMix(7);
     let big = random_net(&arch, &mut rng, 0.5, 1.0);
     let small = cartpole_net(&arch, 1.0, 1.0, 0.0);
     let mut bank = PolicyBank::<2, 16>::new(arch, 1).unwrap();
@@ -284,7 +282,7 @@ fn context_switching_selects_by_id() {
 #[test]
 fn dense_formulas_print_as_definitions_not_exponential_inlines() {
     let arch = Arch::new(ArchKind::Arranged0, 4).unwrap();
-    let net = random_net(&arch, &mut Rng(11), 0.9, 1.0);
+    let net = random_net(&arch, &mut SplitMix(11), 0.9, 1.0);
     let mut bank = PolicyBank::<1, 2048>::new(arch, 1).unwrap();
     bank.push_compiled(&arch, ctx(0), &[net.params()], &[ActionMap::UNIT])
         .unwrap();
@@ -318,7 +316,7 @@ fn dense_formulas_print_as_definitions_not_exponential_inlines() {
 
 #[test]
 fn valid_edges_agree_with_the_path_count_and_the_compiled_terms() {
-    let mut rng = Rng(5);
+    let mut rng = SplitMix(5);
     for kind in ArchKind::ALL {
         let arch = Arch::new(kind, 6).unwrap();
         for density in [0.01f32, 0.05, 0.2] {

@@ -1,13 +1,11 @@
 //! Property tests: compiled == dense, the decoder never panics, operators stay finite.
 
-mod common;
-
-use common::{Rng, random_net};
 use csp_core::arch::{Arch, ArchKind};
 use csp_core::bank::{ActionMap, Context, PolicyBank};
 use csp_core::blob::crc32;
 use csp_core::dense::evaluate;
 use csp_core::ops::{ALL_OPS, Op};
+use csp_test_kit::{SplitMix, random_net};
 use proptest::prelude::*;
 
 // Kept small: the bank lives on the test thread's stack.
@@ -15,7 +13,7 @@ type Bank = PolicyBank<8, 1024>;
 
 fn bank_bytes(seed: u64, density: f32) -> Vec<u8> {
     let arch = Arch::new(ArchKind::Arranged0, 4).unwrap();
-    let mut rng = Rng(seed);
+    let mut rng = SplitMix(seed);
     let mut bank = Bank::new(arch, 1).unwrap();
     for id in 0..3 {
         let net = random_net(&arch, &mut rng, density, 1.5);
@@ -48,14 +46,14 @@ proptest! {
                              density in 0.0f32..0.4, scale in 0.1f32..4.0,
                              obs_scale in 0.01f32..10.0) {
         let arch = Arch::new(kind, n).unwrap();
-        let mut rng = Rng(seed);
+        let mut rng = SplitMix(seed);
         let net = random_net(&arch, &mut rng, density, scale);
         let mut bank = Bank::new(arch, 1).unwrap();
         bank.push_compiled(&arch, Context { id: 0, values: heapless::Vec::new() },
                            &[net.params()], &[ActionMap::UNIT]).unwrap();
         let p = bank.policy(0).unwrap();
         for _ in 0..8 {
-            let obs: Vec<f32> = (0..n).map(|_| rng.uniform(-obs_scale, obs_scale)).collect();
+            let obs: Vec<f32> = (0..n).map(|_| rng.uniform_f32(-obs_scale, obs_scale)).collect();
             let dense = evaluate(&arch, &net.params(), &obs).unwrap();
             let mut e = [0.0f32];
             p.expressions(&obs, &mut e).unwrap();

@@ -1,5 +1,5 @@
 //! Golden vectors of the embedded bank, computed by csp-core on the host (x86) by
-//! `cargo run -p csp-tests --bin make-firmware-bank` (the committed hand-made banks) or
+//! `cargo run -p csp-tools --bin make-firmware-bank` (the committed hand-made banks) or
 //! `make-firmware-bank --golden-for BANK.bin` (any CartPole bank, for example an exported one),
 //! and included at build time (`CSP_GOLDEN`, default: the bank's path with `.golden.rs`). Every
 //! float is stored as its raw bits; every documented error is stored as the error the device must

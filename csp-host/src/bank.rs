@@ -3,15 +3,15 @@
 
 use crate::io::write_atomic;
 use csp_core::arch::Arch;
-use csp_core::bank::{ActionMap, Context, PolicyBank};
+use csp_core::bank::{ActionMap, Context};
 use csp_core::blob::BlobError;
 use csp_core::dense::NetworkParams;
 use std::fmt::Write as _;
 use std::path::Path;
 
-/// The bank type the host builds and reads: up to 128 policies sharing 8192 entries per pool
-/// (about 430 KB, always boxed; a Walker-sized policy uses about 500 pool entries).
-pub type HostBank = PolicyBank<128, 8192>;
+/// The bank type the host builds and reads (csp-core declares it, so that tools that decode
+/// exported banks with csp-core alone share its capacity).
+pub use csp_core::bank::HostBank;
 
 /// Errors of bank files.
 #[derive(Debug, thiserror::Error)]
@@ -88,68 +88,6 @@ pub fn build_bank(
             .map_err(|source| BankError::Compile { id: e.id, source })?;
     }
     Ok(bank)
-}
-
-/// One SplitMix64 step as a uniform in `[0, 1)`: a tiny deterministic generator for test data.
-pub fn splitmix_unit(state: &mut u64) -> f32 {
-    *state = state.wrapping_add(0x9E37_79B9_7F4A_7C15);
-    let mut z = *state;
-    z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-    z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-    ((z ^ (z >> 31)) >> 40) as f32 / (1u64 << 24) as f32
-}
-
-/// A bank of `policies` random sparse policies (weights U(-1.5, 1.5), each path on with
-/// probability `density`, biases U(-1, 1); action boxes [-1, 1] and [0, 3] alternating), for
-/// tests, benchmarks and fuzzing seeds.
-pub fn random_bank(
-    kind: csp_core::ArchKind,
-    n_obs: usize,
-    n_actions: usize,
-    policies: usize,
-    density: f32,
-    seed: u64,
-) -> Box<HostBank> {
-    let arch = Arch::new(kind, n_obs).expect("n_obs within csp-core's capacity");
-    let (w, b) = (arch.num_weights(), arch.num_biases());
-    let mut r = seed;
-    let mut data = Vec::new();
-    for _ in 0..policies {
-        let weights: Vec<f32> = (0..n_actions * w)
-            .map(|_| splitmix_unit(&mut r) * 3.0 - 1.5)
-            .collect();
-        let mask: Vec<bool> = (0..n_actions * w)
-            .map(|_| splitmix_unit(&mut r) < density)
-            .collect();
-        let biases: Vec<f32> = (0..n_actions * b)
-            .map(|_| splitmix_unit(&mut r) * 2.0 - 1.0)
-            .collect();
-        data.push((weights, mask, biases));
-    }
-    let entries: Vec<BankEntry<'_>> = data
-        .iter()
-        .enumerate()
-        .map(|(i, (w, m, b))| BankEntry {
-            id: 10 + i as u32,
-            values: &[],
-            weights: w,
-            mask: m,
-            biases: b,
-        })
-        .collect();
-    let maps: Vec<ActionMap> = (0..n_actions)
-        .map(|d| {
-            if d % 2 == 0 {
-                ActionMap::UNIT
-            } else {
-                ActionMap {
-                    low: 0.0,
-                    high: 3.0,
-                }
-            }
-        })
-        .collect();
-    build_bank(&arch, &maps, &entries).expect("random banks fit the host capacity")
 }
 
 /// The blob bytes of `bank`.

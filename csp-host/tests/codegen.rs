@@ -1,17 +1,10 @@
 //! `csp codegen`'s C99 output, compiled with the system C compiler, computes csp-core's actions.
 
 use csp_core::arch::ArchKind;
-use csp_host::bank::{Lang, codegen, random_bank};
+use csp_host::bank::{Lang, codegen};
+use csp_test_kit::{SplitMix, random_bank};
 use std::io::Write;
 use std::process::{Command, Stdio};
-
-/// SplitMix64 uniforms in [0, 1), for the test inputs.
-struct Mix(u64);
-impl Mix {
-    fn next(&mut self) -> f32 {
-        csp_host::bank::splitmix_unit(&mut self.0)
-    }
-}
 
 #[test]
 fn generated_c_matches_csp_core() {
@@ -55,12 +48,12 @@ int main(void) {
             .status()
             .expect("a C compiler (cc) is installed");
         assert!(status.success(), "generated C compiles without warnings");
-        let mut r = Mix(99);
+        let mut r = SplitMix(99);
         let mut input = String::new();
         let mut cases = Vec::new();
         for i in 0..2000 {
             let id = 10 + (i % 5) as u32; // id 14 is unknown
-            let mut obs: Vec<f32> = (0..5).map(|_| r.next() * 4.0 - 2.0).collect();
+            let mut obs: Vec<f32> = (0..5).map(|_| r.unit_f32() * 4.0 - 2.0).collect();
             // Every 7th case carries a hostile value: the checks must agree with csp-core too.
             if i % 7 == 3 {
                 const HOSTILE: [f32; 5] = [f32::NAN, f32::INFINITY, f32::NEG_INFINITY, 3e38, -1e37];

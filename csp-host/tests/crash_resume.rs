@@ -9,6 +9,7 @@ mod common;
 use common::metrics_without_wall;
 use csp_host::config::RunConfig;
 use csp_host::train::Trainer;
+use csp_test_kit::SplitMix;
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
@@ -120,15 +121,6 @@ fn assert_files_whole(dir: &Path) -> usize {
     temporaries
 }
 
-/// SplitMix64, for the kill moments.
-fn next(state: &mut u64) -> u64 {
-    *state = state.wrapping_add(0x9E37_79B9_7F4A_7C15);
-    let mut z = *state;
-    z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-    z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-    z ^ (z >> 31)
-}
-
 /// Waits until `child` has run `delay`, or (when `on_checkpoint_write`) until a temporary file
 /// of `checkpoint.bin` appears, then kills it with SIGKILL. Returns `true` when it was killed,
 /// `false` when it exited by itself first (and then asserts success).
@@ -170,14 +162,14 @@ fn sigkill_at_random_moments_then_resume_gives_the_uninterrupted_result() {
     assert_eq!(want.len(), 11, "header + 10 iterations");
 
     let dir = tmp("killed");
-    let mut rng = 0x5EED_u64;
+    let mut rng = SplitMix(0x5EED);
     let (mut kills, mut during_write, mut temporaries) = (0, 0, 0);
     let mut child = spawn(fresh(&dir, false));
     loop {
         // Alternate: kill as soon as a checkpoint write starts, or after a random delay (0 to
         // 0.5 s: before the config exists, mid-iteration, mid-write, after the run).
         let on_write = kills % 3 == 1 && kills < 12;
-        let delay = Duration::from_millis(next(&mut rng) % 500);
+        let delay = Duration::from_millis(rng.next_u64() % 500);
         let killed = kills < 12 && kill_later(&mut child, &dir, delay, on_write);
         if !killed {
             if kills >= 12 {

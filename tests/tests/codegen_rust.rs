@@ -6,7 +6,8 @@
 //! codegen_rust` rewrites it.
 
 use csp_core::arch::ArchKind;
-use csp_host::bank::{Lang, codegen, random_bank, splitmix_unit};
+use csp_host::bank::{Lang, codegen};
+use csp_test_kit::{SplitMix, random_bank};
 
 #[allow(clippy::all, unused_parens, unused_mut, unused_variables, dead_code)]
 mod generated {
@@ -32,11 +33,11 @@ fn committed_codegen_is_current() {
 #[test]
 fn generated_rust_is_bit_identical_to_csp_core() {
     let bank = random_bank(ArchKind::Arranged0, 5, 2, 4, 0.04, 1);
-    let mut state = 7u64;
+    let mut rng = SplitMix(7);
     let mut checked = 0;
     for i in 0..5000u32 {
         let id = 10 + i % 5;
-        let obs: [f32; 5] = core::array::from_fn(|_| splitmix_unit(&mut state) * 6.0 - 3.0);
+        let obs: [f32; 5] = core::array::from_fn(|_| rng.unit_f32() * 6.0 - 3.0);
         let mut got = [0.0f32; 2];
         let result = generated::csp_act(id, &obs, &mut got);
         match bank.select(id) {

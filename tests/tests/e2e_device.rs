@@ -1,21 +1,23 @@
 //! From a trained agent to the device, end to end: the real `csp` binary trains a tiny CSP run
 //! on `cartpole-fl-ood` and exports its test tasks as a policy bank; the bank is decoded here with
-//! csp-core; `make-firmware-bank`'s logic (`csp_tests::golden_for`) computes its golden vectors on
-//! the host; then the firmware (`csp-embedded`) embeds the bank and runs its on-target tests and
-//! its inference app under QEMU. The device must reproduce the host's actions and closed-loop
-//! trajectories bit for bit.
+//! csp-core; `make-firmware-bank`'s logic (`csp_test_kit::firmware::golden_for`) computes its
+//! golden vectors on the host; then the firmware (`csp-embedded`) embeds the bank and runs its
+//! on-target tests and its inference app under QEMU. The device must reproduce the host's actions
+//! and closed-loop trajectories bit for bit.
 //!
 //! Needs `qemu-system-arm` and the `thumbv7em-none-eabihf` target (`bash scripts/setup.sh`
 //! installs both; CI does). A barely trained bank is dense (about 500 paths per policy), so the
 //! firmware links with `--features mps2-full` (QEMU mps2-an386 with its whole memory).
 //!
 //! The CLI runs as this crate's `csp-e2e` binary, which is `csp_host::cli::run` exactly as the
-//! `csp` binary is; cargo builds it with this test's own features and profile.
+//! `csp` binary is, and `make-firmware-bank` as `make-firmware-bank-e2e` (csp-tools' function);
+//! cargo builds them with this test's own features and profile.
 
 mod common;
 
 use common::TINY;
 use csp_core::plants::cartpole::CartPoleState;
+use csp_test_kit::firmware;
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 use std::time::Instant;
@@ -79,24 +81,24 @@ struct Decoded {
     n_obs: usize,
     n_actions: usize,
     /// Per policy, the steps it balanced from the inference app's start state on the host.
-    policies: Vec<csp_tests::PolicySummary>,
+    policies: Vec<firmware::PolicySummary>,
 }
 
 fn decode(blob: Vec<u8>) -> Decoded {
     big_stack(move || {
-        let mut bank = Box::new(csp_tests::AnyBank::empty());
+        let mut bank = Box::new(csp_core::bank::HostBank::empty());
         bank.decode_into(&blob)
             .expect("the exported bank decodes in csp-core");
         let policies = bank
             .iter()
             .map(|p| {
-                let params = csp_tests::plant(&p.context().values);
-                let ep = csp_tests::rollout(&params, APP_START, |o| {
+                let params = firmware::plant(&p.context().values);
+                let ep = firmware::rollout(&params, APP_START, |o| {
                     let mut a = [0.0f32];
                     p.act(o, &mut a).expect("finite observation");
                     a[0]
                 });
-                csp_tests::PolicySummary {
+                firmware::PolicySummary {
                     id: p.context().id,
                     values: p.context().values.to_vec(),
                     balanced: Some(ep.balanced),
@@ -164,7 +166,7 @@ fn demo_device_steps_pass_on_a_bank_with_every_operator() {
             .env("CSP_BIN", build_csp())
             .env(
                 "MAKE_FIRMWARE_BANK_BIN",
-                env!("CARGO_BIN_EXE_make-firmware-bank"),
+                env!("CARGO_BIN_EXE_make-firmware-bank-e2e"),
             ),
     );
     let log = text(&out);
@@ -172,7 +174,7 @@ fn demo_device_steps_pass_on_a_bank_with_every_operator() {
         |f: &str| std::fs::read_to_string(dir.join(f)).unwrap_or_else(|e| panic!("{f}: {e}"));
     // The golden vectors it wrote are make-firmware-bank's, errors included.
     let blob = std::fs::read(&bank).expect("committed bank");
-    let g = csp_tests::golden_for(&blob, "operators.bin").expect("golden vectors");
+    let g = firmware::golden_for(&blob, "operators.bin").expect("golden vectors");
     assert!(read("bank.golden.rs") == g.golden, "golden vectors differ");
     let formulas = read("formulas.txt");
     for op in ["sin(", "cos(", "sexp(", "slog(", "sdiv(", "smul("] {
@@ -285,7 +287,7 @@ fn trained_bank_runs_bit_exact_on_the_device() {
     }
 
     // Golden vectors on the host.
-    let g = csp_tests::write_golden_for(&bank_path, &golden_path).expect("golden vectors");
+    let g = firmware::write_golden_for(&bank_path, &golden_path).expect("golden vectors");
     assert_eq!(g.policies.len(), policies.len());
     assert!(g.golden.contains("must_balance: false,"));
 

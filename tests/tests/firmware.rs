@@ -5,7 +5,7 @@
 //!
 //! The on-target half runs under QEMU: `csp-embedded/run-qemu-tests.sh`.
 
-use csp_tests as bank;
+use csp_test_kit::firmware as bank;
 
 use std::path::PathBuf;
 
@@ -20,7 +20,7 @@ fn committed_fixtures_are_up_to_date() {
     let blob = std::fs::read(dir.join("handmade.bin")).expect("banks/handmade.bin is committed");
     let golden =
         std::fs::read_to_string(dir.join("handmade.golden.rs")).expect("golden file is committed");
-    let hint = "stale firmware fixtures: run `cargo run -p csp-tests --bin make-firmware-bank`";
+    let hint = "stale firmware fixtures: run `cargo run -p csp-tools --bin make-firmware-bank`";
     assert!(blob == fx.blob, "{hint} (handmade.bin)");
     assert!(golden == fx.golden, "{hint} (handmade.golden.rs)");
 }
@@ -32,7 +32,7 @@ fn committed_operators_fixtures_are_up_to_date() {
     let blob = std::fs::read(dir.join("operators.bin")).expect("banks/operators.bin is committed");
     let golden = std::fs::read_to_string(dir.join("operators.golden.rs"))
         .expect("operators.golden.rs is committed");
-    let hint = "stale firmware fixtures: run `cargo run -p csp-tests --bin make-firmware-bank`";
+    let hint = "stale firmware fixtures: run `cargo run -p csp-tools --bin make-firmware-bank`";
     assert!(blob == fx.blob, "{hint} (operators.bin)");
     assert!(golden == fx.golden, "{hint} (operators.golden.rs)");
 }
@@ -100,7 +100,7 @@ fn golden_for_never_fails_on_a_cartpole_bank_that_decodes() {
     let mut blobs: Vec<(String, Vec<u8>)> = Vec::new();
     for (k, kind) in csp_core::ArchKind::ALL.into_iter().enumerate() {
         for density in [1.0, 0.3] {
-            let b = csp_host::bank::random_bank(kind, 4, 1, 3, density, 11 + k as u64);
+            let b = csp_test_kit::random_bank(kind, 4, 1, 3, density, 11 + k as u64);
             blobs.push((format!("{kind:?} {density}"), csp_host::bank::encode(&b)));
         }
     }
@@ -117,13 +117,13 @@ fn golden_for_never_fails_on_a_cartpole_bank_that_decodes() {
         ));
     }
     let ops = std::fs::read(dir.join("operators.bin")).expect("committed bank");
-    let mut rng = bank::SplitMix(0x60_1DE7);
+    let mut rng = csp_test_kit::SplitMix(0x60_1DE7);
     let mut decoded_mutants = 0;
     for i in 0..400 {
         let at = rng.next_u64() as usize;
         let b = mutated(&ops, at, rng.next_u64() as u8);
-        let cartpole =
-            bank::AnyBank::decode(&b).is_ok_and(|d| d.n_obs() == 4 && d.n_actions() == 1);
+        let cartpole = csp_core::bank::HostBank::decode(&b)
+            .is_ok_and(|d| d.n_obs() == 4 && d.n_actions() == 1);
         if cartpole {
             decoded_mutants += 1;
             blobs.push((format!("mutant {i} (payload byte {at})"), b));
@@ -171,7 +171,9 @@ fn every_policy_balances_its_context_on_the_host() {
     let bank = bank::Bank::decode(&blob).expect("the committed bank decodes");
     for (i, p) in bank.iter().enumerate() {
         let params = bank::plant(&p.context().values);
-        let s0 = bank::initial_state(&mut bank::SplitMix(0x1A17_0000 + u64::from(p.context().id)));
+        let s0 = bank::initial_state(&mut csp_test_kit::SplitMix(
+            0x1A17_0000 + u64::from(p.context().id),
+        ));
         let ep = bank::rollout(&params, s0, |o| {
             let mut a = [0.0f32];
             p.act(o, &mut a).expect("finite observation");
@@ -230,7 +232,7 @@ fn golden_for_the_default_bank_gives_the_default_vectors() {
 
 #[test]
 fn golden_for_rejects_what_is_not_a_cartpole_bank() {
-    let b = csp_host::bank::random_bank(csp_core::ArchKind::Arranged0, 3, 1, 3, 0.5, 7);
+    let b = csp_test_kit::random_bank(csp_core::ArchKind::Arranged0, 3, 1, 3, 0.5, 7);
     let mut blob = vec![0u8; b.encoded_len_bound()];
     let n = b.encode(&mut blob).expect("encode");
     blob.truncate(n);
@@ -284,7 +286,7 @@ fn trained_bank_fixture_is_current() {
         std::fs::read_to_string(dir.join("trained-cartpole.golden.rs")).expect("committed golden");
     assert!(
         committed == g.golden,
-        "stale: run cargo run -p csp-tests --bin make-firmware-bank -- --golden-for \
+        "stale: run cargo run -p csp-tools --bin make-firmware-bank -- --golden-for \
          csp-embedded/banks/trained-cartpole.bin --out csp-embedded/banks/trained-cartpole.golden.rs"
     );
     assert_eq!(g.policies.len(), 10, "one policy per test task");
@@ -300,11 +302,11 @@ fn capacity_bank_is_current_and_fills_the_firmware_bank() {
     let blob = std::fs::read(dir.join("capacity.bin")).expect("banks/capacity.bin is committed");
     assert!(
         blob == bank::capacity_bank(p, n).unwrap(),
-        "banks/capacity.bin is out of date: cargo run -p csp-tests --bin make-firmware-bank -- --capacity csp-embedded/banks/capacity.bin"
+        "banks/capacity.bin is out of date: cargo run -p csp-tools --bin make-firmware-bank -- --capacity csp-embedded/banks/capacity.bin"
     );
     // The firmware built with it keeps the default bank's capacity, and it uses all of it.
     assert_eq!(bank::firmware_capacity(&blob).unwrap(), (p, n));
-    let b = csp_tests::AnyBank::decode(&blob).expect("it decodes");
+    let b = csp_core::bank::HostBank::decode(&blob).expect("it decodes");
     assert_eq!(b.len(), p, "every policy slot used");
     let (a, bb, c, d) = b.pool_usage();
     assert!(

@@ -24,6 +24,8 @@ pub type FuzzBatch = BatchBank<16, 4096>;
 
 /// Observation values derived from the input bytes, plus hostile ones.
 fn observations(data: &[u8], n: usize) -> Vec<Vec<f32>> {
+    // Xorshift seeded from the input, not csp-test-kit's SplitMix: the fuzz crate, which
+    // includes this file, depends on csp-core alone.
     let mut seed = data.iter().fold(0x9E37_79B9_7F4A_7C15u64, |h, &b| {
         (h ^ b as u64).wrapping_mul(0x100_0000_01B3)
     });

@@ -9,7 +9,7 @@
 //! Gymnasium's `TimeLimit` does. The tests in `tests/gym_parity.rs` replay traces recorded from
 //! Gymnasium itself.
 
-use super::registry::{self, EnvSpec, ParamSpec};
+use super::registry::{self, EnvSpec, ObsDoc, ParamSpec};
 use super::{EnvError, MetaEnv, Step, Task, parse_state, unit_to_box, validate_action};
 use csp_core::plants::cartpole::{self as plant, CartPoleParams, CartPoleState};
 use rand::{Rng, SeedableRng};
@@ -54,7 +54,10 @@ pub const SPEC: EnvSpec = EnvSpec {
               distribution",
     obs_dim: 4,
     action_dim: 1,
-    obs_doc: "[x, x_dot, theta, theta_dot]",
+    obs_doc: ObsDoc {
+        names: &["x", "x_dot", "theta", "theta_dot"],
+        note: "",
+    },
     state_doc: "[x, x_dot, theta, theta_dot]",
     max_path_length: MAX_PATH_LENGTH,
     num_train_tasks: NUM_TRAIN_TASKS,

@@ -39,7 +39,7 @@
 //! channels: the env is `Send`, the world never leaves its thread. [`LunarSim`] itself is public
 //! for single-threaded use (benchmarks, tools).
 
-use super::registry::{self, EnvSpec, ParamSpec};
+use super::registry::{self, EnvSpec, ObsDoc, ParamSpec};
 use super::{EnvError, MetaEnv, Step, Task, validate_action};
 use rand::{Rng, SeedableRng};
 use std::cell::Cell;
@@ -112,7 +112,19 @@ pub const SPEC: EnvSpec = EnvSpec {
               same distribution",
     obs_dim: 8,
     action_dim: 2,
-    obs_doc: "[x, y, vx, vy, angle, angular_vel, leg1_contact, leg2_contact] in Gymnasium's scaling",
+    obs_doc: ObsDoc {
+        names: &[
+            "x",
+            "y",
+            "vx",
+            "vy",
+            "angle",
+            "angular_vel",
+            "leg1_contact",
+            "leg2_contact",
+        ],
+        note: "in Gymnasium's scaling",
+    },
     state_doc: "{\"terrain\": [12 raw heights in [0, 20/3], before the helipad flattening], \
                 \"initial_force\": [fx, fy], \"dispersion\": [[u0, u1], ...] (optional: the \
                 per-step dispersion draws in [-1, 1], the first pair for the reset's own step), \

@@ -149,7 +149,7 @@ pub mod pendulum;
 mod registry;
 
 pub use registry::{
-    EnvSpec, MUJOCO_ENV_IDS, ParamSpec, env_spec, env_specs, make_env, unavailable_env_ids,
+    EnvSpec, MUJOCO_ENV_IDS, ObsDoc, ParamSpec, env_spec, env_specs, make_env, unavailable_env_ids,
 };
 
 /// Checks that `action` has `expected` values and that all of them are finite.
@@ -250,77 +250,13 @@ pub fn random_policy_returns(
     Ok(means)
 }
 
-/// Names of the observation values of env `id`, for printing formulas (`s0, s1, ...` where an
-/// env has none listed).
+/// Names of the observation values of env `id` (its spec's [`ObsDoc::names`]), for printing
+/// formulas; empty for an unknown id, whose formulas print `s0, s1, ...`. A MuJoCo env has its
+/// names in a build without the `mujoco` feature too.
 pub fn input_names(id: &str) -> &'static [&'static str] {
-    match id {
-        "cartpole-fl-ood" => &["x", "x_dot", "theta", "theta_dot"],
-        "pendulum-params" => &["cos_th", "sin_th", "th_dot"],
-        "lunarlander-g" => &[
-            "x",
-            "y",
-            "vx",
-            "vy",
-            "angle",
-            "angular_vel",
-            "leg1_contact",
-            "leg2_contact",
-        ],
-        "inverted-double-pendulum-params" => &[
-            "x", "sin_q1", "sin_q2", "cos_q1", "cos_q2", "x_dot", "q1_dot", "q2_dot", "f_c",
-        ],
-        "hopper-params" => &[
-            "z",
-            "angle",
-            "thigh",
-            "leg",
-            "foot",
-            "x_dot",
-            "z_dot",
-            "angle_dot",
-            "thigh_dot",
-            "leg_dot",
-            "foot_dot",
-        ],
-        "walker2d-params" => &[
-            "z",
-            "angle",
-            "thigh",
-            "leg",
-            "foot",
-            "thigh_l",
-            "leg_l",
-            "foot_l",
-            "x_dot",
-            "z_dot",
-            "angle_dot",
-            "thigh_dot",
-            "leg_dot",
-            "foot_dot",
-            "thigh_l_dot",
-            "leg_l_dot",
-            "foot_l_dot",
-        ],
-        "cheetah-vel-ood" => &[
-            "z",
-            "angle",
-            "bthigh",
-            "bshin",
-            "bfoot",
-            "fthigh",
-            "fshin",
-            "ffoot",
-            "x_dot",
-            "z_dot",
-            "angle_dot",
-            "bthigh_dot",
-            "bshin_dot",
-            "bfoot_dot",
-            "fthigh_dot",
-            "fshin_dot",
-            "ffoot_dot",
-        ],
-        _ => &[],
+    match env_spec(id) {
+        Ok(spec) => spec.obs_doc.names,
+        Err(_) => registry::mujoco_obs_names(id),
     }
 }
 

@@ -9,7 +9,7 @@
 //! `sin`/`cos` are the platform's (`f64::sin`, glibc on Linux), the functions NumPy calls for
 //! `float64` scalars; this env only runs on the host.
 
-use super::registry::{self, EnvSpec, ParamSpec};
+use super::registry::{self, EnvSpec, ObsDoc, ParamSpec};
 use super::{EnvError, MetaEnv, Step, Task, parse_state, unit_to_box, validate_action};
 use core::f64::consts::PI;
 use rand::{Rng, SeedableRng};
@@ -65,7 +65,10 @@ pub const SPEC: EnvSpec = EnvSpec {
               distribution",
     obs_dim: 3,
     action_dim: 1,
-    obs_doc: "[cos theta, sin theta, theta_dot]",
+    obs_doc: ObsDoc {
+        names: &["cos_th", "sin_th", "th_dot"],
+        note: "cos and sin of the angle theta, and its rate",
+    },
     state_doc: "[theta, theta_dot]",
     max_path_length: MAX_PATH_LENGTH,
     num_train_tasks: NUM_TRAIN_TASKS,

@@ -23,6 +23,36 @@ pub struct ParamSpec {
     pub positive: bool,
 }
 
+/// What an env's observation holds: the names of its values, in order, and a note on what the
+/// names leave out. `csp envs` prints it, and `csp envs --json` writes it, as one line: the names
+/// in brackets, then the note in parentheses.
+#[derive(Clone, Copy, Debug)]
+pub struct ObsDoc {
+    /// Short identifiers of the observation values, in order. Formulas name their inputs by
+    /// them ([`super::input_names`]), so exported formulas and golden files spell them so too.
+    pub names: &'static [&'static str],
+    /// What the values are beyond their names (scaling, clipping, which MuJoCo arrays); empty
+    /// when the names say it all.
+    pub note: &'static str,
+}
+
+impl std::fmt::Display for ObsDoc {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "[{}]", self.names.join(", "))?;
+        if !self.note.is_empty() {
+            write!(f, " ({})", self.note)?;
+        }
+        Ok(())
+    }
+}
+
+// As the line it prints, so that `csp envs --json` keeps `obs_doc` a string.
+impl serde::Serialize for ObsDoc {
+    fn serialize<S: serde::Serializer>(&self, serializer: S) -> Result<S::Ok, S::Error> {
+        serializer.collect_str(self)
+    }
+}
+
 /// Static description of one environment.
 #[derive(Clone, Copy, Debug, serde::Serialize)]
 pub struct EnvSpec {
@@ -36,8 +66,8 @@ pub struct EnvSpec {
     pub obs_dim: usize,
     /// Action size A (actions are in `[-1, 1]^A`).
     pub action_dim: usize,
-    /// What the observation holds, in order.
-    pub obs_doc: &'static str,
+    /// What the observation holds, in order: the one list of its values' names.
+    pub obs_doc: ObsDoc,
     /// The shape of the JSON physical state that `reset_to_state` (and `csp env rollout --state`)
     /// takes.
     pub state_doc: &'static str,
@@ -218,6 +248,82 @@ pub const MUJOCO_ENV_IDS: [&str; 4] = [
     "cheetah-vel-ood",
 ];
 
+/// Observation names of `inverted-double-pendulum-params`. The MuJoCo envs' names are here, not
+/// in their specs (which take them from here), because the specs exist only with the `mujoco`
+/// feature and [`super::input_names`] names the inputs of their formulas in every build.
+pub(crate) const INVERTED_DOUBLE_PENDULUM_OBS: &[&str] = &[
+    "x", "sin_q1", "sin_q2", "cos_q1", "cos_q2", "x_dot", "q1_dot", "q2_dot", "f_c",
+];
+/// Observation names of `hopper-params` (see [`INVERTED_DOUBLE_PENDULUM_OBS`]).
+pub(crate) const HOPPER_OBS: &[&str] = &[
+    "z",
+    "angle",
+    "thigh",
+    "leg",
+    "foot",
+    "x_dot",
+    "z_dot",
+    "angle_dot",
+    "thigh_dot",
+    "leg_dot",
+    "foot_dot",
+];
+/// Observation names of `walker2d-params` (see [`INVERTED_DOUBLE_PENDULUM_OBS`]).
+pub(crate) const WALKER2D_OBS: &[&str] = &[
+    "z",
+    "angle",
+    "thigh",
+    "leg",
+    "foot",
+    "thigh_l",
+    "leg_l",
+    "foot_l",
+    "x_dot",
+    "z_dot",
+    "angle_dot",
+    "thigh_dot",
+    "leg_dot",
+    "foot_dot",
+    "thigh_l_dot",
+    "leg_l_dot",
+    "foot_l_dot",
+];
+/// Observation names of `cheetah-vel-ood` (see [`INVERTED_DOUBLE_PENDULUM_OBS`]).
+pub(crate) const CHEETAH_VEL_OBS: &[&str] = &[
+    "z",
+    "angle",
+    "bthigh",
+    "bshin",
+    "bfoot",
+    "fthigh",
+    "fshin",
+    "ffoot",
+    "x_dot",
+    "z_dot",
+    "angle_dot",
+    "bthigh_dot",
+    "bshin_dot",
+    "bfoot_dot",
+    "fthigh_dot",
+    "fshin_dot",
+    "ffoot_dot",
+];
+
+/// The observation names of MuJoCo env `id` in any build, with or without the `mujoco` feature
+/// (empty for an id that is no MuJoCo env).
+pub(crate) fn mujoco_obs_names(id: &str) -> &'static [&'static str] {
+    const NAMES: [&[&str]; 4] = [
+        INVERTED_DOUBLE_PENDULUM_OBS,
+        HOPPER_OBS,
+        WALKER2D_OBS,
+        CHEETAH_VEL_OBS,
+    ];
+    MUJOCO_ENV_IDS
+        .iter()
+        .position(|&m| m == id)
+        .map_or(&[], |i| NAMES[i])
+}
+
 /// The MuJoCo env ids that this build lacks (all of them without the `mujoco` feature).
 pub fn unavailable_env_ids() -> &'static [&'static str] {
     if cfg!(feature = "mujoco") {
@@ -279,6 +385,26 @@ mod tests {
                 spec.param_values(task).unwrap();
             }
         }
+    }
+
+    #[test]
+    fn observation_names_are_the_specs() {
+        for spec in env_specs() {
+            assert_eq!(spec.obs_doc.names.len(), spec.obs_dim, "{}", spec.id);
+            assert_eq!(super::super::input_names(spec.id), spec.obs_doc.names);
+        }
+        for id in MUJOCO_ENV_IDS {
+            let names = super::super::input_names(id);
+            assert!(!names.is_empty(), "{id}");
+            if let Ok(spec) = env_spec(id) {
+                assert_eq!(names, spec.obs_doc.names, "{id}");
+            }
+        }
+        assert_eq!(super::super::input_names("nope"), &[] as &[&str]);
+        let cartpole = env_spec("cartpole-fl-ood").unwrap();
+        assert_eq!(cartpole.obs_doc.to_string(), "[x, x_dot, theta, theta_dot]");
+        let json = serde_json::to_value(cartpole).unwrap();
+        assert_eq!(json["obs_doc"], "[x, x_dot, theta, theta_dot]");
     }
 
     #[test]

@@ -31,7 +31,7 @@
 
 pub mod params;
 
-use super::registry::{self, EnvSpec, ParamSpec};
+use super::registry::{self, EnvSpec, ObsDoc, ParamSpec};
 use super::{EnvError, MetaEnv, Step, Task, unit_to_box, validate_action};
 use mujoco_rs::prelude::{MjData, MjModel, MjtObjBase};
 use rand::{Rng, SeedableRng};
@@ -161,8 +161,10 @@ pub const INVERTED_DOUBLE_PENDULUM_SPEC: EnvSpec = EnvSpec {
     summary: PARAMS_SUMMARY,
     obs_dim: 9,
     action_dim: 1,
-    obs_doc: "[x, sin q1, sin q2, cos q1, cos q2, clip(qvel, -10, 10) (3), \
-              clip(qfrc_constraint[0], -10, 10)]",
+    obs_doc: ObsDoc {
+        names: registry::INVERTED_DOUBLE_PENDULUM_OBS,
+        note: "velocities clip(qvel, -10, 10), f_c = clip(qfrc_constraint[0], -10, 10)",
+    },
     state_doc: STATE_DOC,
     max_path_length: MAX_PATH_LENGTH,
     num_train_tasks: 40,
@@ -179,7 +181,10 @@ pub const HOPPER_SPEC: EnvSpec = EnvSpec {
     summary: PARAMS_SUMMARY,
     obs_dim: 11,
     action_dim: 3,
-    obs_doc: "[qpos[1..] (z, angle, thigh, leg, foot), clip(qvel, -10, 10) (6)]",
+    obs_doc: ObsDoc {
+        names: registry::HOPPER_OBS,
+        note: "qpos[1..], then clip(qvel, -10, 10)",
+    },
     state_doc: STATE_DOC,
     max_path_length: MAX_PATH_LENGTH,
     num_train_tasks: 40,
@@ -196,7 +201,10 @@ pub const WALKER2D_SPEC: EnvSpec = EnvSpec {
     summary: PARAMS_SUMMARY,
     obs_dim: 17,
     action_dim: 6,
-    obs_doc: "[qpos[1..] (z, angle, 3 right and 3 left joint angles), clip(qvel, -10, 10) (9)]",
+    obs_doc: ObsDoc {
+        names: registry::WALKER2D_OBS,
+        note: "qpos[1..], then clip(qvel, -10, 10); _l is the left leg",
+    },
     state_doc: STATE_DOC,
     max_path_length: MAX_PATH_LENGTH,
     num_train_tasks: 40,
@@ -224,7 +232,10 @@ pub const CHEETAH_VEL_SPEC: EnvSpec = EnvSpec {
               velocities lie above the training range",
     obs_dim: 17,
     action_dim: 6,
-    obs_doc: "[qpos[1..] (z, angle, 6 joint angles), qvel (9)]",
+    obs_doc: ObsDoc {
+        names: registry::CHEETAH_VEL_OBS,
+        note: "qpos[1..], then qvel; b and f are the back and front leg",
+    },
     state_doc: STATE_DOC,
     max_path_length: MAX_PATH_LENGTH,
     num_train_tasks: 50,

@@ -1,30 +1,33 @@
-//! Makes the golden vectors of the firmware crate (`csp-embedded`).
+//! `make-firmware-bank`: makes the golden vectors of the firmware crate (`csp-embedded`).
 //!
 //! Without `--golden-for` it remakes the committed fixtures: `csp-embedded/banks/handmade.bin` (a
 //! policy bank of CartPole policies made in code) and `csp-embedded/banks/handmade.golden.rs` (the
 //! observations, actions and 200-step closed-loop trajectories csp-core computes for it on the
 //! host), and `banks/operators.bin` with `banks/operators.golden.rs` (policies that use every
-//! operator, whose golden vectors hold errors as well as actions; `csp_tests::operators_net`). With `--golden-for BANK.bin` it writes the golden vectors of any CartPole-shaped bank
-//! file, for example one `csp export` made from a trained agent (see `csp_tests::golden_for`).
+//! operator, whose golden vectors hold errors as well as actions;
+//! `csp_test_kit::firmware::operators_net`). With `--golden-for BANK.bin` it writes the golden
+//! vectors of any CartPole-shaped bank file, for example one `csp export` made from a trained
+//! agent (see `csp_test_kit::firmware::golden_for`).
 //!
 //! ```text
-//! cargo run -p csp-tests --bin make-firmware-bank             # write the fixtures
-//! cargo run -p csp-tests --bin make-firmware-bank -- --check  # fail if they are out of date
-//! cargo run -p csp-tests --bin make-firmware-bank -- --search # print coefficients per context
-//! cargo run -p csp-tests --bin make-firmware-bank -- --out DIR
-//! cargo run -p csp-tests --bin make-firmware-bank -- --golden-for BANK.bin [--out FILE.golden.rs]
-//! cargo run -p csp-tests --bin make-firmware-bank -- --capacity csp-embedded/banks/capacity.bin
+//! cargo run -p csp-tools --bin make-firmware-bank             # write the fixtures
+//! cargo run -p csp-tools --bin make-firmware-bank -- --check  # fail if they are out of date
+//! cargo run -p csp-tools --bin make-firmware-bank -- --search # print coefficients per context
+//! cargo run -p csp-tools --bin make-firmware-bank -- --out DIR
+//! cargo run -p csp-tools --bin make-firmware-bank -- --golden-for BANK.bin [--out FILE.golden.rs]
+//! cargo run -p csp-tools --bin make-firmware-bank -- --capacity csp-embedded/banks/capacity.bin
 //! ```
 //!
 //! `--capacity FILE` writes the largest bank the default firmware accepts (the capacity the build
 //! script gives the default bank, `banks/trained-cartpole.bin`, with every policy slot used and
-//! the pools filled; `csp_tests::capacity_bank`), which `check-size.sh` runs for the peak stack.
+//! the pools filled; `csp_test_kit::firmware::capacity_bank`), which `check-size.sh` runs for the
+//! peak stack.
 //!
 //! `--golden-for` writes `--out` (default: the bank's path with `.bin` replaced by `.golden.rs`,
 //! where the firmware's build script looks for it) and prints one line per context with the
 //! steps its golden episode kept the pole up.
 
-use csp_tests as bank;
+use csp_test_kit::firmware as bank;
 use std::path::PathBuf;
 use std::process::ExitCode;
 
@@ -32,7 +35,8 @@ const USAGE: &str = "usage: make-firmware-bank [--check] [--search] [--out DIR]\
                      make-firmware-bank --golden-for BANK.bin [--out FILE.golden.rs]\n       \
                      make-firmware-bank --capacity FILE.bin";
 
-fn main() -> ExitCode {
+/// Runs `make-firmware-bank` with the process's arguments.
+pub fn main() -> ExitCode {
     let mut out: Option<PathBuf> = None;
     let mut golden_for: Option<PathBuf> = None;
     let (mut check, mut search) = (false, false);
@@ -161,7 +165,7 @@ fn main() -> ExitCode {
             }
         }
         if stale {
-            eprintln!("rerun: cargo run -p csp-tests --bin make-firmware-bank");
+            eprintln!("rerun: cargo run -p csp-tools --bin make-firmware-bank");
             return ExitCode::FAILURE;
         }
         println!("firmware fixtures are up to date");

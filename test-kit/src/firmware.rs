@@ -1,5 +1,5 @@
-//! Shared code of the workspace's end-to-end tests, and the generator of the firmware's golden
-//! vectors (`make-firmware-bank`).
+//! The firmware's fixtures and golden vectors (what `csp-tools`' `make-firmware-bank` writes), and
+//! the CartPole closed loop they record, for the workspace's end-to-end tests.
 //!
 //! Two kinds of firmware fixtures are made here:
 //!
@@ -22,12 +22,12 @@
 //!
 //! The golden format is `csp-embedded/src/golden.rs`; the firmware includes the file at build
 //! time (`CSP_GOLDEN`) and compares bit for bit.
-#![forbid(unsafe_code)]
 
+use crate::{Net, SplitMix};
 use csp_core::EvalError;
 use csp_core::arch::{Arch, ArchKind};
-use csp_core::bank::{ActionMap, Context, PolicyBank, PolicyRef};
-use csp_core::dense::{NetworkParams, evaluate};
+use csp_core::bank::{ActionMap, Context, HostBank, PolicyBank, PolicyRef};
+use csp_core::dense::evaluate;
 use csp_core::ops::Op;
 use csp_core::plants::cartpole::{CartPoleParams, CartPoleState, is_terminal, observe, step};
 use std::fmt::Write as _;
@@ -40,8 +40,6 @@ pub const CHECK_STARTS: usize = 16;
 /// The hand-made bank's capacity, and the least the firmware's `csp_embedded::Bank` has
 /// (`PolicyBank<8, 64>`; its build script raises the capacity for a bank that needs more).
 pub type Bank = PolicyBank<8, 64>;
-/// A capacity for any bank the host exports: csp-host's `HostBank` (about 430 KB; always boxed).
-pub type AnyBank = PolicyBank<128, 8192>;
 
 /// One context of the bank and the coefficients of its policy.
 #[derive(Clone, Copy, Debug)]
@@ -112,28 +110,6 @@ pub fn plant(values: &[f32]) -> CartPoleParams {
     CartPoleParams::with_task(f64::from(values[0]), f64::from(values[1]))
 }
 
-/// A full arch-0 network in the flat layout.
-#[derive(Clone, Debug)]
-pub struct Net {
-    /// Weights (`arch.num_weights()`).
-    pub w: Vec<f32>,
-    /// Mask (`arch.num_weights()`).
-    pub m: Vec<bool>,
-    /// Biases (`arch.num_biases()`).
-    pub b: Vec<f32>,
-}
-
-impl Net {
-    /// Borrowed parameters for csp-core.
-    pub fn params(&self) -> NetworkParams<'_> {
-        NetworkParams {
-            weights: &self.w,
-            mask: &self.m,
-            biases: &self.b,
-        }
-    }
-}
-
 /// The arch-0 network of CartPole (n = 4).
 pub fn arch() -> Arch {
     Arch::new(ArchKind::Arranged0, 4).expect("arch 0 takes 4 inputs")
@@ -141,38 +117,15 @@ pub fn arch() -> Arch {
 
 /// `tanh(c1*theta + c2*theta_dot + b)` inside the full arch-0 network, with an inert dead branch.
 pub fn cartpole_net(arch: &Arch, c1: f32, c2: f32, b: f32) -> Net {
-    let mut net = Net {
-        w: vec![0.0; arch.num_weights()],
-        m: vec![false; arch.num_weights()],
-        b: vec![0.0; arch.num_biases()],
-    };
+    let mut net = Net::zeros(arch);
     let out = arch.num_layers();
-    set_weight(arch, &mut net, out, 0, 2, c1);
-    set_weight(arch, &mut net, out, 0, 3, c2);
+    net.set(arch, out, 0, 2, c1);
+    net.set(arch, out, 0, 3, c2);
     // Dead branch: layer-1 product #0 of x and x_dot; nothing reads it, so it compiles away.
-    set_weight(arch, &mut net, 0, 0, 0, 0.75);
-    set_weight(arch, &mut net, 0, 1, 1, -1.25);
+    net.set(arch, 0, 0, 0, 0.75);
+    net.set(arch, 0, 1, 1, -1.25);
     net.b[arch.bias_offset(out)] = b;
     net
-}
-
-/// splitmix64: the deterministic generator of every pseudo-random number here.
-pub struct SplitMix(pub u64);
-
-impl SplitMix {
-    /// Next 64 random bits.
-    pub fn next_u64(&mut self) -> u64 {
-        self.0 = self.0.wrapping_add(0x9E37_79B9_7F4A_7C15);
-        let mut z = self.0;
-        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-        z ^ (z >> 31)
-    }
-
-    /// Uniform in `[lo, hi)`.
-    pub fn uniform(&mut self, lo: f64, hi: f64) -> f64 {
-        lo + (hi - lo) * ((self.next_u64() >> 11) as f64 / (1u64 << 53) as f64)
-    }
 }
 
 /// Gymnasium's reset distribution: every state value uniform in [-0.05, 0.05).
@@ -584,14 +537,6 @@ pub fn generate() -> Result<Fixtures, String> {
     fixtures(&arch, &TASKS, nets, Kind::HandMade, header)
 }
 
-/// Sets the weight of input `input` of unit `unit` of layer `l` (the output layer is
-/// `l == arch.num_layers()`).
-fn set_weight(arch: &Arch, net: &mut Net, l: usize, unit: usize, input: usize, w: f32) {
-    let i = arch.weight_offset(l) + unit * arch.layer_input_dim(l) + input;
-    net.w[i] = w;
-    net.m[i] = true;
-}
-
 /// The first linear unit of the `op`-th operator of layer `l` (its arguments follow it).
 fn first_unit(arch: &Arch, l: usize, op: usize) -> usize {
     arch.layer_ops(l)[..op].iter().map(|o| o.arity()).sum()
@@ -617,50 +562,36 @@ pub fn operators_net(arch: &Arch, k: usize) -> Net {
     let s = 1.0 + 0.25 * k as f32;
     // Layer 0, mul #2: x * x_dot.
     let u = first_unit(arch, 0, 2);
-    set_weight(arch, &mut net, 0, u, x, 1.0);
-    set_weight(arch, &mut net, 0, u + 1, x_dot, 1.0);
-    set_weight(arch, &mut net, out, 0, op_slot(arch, 0, 2), 0.01 * s);
+    net.set(arch, 0, u, x, 1.0);
+    net.set(arch, 0, u + 1, x_dot, 1.0);
+    net.set(arch, out, 0, op_slot(arch, 0, 2), 0.01 * s);
     // Layer 2, div #0: theta / (0.2*x + 1).
     let u = first_unit(arch, 2, 0);
-    set_weight(arch, &mut net, 2, u, theta, 1.0);
-    set_weight(arch, &mut net, 2, u + 1, x, 0.2);
+    net.set(arch, 2, u, theta, 1.0);
+    net.set(arch, 2, u + 1, x, 0.2);
     net.b[arch.bias_offset(2) + u + 1] = 1.0;
-    set_weight(arch, &mut net, out, 0, op_slot(arch, 2, 0), 0.5 * s);
+    net.set(arch, out, 0, op_slot(arch, 2, 0), 0.5 * s);
     // Layer 3: log(0.5*x + 1), exp(0.3*theta_dot), sin(-1.061*theta_dot - 0.07862), cos(2*x).
     let (log, exp, sin, cos) = (0, 1, 2, 5);
-    set_weight(arch, &mut net, 3, first_unit(arch, 3, log), x, 0.5);
+    net.set(arch, 3, first_unit(arch, 3, log), x, 0.5);
     net.b[arch.bias_offset(3) + first_unit(arch, 3, log)] = 1.0;
-    set_weight(arch, &mut net, out, 0, op_slot(arch, 3, log), 0.02 * s);
-    set_weight(arch, &mut net, 3, first_unit(arch, 3, exp), theta_dot, 0.3);
-    set_weight(arch, &mut net, out, 0, op_slot(arch, 3, exp), 0.02 * s);
-    set_weight(
-        arch,
-        &mut net,
-        3,
-        first_unit(arch, 3, sin),
-        theta_dot,
-        -1.061,
-    );
+    net.set(arch, out, 0, op_slot(arch, 3, log), 0.02 * s);
+    net.set(arch, 3, first_unit(arch, 3, exp), theta_dot, 0.3);
+    net.set(arch, out, 0, op_slot(arch, 3, exp), 0.02 * s);
+    net.set(arch, 3, first_unit(arch, 3, sin), theta_dot, -1.061);
     net.b[arch.bias_offset(3) + first_unit(arch, 3, sin)] = -0.07862;
-    set_weight(arch, &mut net, out, 0, op_slot(arch, 3, sin), -0.1786 * s);
-    set_weight(arch, &mut net, 3, first_unit(arch, 3, cos), x, 2.0);
-    set_weight(arch, &mut net, out, 0, op_slot(arch, 3, cos), 0.01 * s);
+    net.set(arch, out, 0, op_slot(arch, 3, sin), -0.1786 * s);
+    net.set(arch, 3, first_unit(arch, 3, cos), x, 2.0);
+    net.set(arch, out, 0, op_slot(arch, 3, cos), 0.01 * s);
     // Layer 4, div #1: sin(...) / (0.5*theta + 2), nested.
     let u = first_unit(arch, 4, 1);
-    set_weight(arch, &mut net, 4, u, op_slot(arch, 3, sin), 1.0);
-    set_weight(arch, &mut net, 4, u + 1, theta, 0.5);
+    net.set(arch, 4, u, op_slot(arch, 3, sin), 1.0);
+    net.set(arch, 4, u + 1, theta, 0.5);
     net.b[arch.bias_offset(4) + u + 1] = 2.0;
-    set_weight(arch, &mut net, out, 0, op_slot(arch, 4, 1), 0.05 * s);
+    net.set(arch, out, 0, op_slot(arch, 4, 1), 0.05 * s);
     // Layer 5, exp #3: exp(0.5*cos(2*x)), nested.
-    set_weight(
-        arch,
-        &mut net,
-        5,
-        first_unit(arch, 5, 3),
-        op_slot(arch, 3, cos),
-        0.5,
-    );
-    set_weight(arch, &mut net, out, 0, op_slot(arch, 5, 3), -0.01 * s);
+    net.set(arch, 5, first_unit(arch, 5, 3), op_slot(arch, 3, cos), 0.5);
+    net.set(arch, out, 0, op_slot(arch, 5, 3), -0.01 * s);
     net
 }
 
@@ -701,13 +632,13 @@ pub fn overflow_net(arch: &Arch) -> Net {
     let out = arch.num_layers();
     let theta_dot = 3;
     let q = first_unit(arch, 0, 1);
-    set_weight(arch, &mut net, 0, q, theta_dot, 1.0);
-    set_weight(arch, &mut net, 0, q + 1, theta_dot, 1.0);
+    net.set(arch, 0, q, theta_dot, 1.0);
+    net.set(arch, 0, q + 1, theta_dot, 1.0);
     for (l, sign) in [(4, 1.0f32), (5, -1.0)] {
         let u = first_unit(arch, l, 3);
-        set_weight(arch, &mut net, l, u, op_slot(arch, 0, 1), 200.0);
+        net.set(arch, l, u, op_slot(arch, 0, 1), 200.0);
         net.b[arch.bias_offset(l) + u] = -0.5;
-        set_weight(arch, &mut net, out, 0, op_slot(arch, l, 3), sign * 1e37);
+        net.set(arch, out, 0, op_slot(arch, l, 3), sign * 1e37);
     }
     net
 }
@@ -784,7 +715,7 @@ fn fixtures(
 /// entries per pool) = (at least 8, at least 64), more when the blob needs more
 /// (`csp-embedded/build.rs` sizes it the same way).
 pub fn firmware_capacity(blob: &[u8]) -> Result<(usize, usize), String> {
-    let mut bank = Box::new(AnyBank::empty());
+    let mut bank = Box::new(HostBank::empty());
     bank.decode_into(blob).map_err(|e| e.to_string())?;
     let (a, b, c, d) = bank.pool_usage();
     Ok((bank.len().max(8), a.max(b).max(c).max(d).max(64)))
@@ -800,8 +731,8 @@ pub fn capacity_bank(policies: usize, pool: usize) -> Result<Vec<u8>, String> {
     let mut rng = SplitMix(0xCA9A_C17E);
     let mut accepted: Vec<(Context, Net)> = Vec::new();
     // Compiles `nets` into a fresh bank; `None` when they exceed the capacity.
-    let build = |nets: &[(Context, Net)]| -> Result<Option<Box<AnyBank>>, String> {
-        let mut bank = Box::new(AnyBank::new(arch, 1).map_err(|e| e.to_string())?);
+    let build = |nets: &[(Context, Net)]| -> Result<Option<Box<HostBank>>, String> {
+        let mut bank = Box::new(HostBank::new(arch, 1).map_err(|e| e.to_string())?);
         for (ctx, net) in nets {
             bank.push_compiled(&arch, ctx.clone(), &[net.params()], &[ActionMap::UNIT])
                 .map_err(|e| e.to_string())?;
@@ -895,7 +826,7 @@ pub fn golden_for(blob: &[u8], name: &str) -> Result<BankGolden, String> {
 }
 
 fn golden_for_inner(blob: &[u8], name: &str) -> Result<BankGolden, String> {
-    let mut bank = Box::new(AnyBank::empty());
+    let mut bank = Box::new(HostBank::empty());
     bank.decode_into(blob)
         .map_err(|e| format!("{name}: the bank does not decode: {e}"))?;
     if bank.n_obs() != 4 || bank.n_actions() != 1 {
