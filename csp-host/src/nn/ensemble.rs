@@ -31,40 +31,24 @@ impl Ensemble {
         rng: &mut Rng,
         device: &Device,
     ) -> Self {
-        let mut weights = Vec::new();
-        let mut biases = Vec::new();
         let layers = sizes.len() - 1;
-        for l in 0..layers {
-            let (fan_in, fan_out) = (sizes[l], sizes[l + 1]);
-            let bound = 1.0 / (fan_in as f32).sqrt();
-            let w: Vec<f32> = (0..members * fan_in * fan_out)
-                .map(|_| rng.random_range(-bound..bound))
-                .collect();
-            let b: Vec<f32> = match (l + 1 == layers, last_bias) {
-                (true, Some(v)) => vec![v; members * fan_out],
-                _ => (0..members * fan_out)
+        let values = (0..layers)
+            .map(|l| {
+                let (fan_in, fan_out) = (sizes[l], sizes[l + 1]);
+                let bound = 1.0 / (fan_in as f32).sqrt();
+                let w: Vec<f32> = (0..members * fan_in * fan_out)
                     .map(|_| rng.random_range(-bound..bound))
-                    .collect(),
-            };
-            weights.push(Param::new(
-                format!("{name}.w{l}"),
-                vec![members, fan_in, fan_out],
-                w,
-                device,
-            ));
-            biases.push(Param::new(
-                format!("{name}.b{l}"),
-                vec![members, 1, fan_out],
-                b,
-                device,
-            ));
-        }
-        Self {
-            members,
-            sizes: sizes.to_vec(),
-            weights,
-            biases,
-        }
+                    .collect();
+                let b: Vec<f32> = match (l + 1 == layers, last_bias) {
+                    (true, Some(v)) => vec![v; members * fan_out],
+                    _ => (0..members * fan_out)
+                        .map(|_| rng.random_range(-bound..bound))
+                        .collect(),
+                };
+                (w, b)
+            })
+            .collect();
+        Self::from_values(name, members, sizes, values, device)
     }
 
     /// A new ensemble whose member `k` gets the values an [`super::Mlp`] with `init` would get
@@ -85,24 +69,31 @@ impl Ensemble {
                     .collect()
             })
             .collect();
-        let mut weights = Vec::new();
-        let mut biases = Vec::new();
-        for l in 0..layers {
-            let w = drawn.iter().flat_map(|m| m[l].0.iter().copied()).collect();
-            let b = drawn.iter().flat_map(|m| m[l].1.iter().copied()).collect();
+        let values = (0..layers)
+            .map(|l| {
+                let w = drawn.iter().flat_map(|m| m[l].0.iter().copied()).collect();
+                let b = drawn.iter().flat_map(|m| m[l].1.iter().copied()).collect();
+                (w, b)
+            })
+            .collect();
+        Self::from_values(name, members, sizes, values, device)
+    }
+
+    /// The ensemble of per-layer `(weights, biases)`, every member's values one after another.
+    fn from_values(
+        name: &str,
+        members: usize,
+        sizes: &[usize],
+        values: Vec<(Vec<f32>, Vec<f32>)>,
+        device: &Device,
+    ) -> Self {
+        let (mut weights, mut biases) = (Vec::new(), Vec::new());
+        for (l, (w, b)) in values.into_iter().enumerate() {
             let (fan_in, fan_out) = (sizes[l], sizes[l + 1]);
-            weights.push(Param::new(
-                format!("{name}.w{l}"),
-                vec![members, fan_in, fan_out],
-                w,
-                device,
-            ));
-            biases.push(Param::new(
-                format!("{name}.b{l}"),
-                vec![members, 1, fan_out],
-                b,
-                device,
-            ));
+            let shape = vec![members, fan_in, fan_out];
+            weights.push(Param::new(format!("{name}.w{l}"), shape, w, device));
+            let shape = vec![members, 1, fan_out];
+            biases.push(Param::new(format!("{name}.b{l}"), shape, b, device));
         }
         Self {
             members,
