@@ -13,7 +13,7 @@ use crate::config::{ConfigError, check};
 use crate::nn::rng::Rng;
 use crate::nn::{
     Adam, AdamConfig, AdamState, Device, Ensemble, MlpInit, NamedValues, NnError, Parameters,
-    Tensor, soft_update, tensor2, tensor3, to_scalar,
+    Tensor, soft_update, tensor2, to_scalar,
 };
 use crate::pearl::buffer::Batch;
 use crate::pearl::encoder::{ContextEncoder, EncoderConfig};
@@ -379,11 +379,6 @@ impl Sac {
         let mut terms: Vec<(&'static str, f32)> = SAC_TERMS.into_iter().zip(values).collect();
         terms.extend(extra);
         StepStats { terms }
-    }
-
-    /// Builds a rank-3 `[T, B, n]` tensor (helper for callers assembling batches).
-    pub fn grouped(values: Vec<f32>, t: usize, b: usize, n: usize, device: &Device) -> Tensor<3> {
-        tensor3(values, [t, b, n], device)
     }
 }
 
