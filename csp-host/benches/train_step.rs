@@ -1,8 +1,11 @@
-//! One full meta-training gradient step (encoder, twin critics, policy, target update) at the
-//! paper's sizes for cartpole-fl-ood: meta-batch 10, 256 RL rows and 100 context rows per task,
-//! critics 300x3, encoder 200x3, latent 5; with PEARL's policy (300x3) and with CSP's (arch 0,
-//! generators 64x2 per action dim, two relaxed masks), the latter also at Hopper's sizes
-//! (n = 11, A = 3).
+//! One full meta-training gradient step (encoder, twin critics, policy, target update), with
+//! PEARL's policy and with CSP's (arch 0, generators 64x2 per action dim, two relaxed masks), at
+//! CartPole's (n = 4, A = 1) and Hopper's (n = 11, A = 3) observation and action sizes, and at
+//! two network sizes:
+//! - the paper's (`*_paper_sizes`): meta-batch 10, 256 RL rows and 100 context rows per task,
+//!   critics 300x3, encoder 200x3, PEARL's policy 300x3, latent 5;
+//! - the quick presets' (`*_quick_sizes`): meta-batch 8, 128 RL rows and 64 context rows,
+//!   critics 128x2, encoder 64x2, PEARL's policy 64x2.
 //!
 //! Run with `cargo bench -p csp-host --bench train_step`; pin to one core with
 //! `taskset -c 0 cargo bench ...`. Throughput is reported as steps per second.
@@ -11,13 +14,13 @@
 #![allow(missing_docs)]
 
 use criterion::{Criterion, Throughput, criterion_group, criterion_main};
-use csp_host::nn::rng::{Rng, normals, seeded};
-use csp_host::nn::{Device, train_device};
+use csp_host::nn::rng::{normals, seeded};
+use csp_host::nn::train_device;
 use csp_host::pearl::buffer::Batch;
 use csp_host::pearl::encoder::EncoderConfig;
 use csp_host::policies::csp::CspConfig;
 use csp_host::policies::pearl_mlp::PearlMlpConfig;
-use csp_host::policies::{PolicySizes, TrainPolicy};
+use csp_host::policies::{PolicySizes, TrainPolicy as _};
 use csp_host::sac::{Sac, SacConfig, StepBatch, ValueNets};
 use std::time::Duration;
 
@@ -44,50 +47,88 @@ fn paper_batch(t: usize, b: usize, c: usize, n: usize, a: usize) -> StepBatch {
     }
 }
 
-/// Critics, encoder and optimisers at the paper's sizes (the defaults) for `policy`.
-fn learner(
-    sizes: PolicySizes,
-    policy: &dyn TrainPolicy,
-    rng: &mut Rng,
-    dev: &Device,
-) -> (ValueNets, Sac) {
-    let (sac_cfg, enc_cfg) = (SacConfig::default(), EncoderConfig::default());
-    let nets = ValueNets::new(sizes, &sac_cfg, &enc_cfg, rng, dev);
-    let sac = Sac::new(&sac_cfg, &enc_cfg, &nets, policy);
-    (nets, sac)
+/// The step's sizes: meta-batch, RL rows and context rows per task, and the hidden sizes of
+/// the critics, the encoder and PEARL's policy.
+struct StepSizes {
+    name: &'static str,
+    tasks: usize,
+    rows: usize,
+    context_rows: usize,
+    q_hidden: Vec<usize>,
+    encoder_hidden: Vec<usize>,
+    policy_hidden: Vec<usize>,
 }
 
 fn bench(c: &mut Criterion) {
     let dev = train_device();
     let mut rng = seeded(0, 0);
-    let sizes = |obs_dim, action_dim| PolicySizes {
-        obs_dim,
-        action_dim,
-        latent_dim: 5,
-    };
-    let cartpole = sizes(4, 1);
-    let mut policy = PearlMlpConfig::default().init(cartpole, &mut rng, &dev);
-    let (mut nets, mut sac) = learner(cartpole, &policy, &mut rng, &dev);
-    let batch = paper_batch(10, 256, 100, 4, 1);
     let mut g = c.benchmark_group("train_step");
     g.throughput(Throughput::Elements(1));
     g.sample_size(10);
     g.warm_up_time(Duration::from_secs(3));
     g.measurement_time(Duration::from_secs(20));
-    g.bench_function("cartpole_paper_sizes", |bch| {
-        bch.iter(|| sac.step(&mut policy, &mut nets, &batch, &mut rng, &dev));
-    });
-    for (name, n, a) in [
-        ("csp_cartpole_paper_sizes", 4, 1),
-        ("csp_hopper_paper_sizes", 11, 3),
-    ] {
-        let mut csp = CspConfig::default().init(sizes(n, a), &mut rng, &dev);
-        csp.begin_iteration(10);
-        let (mut nets, mut sac) = learner(sizes(n, a), &csp, &mut rng, &dev);
-        let batch = paper_batch(10, 256, 100, n, a);
-        g.bench_function(name, |bch| {
-            bch.iter(|| sac.step(&mut csp, &mut nets, &batch, &mut rng, &dev));
-        });
+    let step_sizes = [
+        StepSizes {
+            name: "paper_sizes",
+            tasks: 10,
+            rows: 256,
+            context_rows: 100,
+            q_hidden: vec![300; 3],
+            encoder_hidden: vec![200; 3],
+            policy_hidden: vec![300; 3],
+        },
+        StepSizes {
+            name: "quick_sizes",
+            tasks: 8,
+            rows: 128,
+            context_rows: 64,
+            q_hidden: vec![128; 2],
+            encoder_hidden: vec![64; 2],
+            policy_hidden: vec![64; 2],
+        },
+    ];
+    for sz in &step_sizes {
+        let sac_cfg = SacConfig {
+            q_hidden: sz.q_hidden.clone(),
+            ..Default::default()
+        };
+        let enc_cfg = EncoderConfig {
+            hidden: sz.encoder_hidden.clone(),
+            embedding_batch_size: sz.context_rows,
+            ..Default::default()
+        };
+        for (env, n, a) in [("cartpole", 4, 1), ("hopper", 11, 3)] {
+            let sizes = PolicySizes {
+                obs_dim: n,
+                action_dim: a,
+                latent_dim: 5,
+            };
+            let batch = paper_batch(sz.tasks, sz.rows, sz.context_rows, n, a);
+            // The historical name of the first case (PEARL at CartPole's paper sizes) is kept so
+            // that earlier reports compare.
+            let pearl_name = if env == "cartpole" && sz.name == "paper_sizes" {
+                "cartpole_paper_sizes".to_string()
+            } else {
+                format!("pearl_{env}_{}", sz.name)
+            };
+            let pearl_cfg = PearlMlpConfig {
+                hidden: sz.policy_hidden.clone(),
+                ..Default::default()
+            };
+            let mut policy = pearl_cfg.init(sizes, &mut rng, &dev);
+            let mut nets = ValueNets::new(sizes, &sac_cfg, &enc_cfg, &mut rng, &dev);
+            let mut sac = Sac::new(&sac_cfg, &enc_cfg, &nets, &policy);
+            g.bench_function(pearl_name, |bch| {
+                bch.iter(|| sac.step(&mut policy, &mut nets, &batch, &mut rng, &dev));
+            });
+            let mut csp = CspConfig::default().init(sizes, &mut rng, &dev);
+            csp.begin_iteration(10);
+            let mut nets = ValueNets::new(sizes, &sac_cfg, &enc_cfg, &mut rng, &dev);
+            let mut sac = Sac::new(&sac_cfg, &enc_cfg, &nets, &csp);
+            g.bench_function(format!("csp_{env}_{}", sz.name), |bch| {
+                bch.iter(|| sac.step(&mut csp, &mut nets, &batch, &mut rng, &dev));
+            });
+        }
     }
     g.finish();
 }
