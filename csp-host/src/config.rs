@@ -321,6 +321,7 @@ impl TrainConfig {
     /// bool, a list of integers written `300,300` or `[300, 300]`, or a name such as `arch1`).
     pub fn with_overrides(&self, overrides: &[String]) -> Result<Self, ConfigError> {
         let mut table = to_table(self);
+        let mut resolved = self.clone();
         for o in overrides {
             let (key, value) = o
                 .split_once('=')
@@ -367,16 +368,24 @@ impl TrainConfig {
                 }
                 _ => toml::Value::String(value.trim_matches('"').into()),
             };
-            // Checked per override, so that a bad name (an unknown architecture) is reported
+            // Parsed per override, so that a bad name (an unknown architecture) is reported
             // against the key that set it.
-            from_table::<Self>(table.clone()).map_err(|e| match e {
+            resolved = from_table::<Self>(table.clone()).map_err(|e| match e {
                 ConfigError::Toml(why) => err(&why),
                 e => e,
             })?;
         }
-        let c: Self = from_table(table)?;
-        c.validate()?;
-        Ok(c)
+        resolved.validate()?;
+        Ok(resolved)
+    }
+
+    /// The evaluation protocol of these settings: `[eval]` over trajectories of
+    /// `collect.max_path_length` steps, with context rows as the encoder reads them.
+    pub fn protocol(&self) -> crate::pearl::protocol::Protocol {
+        self.eval.protocol(
+            self.collect.max_path_length,
+            self.encoder.use_next_obs_in_context,
+        )
     }
 
     /// Checks every value's range, section by section.

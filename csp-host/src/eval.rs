@@ -58,9 +58,7 @@ pub fn evaluate_run(dir: &Path, num_evals: Option<usize>) -> Result<RunEval, Tra
         .collect();
     let lqr = if cfg.policy != PolicyKind::Lqr && LqrOracle::supports(&cfg.env) {
         let t = &cfg.train;
-        let protocol = t
-            .eval
-            .protocol(t.collect.max_path_length, t.encoder.use_next_obs_in_context);
+        let protocol = t.protocol();
         let mut oracle = LqrOracle::new();
         let idx: Vec<usize> = tasks.iter().map(|e| e.task).collect();
         let mut rng = seeded(cfg.seed, u64::MAX);

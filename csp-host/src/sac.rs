@@ -95,6 +95,15 @@ pub struct StepBatch {
 /// ([`TrainPolicy::loss_terms`]) follow.
 pub const SAC_TERMS: [&str; 5] = ["q_loss", "kl", "policy_loss", "log_pi", "q_pi"];
 
+/// The column names of a step's [`StepStats`] for `policy`: [`SAC_TERMS`], then the policy's.
+pub fn step_terms(policy: &dyn TrainPolicy) -> Vec<&'static str> {
+    SAC_TERMS
+        .iter()
+        .chain(policy.loss_terms())
+        .copied()
+        .collect()
+}
+
 /// Scalar diagnostics of one step, each with its column name.
 #[derive(Clone, Debug, Default, PartialEq)]
 pub struct StepStats {
@@ -354,15 +363,14 @@ impl Sac {
         );
         let log_pi: Tensor<2> = out.log_prob.reshape([s * rows, 1]);
         let mut loss = (log_pi.clone().mul_scalar(self.cfg.alpha) - q_pi_min.clone()).mean();
-        let names = policy.loss_terms();
         debug_assert_eq!(
-            names.len(),
+            policy.loss_terms().len(),
             out.extra_losses.len(),
             "loss_terms names each term"
         );
         let mut extra = Vec::with_capacity(out.extra_losses.len());
-        for (name, e) in names.iter().zip(out.extra_losses) {
-            extra.push((*name, to_scalar(e.clone())));
+        for e in out.extra_losses {
+            extra.push(to_scalar(e.clone()));
             loss = loss + e;
         }
         let grads = loss.backward();
@@ -376,8 +384,10 @@ impl Sac {
             to_scalar(log_pi.mean()),
             to_scalar(q_pi_min.mean()),
         ];
-        let mut terms: Vec<(&'static str, f32)> = SAC_TERMS.into_iter().zip(values).collect();
-        terms.extend(extra);
+        let terms = step_terms(policy)
+            .into_iter()
+            .zip(values.into_iter().chain(extra))
+            .collect();
         StepStats { terms }
     }
 }

@@ -7,7 +7,7 @@
 
 mod common;
 
-use common::metrics_without_wall;
+use common::{metrics_without_wall, without_wall};
 use csp_host::train::{CHECKPOINT_FORMAT, CspAgent, RunDir, Trainer};
 use std::path::{Path, PathBuf};
 use std::process::Command;
@@ -68,16 +68,7 @@ fn a_format_1_run_resumes_and_exports() {
         .unwrap();
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     let rows = metrics_without_wall(&dir);
-    let full: Vec<String> = {
-        let text = std::fs::read_to_string(fixture().join("full-metrics.csv")).unwrap();
-        text.lines()
-            .map(|l| {
-                let mut f: Vec<&str> = l.split(',').collect();
-                f.remove(2);
-                f.join(",")
-            })
-            .collect()
-    };
+    let full = without_wall(&std::fs::read_to_string(fixture().join("full-metrics.csv")).unwrap());
     assert_eq!(rows.len(), full.len(), "header and three iterations");
     assert_eq!(rows[..3], full[..3], "the header and the two stored rows");
     // The resumed iteration recomputes with burn's matrix kernels, which gemm picks per CPU

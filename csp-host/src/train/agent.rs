@@ -7,7 +7,6 @@ use crate::config::{RunConfig, TrainConfig};
 use crate::envs::{MetaEnv, make_env};
 use crate::nn::rng::{Rng, seeded};
 use crate::nn::{Device, NamedValues};
-use crate::pearl::encoder::ContextEncoder;
 use crate::policies::csp::CspPolicy;
 use crate::policies::lqr::LqrOracle;
 use crate::policies::{AnyPolicy, PolicyKind, PolicySizes};
@@ -81,11 +80,6 @@ impl Agent {
             .is_some()
             .then(|| ValueNets::new(sizes, &t.sac, &t.encoder, &mut init, device));
         Ok(Self { policy, nets })
-    }
-
-    /// The context encoder (`None` for untrained policies).
-    pub fn encoder(&self) -> Option<&ContextEncoder> {
-        self.nets.as_ref().map(|n| &n.encoder)
     }
 
     /// A snapshot of every parameter.

@@ -37,7 +37,7 @@ use crate::nn::{Device, NnError, train_device};
 use crate::pearl::protocol::{EvalError, TaskEval, evaluate_tasks};
 use crate::pearl::sampler::{CollectSizes, CollectSpec, collect};
 use crate::policies::{AnyPolicy, PolicyError, PolicyKind};
-use crate::sac::{SAC_TERMS, StepBatch};
+use crate::sac::{StepBatch, step_terms};
 use rand::Rng as _;
 use std::path::PathBuf;
 use std::time::Instant;
@@ -164,9 +164,7 @@ pub fn evaluate_agent(
     with_train: bool,
 ) -> Result<(Vec<TaskEval>, Vec<TaskEval>), TrainError> {
     let t = &cfg.train;
-    let protocol = t
-        .eval
-        .protocol(t.collect.max_path_length, t.encoder.use_next_obs_in_context);
+    let protocol = t.protocol();
     let mut rng = seeded(
         cfg.seed ^ salt.wrapping_mul(0x9E37_79B9_7F4A_7C15),
         STREAM_EVAL,
@@ -326,23 +324,18 @@ impl Trainer {
         let policy = self.agent.policy.trainable_mut().expect("trained policy");
         let nets = self.agent.nets.as_mut().expect("trained policy has nets");
         let ntrain = self.env.num_train_tasks();
-        let mut sums: Vec<(&'static str, f64)> = Vec::new();
+        // The columns are known before the first step, so an iteration without gradient steps
+        // keeps them, with zeros.
+        let mut sums: Vec<(&'static str, f64)> =
+            step_terms(policy).into_iter().map(|n| (n, 0.0)).collect();
         for _ in 0..steps {
             let batch = sample_batch(&self.cfg.train, &mut self.state, ntrain);
             let s = &mut self.state;
             let sac = s.sac.as_mut().expect("trained policy has optimisers");
             let stats = sac.step(policy, nets, &batch, &mut s.rng_train, &self.device);
-            if sums.is_empty() {
-                sums = stats.terms.iter().map(|(n, _)| (*n, 0.0)).collect();
-            }
             for ((_, acc), (_, v)) in sums.iter_mut().zip(&stats.terms) {
                 *acc += f64::from(*v);
             }
-        }
-        if sums.is_empty() {
-            // No gradient step this iteration: the columns stay, with zeros.
-            sums = SAC_TERMS.iter().map(|n| (*n, 0.0)).collect();
-            sums.extend(policy.loss_terms().iter().map(|n| (*n, 0.0)));
         }
         let n = steps.max(1) as f64;
         sums.into_iter()
@@ -401,11 +394,12 @@ impl Trainer {
     /// The metric columns of a run of this trainer's policy, for checkpoints of format 1 that
     /// stored values without names.
     fn v1_columns(&self) -> Vec<&'static str> {
-        let mut c = Vec::new();
-        if let Some(p) = self.agent.policy.trainable() {
-            c.extend(SAC_TERMS);
-            c.extend(p.loss_terms());
-        }
+        let mut c = self
+            .agent
+            .policy
+            .trainable()
+            .map(step_terms)
+            .unwrap_or_default();
         if let AnyPolicy::Csp(csp) = &self.agent.policy {
             c.extend(csp.rollout_metrics().iter().map(|(n, _)| *n));
         }
@@ -420,15 +414,17 @@ impl Trainer {
         };
         let (format, _) =
             postcard::take_from_bytes::<u32>(bytes).map_err(|e| bad(e.to_string()))?;
-        let ck = match format {
+        let (mut t, ck) = match format {
             CHECKPOINT_FORMAT => {
-                postcard::from_bytes::<Checkpoint>(bytes).map_err(|e| bad(e.to_string()))?
+                let ck: Checkpoint = postcard::from_bytes(bytes).map_err(|e| bad(e.to_string()))?;
+                (Self::new(RunConfig::from_toml(&ck.config)?)?, ck)
             }
             1 => {
                 let old: v1::CheckpointV1 =
                     postcard::from_bytes(bytes).map_err(|e| bad(e.to_string()))?;
-                let probe = Self::new(RunConfig::from_toml(&old.config)?)?;
-                old.upgrade(&probe.v1_columns())
+                let t = Self::new(RunConfig::from_toml(&old.config)?)?;
+                let ck = old.upgrade(&t.v1_columns());
+                (t, ck)
             }
             f => {
                 return Err(bad(format!(
@@ -436,8 +432,6 @@ impl Trainer {
                 )));
             }
         };
-        let cfg = RunConfig::from_toml(&ck.config)?;
-        let mut t = Self::new(cfg)?;
         t.agent.load_state(&ck.agent).map_err(bad)?;
         t.state.load_file(ck.train).map_err(bad)?;
         Ok(t)
@@ -523,6 +517,7 @@ impl Trainer {
         if done_here == 0 {
             // Resumed after the end (a kill between the final checkpoint and the plots): the
             // outputs are rewritten from the checkpoint so they match it.
+            dir.write_metrics(&self.state.metrics)?;
             self.write_outputs(dir)?;
         }
         Ok(())

@@ -115,10 +115,9 @@ impl RunDir {
         self.write(METRICS_FILE, super::metrics::csv(rows).as_bytes())
     }
 
-    /// Writes `metrics.csv`, `formulas.tsv` (when the policy has formulas) and the learning
-    /// curve.
+    /// Writes `formulas.tsv` (when the policy has formulas) and the learning curve; the
+    /// metrics are [`RunDir::write_metrics`]'s.
     pub fn write_outputs(&self, rows: &[MetricsRow], title: &str) -> Result<(), TrainError> {
-        self.write_metrics(rows)?;
         let formulas: String = rows
             .iter()
             .filter_map(|r| {

@@ -24,7 +24,11 @@ pub const TINY: &[&str] = &[
 /// metrics.csv without the wall-clock column (the only one that depends on timing), one string
 /// per line.
 pub fn metrics_without_wall(dir: &Path) -> Vec<String> {
-    let text = std::fs::read_to_string(dir.join("metrics.csv")).unwrap();
+    without_wall(&std::fs::read_to_string(dir.join("metrics.csv")).unwrap())
+}
+
+/// The lines of a metrics.csv text without the wall-clock column.
+pub fn without_wall(text: &str) -> Vec<String> {
     text.lines()
         .map(|l| {
             l.split(',')
