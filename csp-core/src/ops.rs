@@ -207,6 +207,86 @@ impl Op {
         }
     }
 
+    /// The partial derivatives of [`Op::apply`] with respect to its units, the first `arity()`
+    /// entries used (the trainer's backward pass). Where the safe forward clips or zeroes its
+    /// output, the derivative is zero, as automatic differentiation of the clipped form gives.
+    #[inline]
+    pub fn apply_grad(self, units: &[f32]) -> [f32; 3] {
+        let u = |i: usize| units.get(i).copied().unwrap_or(f32::NAN);
+        let inside = |x: f32, lo: f32, hi: f32| if (lo..=hi).contains(&x) { 1.0 } else { 0.0 };
+        match self {
+            Op::Mul => {
+                let (a, b) = (u(0), u(1));
+                let m = MUL_BOUND;
+                [
+                    clip(b, -m, m) * inside(a, -m, m),
+                    clip(a, -m, m) * inside(b, -m, m),
+                    0.0,
+                ]
+            }
+            Op::Div => {
+                let (a, b) = (u(0), u(1));
+                if b >= DIV_BOUND {
+                    [1.0 / b, -a / (b * b), 0.0]
+                } else {
+                    [0.0; 3]
+                }
+            }
+            Op::Log => {
+                let x = u(0);
+                [if x >= LOG_BOUND { 1.0 / x } else { 0.0 }, 0.0, 0.0]
+            }
+            Op::Exp => {
+                let x = u(0);
+                let d = if (EXP_MIN..=EXP_MAX).contains(&x) {
+                    libm::expf(x)
+                } else {
+                    0.0
+                };
+                [d, 0.0, 0.0]
+            }
+            Op::Sin => [libm::cosf(u(0)), 0.0, 0.0],
+            Op::Cos => [-libm::sinf(u(0)), 0.0, 0.0],
+            Op::Identity => [1.0, 0.0, 0.0],
+            Op::IfElse => {
+                let (c, a, b) = (u(0), u(1), u(2));
+                let s = sigmoid(c);
+                [s * (1.0 - s) * (a - b), s, 1.0 - s]
+            }
+            Op::Tanh => {
+                let t = libm::tanhf(u(0));
+                [1.0 - t * t, 0.0, 0.0]
+            }
+            Op::Relu => [if u(0) > 0.0 { 1.0 } else { 0.0 }, 0.0, 0.0],
+        }
+    }
+
+    /// The partial derivatives of [`Op::penalty`] with respect to its units (first `arity()`
+    /// entries used): +1 or -1 for each input past a bound, pushing it back inside.
+    #[inline]
+    pub fn penalty_grad(self, units: &[f32]) -> [f32; 3] {
+        let u = |i: usize| units.get(i).copied().unwrap_or(f32::NAN);
+        let past = |x: f32, lo: f32, hi: f32| {
+            if x > hi {
+                1.0
+            } else if x < lo {
+                -1.0
+            } else {
+                0.0
+            }
+        };
+        match self {
+            Op::Mul => {
+                let m = MUL_BOUND;
+                [past(u(0), -m, m), past(u(1), -m, m), 0.0]
+            }
+            Op::Div => [0.0, past(u(1), DIV_BOUND, f32::INFINITY), 0.0],
+            Op::Log => [past(u(0), LOG_BOUND, f32::INFINITY), 0.0, 0.0],
+            Op::Exp => [past(u(0), EXP_MIN, EXP_MAX), 0.0, 0.0],
+            Op::Sin | Op::Cos | Op::Identity | Op::IfElse | Op::Tanh | Op::Relu => [0.0; 3],
+        }
+    }
+
     /// Whether the operator is a transcendental call in the cost convention (sin, cos, exp, log,
     /// tanh; `ifelse` counts its sigmoid's `exp`).
     pub const fn transcendental_calls(self) -> u32 {
@@ -222,6 +302,54 @@ mod tests {
     use super::*;
 
     const INF: f32 = f32::INFINITY;
+
+    /// Central differences of `f` in `f64` around `x` (argument `i`), in the f32 forms' units.
+    fn numeric(f: impl Fn(&[f32]) -> f32, x: &[f32], i: usize) -> f64 {
+        let h = 1e-2f32;
+        let (mut lo, mut hi) = (x.to_vec(), x.to_vec());
+        lo[i] -= h;
+        hi[i] += h;
+        (f64::from(f(&hi)) - f64::from(f(&lo))) / (2.0 * f64::from(h))
+    }
+
+    #[test]
+    fn gradients_match_central_differences() {
+        // Points away from every clip, bound and kink, inside and outside the safe regions.
+        let points: &[[f32; 3]] = &[
+            [0.7, -1.3, 0.4],
+            [-2.1, 0.9, -0.6],
+            [150.0, 2.5, 1.0],
+            [1.5, -120.0, 3.0],
+            [-3.0, -0.02, 0.2],
+            [3.5, 0.3, -2.0],
+            [-12.0, 6.0, 0.5],
+            [-0.5, -0.5, -0.5],
+        ];
+        for op in ALL_OPS {
+            for x in points {
+                let g = op.apply_grad(x);
+                let p = op.penalty_grad(x);
+                for i in 0..op.arity() {
+                    let want = numeric(|u| op.apply(u), x, i);
+                    let tol = 2e-3 * (1.0 + want.abs());
+                    assert!(
+                        (f64::from(g[i]) - want).abs() < tol,
+                        "{op:?} d/du{i} at {x:?}: {} vs {want}",
+                        g[i]
+                    );
+                    let want = numeric(|u| op.penalty(u), x, i);
+                    assert!(
+                        (f64::from(p[i]) - want).abs() < 1e-3,
+                        "{op:?} penalty d/du{i} at {x:?}: {} vs {want}",
+                        p[i]
+                    );
+                }
+                for i in op.arity()..3 {
+                    assert_eq!((g[i], p[i]), (0.0, 0.0), "{op:?}: unused slot {i}");
+                }
+            }
+        }
+    }
 
     #[test]
     fn mul_bounds() {

@@ -8,7 +8,8 @@
 //!   critics 128x2, encoder 64x2, PEARL's policy 64x2.
 //!
 //! Run with `cargo bench -p csp-host --bench train_step`; pin to one core with
-//! `taskset -c 0 cargo bench ...`. Throughput is reported as steps per second.
+//! `taskset -c 0 cargo bench ...` (the products use every thread the process may use, so
+//! `taskset -c 0,1` measures 2 threads). Throughput is reported as steps per second.
 
 // criterion_group! generates undocumented functions.
 #![allow(missing_docs)]

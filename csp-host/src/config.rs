@@ -198,6 +198,10 @@ pub struct RunConfig {
     pub preset: String,
     /// The seed of everything (task list, initialisation, data, minibatches, evaluation).
     pub seed: u64,
+    /// Worker threads of the run's pool (matrix products and large reductions). Results are
+    /// byte-identical for the same seed and thread count; docs/design.md says what else may
+    /// change them.
+    pub threads: usize,
     /// The `--set` overrides applied, in order.
     pub overrides: Vec<String>,
     /// The resolved values.
@@ -212,6 +216,9 @@ struct RunConfigFile {
     policy: PolicyKind,
     preset: String,
     seed: u64,
+    /// Absent in runs written before the setting existed, which ran on one thread.
+    #[serde(default = "one_thread")]
+    threads: usize,
     overrides: Vec<String>,
     schedule: ScheduleConfig,
     collect: CollectConfig,
@@ -221,6 +228,10 @@ struct RunConfigFile {
     pearl: PearlMlpConfig,
     csp: CspConfig,
     hyper: HyperConfig,
+}
+
+fn one_thread() -> usize {
+    1
 }
 
 macro_rules! preset {
@@ -401,7 +412,21 @@ impl TrainConfig {
     }
 }
 
+/// The most worker threads a run may ask for.
+pub const MAX_THREADS: usize = 256;
+
 impl RunConfig {
+    /// Checks the thread count and every section.
+    pub fn validate(&self) -> Result<(), ConfigError> {
+        check::holds(
+            "threads",
+            self.threads,
+            "in 1..=256",
+            (1..=MAX_THREADS).contains(&self.threads),
+        )?;
+        self.train.validate()
+    }
+
     /// Serialises as `config.toml`.
     pub fn to_toml(&self) -> String {
         let t = self.train.clone();
@@ -410,6 +435,7 @@ impl RunConfig {
             policy: self.policy,
             preset: self.preset.clone(),
             seed: self.seed,
+            threads: self.threads,
             overrides: self.overrides.clone(),
             schedule: t.schedule,
             collect: t.collect,
@@ -433,6 +459,7 @@ impl RunConfig {
             policy: f.policy,
             preset: f.preset,
             seed: f.seed,
+            threads: f.threads,
             overrides: f.overrides,
             train: TrainConfig {
                 schedule: f.schedule,
@@ -445,7 +472,7 @@ impl RunConfig {
                 hyper: f.hyper,
             },
         };
-        c.train.validate()?;
+        c.validate()?;
         Ok(c)
     }
 }

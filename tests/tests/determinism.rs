@@ -97,3 +97,57 @@ fn same_seed_same_bytes() {
     assert_ne!(metrics_without_wall(&a), metrics_without_wall(&c));
     let _ = std::fs::remove_dir_all(d);
 }
+
+/// A run whose critic products are large enough to be split between threads (256 rows x 192 x
+/// 192) gives the same metrics and formulas on 1 and on 2 threads, and records its count.
+#[test]
+fn the_thread_count_does_not_change_a_run() {
+    let d = scratch("threads");
+    let run = |threads: &str| {
+        let out = d.join(format!("t{threads}"));
+        let mut c = csp();
+        c.args(["train", "--env", "cartpole-fl-ood", "--policy", "csp"]);
+        c.args(["--preset", "quick", "--seed", "3", "--threads", threads]);
+        c.args(["--force", "--quiet", "--out"]).arg(&out);
+        for s in common::TINY {
+            c.args(["--set", s]);
+        }
+        for s in [
+            "schedule.num_iterations=1",
+            "schedule.meta_batch=4",
+            "schedule.batch_size=64",
+            "sac.q_hidden=192,192",
+        ] {
+            c.args(["--set", s]);
+        }
+        run_ok(&format!("csp train --threads {threads}"), &mut c);
+        out
+    };
+    let (one, two) = (run("1"), run("2"));
+    let config = std::fs::read_to_string(two.join("config.toml")).unwrap();
+    assert!(config.contains("\nthreads = 2\n"), "{config}");
+    assert_eq!(metrics_without_wall(&one), metrics_without_wall(&two));
+    assert_eq!(
+        bytes(&one.join("formulas.tsv")),
+        bytes(&two.join("formulas.tsv"))
+    );
+    let mut c = csp();
+    c.args([
+        "train",
+        "--env",
+        "cartpole-fl-ood",
+        "--threads",
+        "0",
+        "--out",
+    ])
+    .arg(d.join("bad"));
+    let o = c.output().unwrap();
+    assert!(!o.status.success());
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(err.contains("1..=256"), "{err}");
+    assert!(
+        !d.join("bad").exists(),
+        "no run folder for a bad thread count"
+    );
+    let _ = std::fs::remove_dir_all(d);
+}

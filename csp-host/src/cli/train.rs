@@ -18,6 +18,7 @@ Examples:
   csp train --env cartpole-fl-ood --policy csp --set csp.spls=0.05 --set sac.reward_scale=1 \\
       --out runs/csp-sparse
   csp train --resume runs/pearl-s0
+  taskset -c 0 csp train --env cartpole-fl-ood --policy csp --threads 1 --out runs/csp-core0
 
 Files written into --out: config.toml (resolved configuration), metrics.csv (one row per
 iteration: iteration, env steps, wall seconds, test return, train return, each loss term),
@@ -28,7 +29,9 @@ result: optimisers, replay buffers, RNG positions).
 
 Configuration: a preset (csp-host/presets/<env>/<preset>.toml) overrides the paper's defaults,
 and every --set overrides one value of a section: schedule, collect, eval, encoder, sac, pearl,
-csp, hyper. config.toml of a run lists every section with its resolved values. Every file is written atomically (temporary file, then rename): a killed run loses at most
+csp, hyper. config.toml of a run lists every section with its resolved values, the seed and
+the thread count. Two runs side by side go one per core with `taskset` and `--threads 1`. Every
+file is written atomically (temporary file, then rename): a killed run loses at most
 the iterations since its last checkpoint, and `--resume` continues it.";
 
 /// Arguments of `csp train`.
@@ -53,6 +56,10 @@ pub struct TrainArgs {
     /// Run folder.
     #[arg(long, value_name = "DIR", required_unless_present = "resume")]
     out: Option<PathBuf>,
+    /// Worker threads for the matrix products (default: every core this process may use). The
+    /// same seed and thread count give byte-identical runs; config.toml records the count.
+    #[arg(long, value_name = "N", value_parser = parse_threads)]
+    threads: Option<usize>,
     /// Override one configuration value as SECTION.KEY=VALUE, e.g. `--set schedule.meta_batch=4`,
     /// `--set sac.q_hidden=64,64` or `--set csp.arch=arch1`. Repeatable; an unknown key or an
     /// out-of-range value is an error that lists the choices.
@@ -64,7 +71,7 @@ pub struct TrainArgs {
     /// Continue the run in DIR from its checkpoint (the other options are taken from it). Safe
     /// after a crash or a kill: a run killed before its first checkpoint starts over from its
     /// config.toml, and temporary files of an interrupted write are deleted.
-    #[arg(long, value_name = "DIR", conflicts_with_all = ["env", "out", "set", "force"])]
+    #[arg(long, value_name = "DIR", conflicts_with_all = ["env", "out", "set", "force", "threads"])]
     resume: Option<PathBuf>,
     /// Stop after this many iterations of this invocation (a checkpoint is written), for
     /// splitting a run into pieces.
@@ -101,6 +108,24 @@ pub struct ConfigArgs {
     /// Override one value as SECTION.KEY=VALUE (as for `csp train`).
     #[arg(long = "set", value_name = "SECTION.KEY=VALUE")]
     set: Vec<String>,
+    /// Worker threads (as for `csp train`).
+    #[arg(long, value_name = "N", value_parser = parse_threads)]
+    threads: Option<usize>,
+}
+
+/// Every core this process may use, at most [`crate::config::MAX_THREADS`].
+fn default_threads() -> usize {
+    std::thread::available_parallelism()
+        .map_or(1, |n| n.get())
+        .min(crate::config::MAX_THREADS)
+}
+
+fn parse_threads(s: &str) -> Result<usize, String> {
+    let max = crate::config::MAX_THREADS;
+    match s.parse::<usize>() {
+        Ok(n) if (1..=max).contains(&n) => Ok(n),
+        _ => Err(format!("expected a thread count in 1..={max}")),
+    }
 }
 
 /// Runs `csp config`.
@@ -114,6 +139,7 @@ pub fn config(args: ConfigArgs) -> CliResult {
         overrides: args.set,
         out: PathBuf::new(),
         force: false,
+        threads: args.threads.unwrap_or_else(default_threads),
     })?;
     out!("{}", cfg.to_toml())?;
     Ok(())
@@ -148,6 +174,7 @@ pub fn train(args: TrainArgs) -> CliResult {
                 overrides: args.set.clone(),
                 out: args.out.clone().expect("clap requires --out"),
                 force: args.force,
+                threads: args.threads.unwrap_or_else(default_threads),
             };
             start(&opts)?
         }

@@ -160,6 +160,7 @@ fn run_config_round_trips_and_the_flat_format_migrates() {
         policy: PolicyKind::Csp,
         preset: "quick".into(),
         seed: 7,
+        threads: 2,
         overrides: vec!["csp.spls=0.1".into()],
         train: TrainConfig::resolve("cartpole-fl-ood", "quick", &["csp.spls=0.1".into()]).unwrap(),
     };
@@ -176,11 +177,20 @@ fn run_config_round_trips_and_the_flat_format_migrates() {
     }
     let migrated = RunConfig::from_toml(&flat).unwrap();
     assert_eq!(migrated.train, cfg.train);
+    assert_eq!(
+        migrated.threads, 1,
+        "runs from before the setting ran on one thread"
+    );
     assert_eq!(migrated.overrides, vec!["csp_spls=0.1".to_string()]);
     let e = RunConfig::from_toml(&flat.replace("meta_batch", "metabatch"))
         .unwrap_err()
         .to_string();
     assert!(e.contains("train.metabatch"), "{e}");
+    for bad in ["threads = 0", "threads = 257"] {
+        let text = cfg.to_toml().replace("threads = 2", bad);
+        let e = RunConfig::from_toml(&text).unwrap_err().to_string();
+        assert!(e.contains("threads") && e.contains("1..=256"), "{bad}: {e}");
+    }
 }
 
 #[test]

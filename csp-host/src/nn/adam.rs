@@ -160,13 +160,12 @@ impl Adam {
             let bc2_sqrt = (1.0 - c.beta2.powi(t)).sqrt();
             let step_size = c.lr / bc1;
             let data = p.data_mut();
-            for i in 0..g.len() {
-                let gi = g[i];
-                let m = c.beta1 * slot.m[i] + (1.0 - c.beta1) * gi;
-                let v = c.beta2 * slot.v[i] + (1.0 - c.beta2) * gi * gi;
-                slot.m[i] = m;
-                slot.v[i] = v;
-                data[i] -= step_size * m / (v.sqrt() / bc2_sqrt + c.eps);
+            // Zipped slices, no indices: the loop compiles to vector code (same IEEE results).
+            let moments = slot.m.iter_mut().zip(slot.v.iter_mut());
+            for ((x, &gi), (m, v)) in data.iter_mut().zip(&g).zip(moments) {
+                *m = c.beta1 * *m + (1.0 - c.beta1) * gi;
+                *v = c.beta2 * *v + (1.0 - c.beta2) * gi * gi;
+                *x -= step_size * *m / (v.sqrt() / bc2_sqrt + c.eps);
             }
             p.refresh();
         }

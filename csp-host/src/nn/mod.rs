@@ -43,8 +43,9 @@ pub mod activation {
     pub use burn::tensor::activation::{log_sigmoid, relu, sigmoid, softplus};
 }
 
-/// The CPU device with autodiff used for training: burn's `flex` backend (pure Rust, single
-/// threaded in this build), decorated with `autodiff`.
+/// The CPU device with autodiff used for training: burn's `flex` backend (pure Rust; large
+/// products split across the threads of the rayon pool the call runs in), decorated with
+/// `autodiff`.
 pub fn train_device() -> Device {
     Device::flex().autodiff()
 }

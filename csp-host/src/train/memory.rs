@@ -177,6 +177,7 @@ mod tests {
             policy,
             preset: "quick".into(),
             seed: 0,
+            threads: 1,
             overrides: sets.clone(),
             train: TrainConfig::resolve("cartpole-fl-ood", "quick", &sets).unwrap(),
         }

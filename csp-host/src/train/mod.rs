@@ -91,6 +91,14 @@ pub enum TrainError {
         /// What the machine has.
         available: String,
     },
+    /// The worker threads could not be started.
+    #[error("cannot start {threads} worker threads: {why}")]
+    Threads {
+        /// The count asked for.
+        threads: usize,
+        /// The system's reason.
+        why: String,
+    },
     /// The run folder exists.
     #[error(
         "run folder {0} already exists and is not empty; pass --force to overwrite it or --resume to continue it"
@@ -152,6 +160,8 @@ pub struct TrainOptions {
     pub out: PathBuf,
     /// Overwrite an existing run folder.
     pub force: bool,
+    /// Worker threads ([`RunConfig::threads`]).
+    pub threads: usize,
 }
 
 /// The evaluation of one agent on the test tasks (and on `eval.train_tasks` random train tasks
@@ -200,12 +210,23 @@ pub struct Trainer {
     /// Optimisers, buffers, RNGs, counters, metrics.
     pub state: TrainState,
     device: Device,
+    /// `cfg.threads` workers: every iteration runs inside this pool, so the products' split
+    /// depends on the run's setting, not on the process's global pool.
+    pool: std::sync::Arc<rayon::ThreadPool>,
 }
 
 impl Trainer {
     /// A fresh run of `cfg` (nothing on disk).
     pub fn new(cfg: RunConfig) -> Result<Self, TrainError> {
-        cfg.train.validate()?;
+        cfg.validate()?;
+        let pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(cfg.threads)
+            .thread_name(|i| format!("csp-train-{i}"))
+            .build()
+            .map_err(|e| TrainError::Threads {
+                threads: cfg.threads,
+                why: e.to_string(),
+            })?;
         let device = train_device();
         let env = make_env(&cfg.env, cfg.seed)?;
         let (n, a) = (env.obs_dim(), env.action_dim());
@@ -218,6 +239,7 @@ impl Trainer {
             agent,
             state,
             device,
+            pool: std::sync::Arc::new(pool),
         })
     }
 
@@ -230,8 +252,14 @@ impl Trainer {
         }
     }
 
-    /// Runs the next iteration and returns its metrics row.
+    /// Runs the next iteration on the run's worker threads and returns its metrics row.
     pub fn run_iteration(&mut self, started: Instant) -> Result<MetricsRow, TrainError> {
+        // A second handle, so that the iteration can borrow all of `self`.
+        let pool = std::sync::Arc::clone(&self.pool);
+        pool.install(|| self.iteration_body(started))
+    }
+
+    fn iteration_body(&mut self, started: Instant) -> Result<MetricsRow, TrainError> {
         let it = self.state.iteration;
         let mut metrics = Vec::new();
         if let Some(policy) = self.agent.policy.trainable_mut() {
@@ -580,6 +608,7 @@ pub fn run_config(opts: &TrainOptions) -> Result<RunConfig, TrainError> {
         policy,
         preset: opts.preset.clone(),
         seed: opts.seed,
+        threads: opts.threads,
         overrides: opts.overrides.clone(),
         train: TrainConfig::resolve(&opts.env, &opts.preset, &opts.overrides)?,
     })

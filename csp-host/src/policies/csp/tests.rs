@@ -2,6 +2,7 @@ use super::*;
 use crate::nn::rng::seeded;
 use crate::nn::{infer_device, tensor2, to_scalar, train_device};
 use csp_core::dense::evaluate_trace;
+use csp_core::ops::Op;
 
 fn sizes(obs_dim: usize, action_dim: usize) -> PolicySizes {
     PolicySizes {
@@ -175,5 +176,124 @@ fn l1_ablation_prunes_after_hard_epoch() {
     let (g, mask) = p.rollout_policy();
     for (w, m) in g.weights.iter().zip(mask) {
         assert_eq!(*m, w.abs() >= 0.01);
+    }
+}
+
+/// The fused operator layers give the values, the penalty and the gradients of the graph built
+/// from burn's element-wise ops. Layer by layer, on units that reach past every operator's safe
+/// region (the same inputs into both forms), they agree element by element; so does the whole
+/// network (gradients with respect to observations, weights and biases) on moderate inputs.
+/// Whole networks on wide inputs are not compared: there the stacked mul, div and exp layers
+/// turn the last-bit differences of csp-core's libm and burn's kernels into different branches.
+#[test]
+fn fused_layers_match_burns_autodiff() {
+    let dev = train_device();
+    let mut rng = seeded(9, 4);
+    let close = |a: f32, b: f32| (a - b).abs() <= 1e-4 * a.abs().max(b.abs()).max(1.0);
+    // Element by element, or within 1e-5 of the tensor's largest entry (the whole networks'
+    // gradients sum terms of very different sizes).
+    let check = |what: String, f: &[f32], g: &[f32]| {
+        assert_eq!(f.len(), g.len());
+        let largest = g.iter().fold(0.0f32, |m, v| m.max(v.abs()));
+        assert!(largest > 0.0, "{what}: the gradient reaches");
+        for (i, (a, b)) in f.iter().zip(g).enumerate() {
+            assert!(
+                close(*a, *b) || (a - b).abs() <= 1e-5 * largest,
+                "{what}[{i}]: fused {a} vs graph {b} (largest {largest})"
+            );
+        }
+    };
+    let n = 5;
+    for kind in ArchKind::ALL {
+        let arch = Arch::new(kind, n).unwrap();
+        // One layer at a time, on wide units.
+        for layer in arch.layers() {
+            let (nets, rows, u) = (3, 11, layer.units);
+            let hv: Vec<f32> = (0..nets * rows * u)
+                .map(|i| {
+                    let x: f32 = rng.random_range(-12.0..12.0);
+                    if i % 5 == 0 { 15.0 * x } else { x }
+                })
+                .collect();
+            let weights: Vec<f32> = (0..nets * rows * layer.ops.len())
+                .map(|i| 0.5 + (i % 7) as f32 * 0.1)
+                .collect();
+            let run = |fused: bool| {
+                let h = tensor3(hv.clone(), [nets, rows, u], &dev).require_grad();
+                let (o, pen) = if fused {
+                    symbolic::layer_ops(&layer, h.clone(), true)
+                } else {
+                    symbolic::graph_layer_ops(&layer, h.clone(), true)
+                };
+                let pen = pen.expect("training gives a penalty");
+                let wt = tensor3(weights.clone(), [nets, rows, layer.ops.len()], &dev);
+                let (values, p) = (to_vec(o.clone()), to_scalar(pen.clone()));
+                let g = ((o * wt).sum() + pen.mul_scalar(3.0)).backward();
+                (values, p, to_vec(h.grad(&g).expect("gradient")))
+            };
+            let ((vf, pf, gf), (vg, pg, gg)) = (run(true), run(false));
+            let what = format!("{kind:?} layer {}", layer.index);
+            for (i, (a, b)) in vf.iter().zip(&vg).enumerate() {
+                assert!(close(*a, *b), "{what} output {i}: fused {a} vs graph {b}");
+            }
+            assert!(close(pf, pg), "{what} penalty: fused {pf} vs graph {pg}");
+            let penalised = layer
+                .ops
+                .iter()
+                .any(|op| matches!(op, Op::Mul | Op::Div | Op::Log | Op::Exp));
+            assert_eq!(pg > 0.0, penalised, "{what}: penalty {pg}");
+            check(format!("{what} d/dh"), &gf, &gg);
+            // Without training, the value alone and no penalty.
+            let h = tensor3(hv.clone(), [nets, rows, u], &infer_device());
+            let (o, pen) = symbolic::layer_ops(&layer, h, false);
+            assert!(pen.is_none());
+            assert_eq!(
+                to_vec(o),
+                vf,
+                "{what}: the value is the same without gradients"
+            );
+        }
+        // The whole network, on moderate inputs.
+        let (w, b, nets, rows) = (arch.num_weights(), arch.num_biases(), 4, 9);
+        let wv: Vec<f32> = (0..nets * w).map(|_| rng.random_range(-0.5..0.5)).collect();
+        let bv: Vec<f32> = (0..nets * b).map(|_| rng.random_range(-1.0..1.0)).collect();
+        let ov: Vec<f32> = (0..nets * rows * n)
+            .map(|_| rng.random_range(-1.0..1.0))
+            .collect();
+        let run = |fused: bool| {
+            let obs = tensor3(ov.clone(), [nets, rows, n], &dev).require_grad();
+            let wt = tensor2(wv.clone(), nets, w, &dev).require_grad();
+            let bt = tensor2(bv.clone(), nets, b, &dev).require_grad();
+            let forward = if fused {
+                symbolic::forward
+            } else {
+                symbolic::forward_graph
+            };
+            let out = forward(&arch, obs.clone(), wt.clone(), bt.clone(), true);
+            let weights = tensor3(
+                (0..nets * rows)
+                    .map(|i| 0.5 + (i % 7) as f32 * 0.1)
+                    .collect(),
+                [nets, rows, 1],
+                &dev,
+            );
+            let values = to_vec(out.output.clone());
+            let penalty = to_scalar(out.penalty.clone());
+            let g = ((out.output * weights).sum() + out.penalty.mul_scalar(3.0)).backward();
+            let grads = [
+                to_vec(obs.grad(&g).expect("gradient")),
+                to_vec(wt.grad(&g).expect("gradient")),
+                to_vec(bt.grad(&g).expect("gradient")),
+            ];
+            (values, penalty, grads)
+        };
+        let ((vf, pf, gf), (vg, pg, gg)) = (run(true), run(false));
+        for (i, (a, b)) in vf.iter().zip(&vg).enumerate() {
+            assert!(close(*a, *b), "{kind:?} output {i}: fused {a} vs graph {b}");
+        }
+        assert!(close(pf, pg), "{kind:?} penalty: fused {pf} vs graph {pg}");
+        for (what, (f, g)) in ["obs", "weights", "biases"].iter().zip(gf.iter().zip(&gg)) {
+            check(format!("{kind:?} d/d{what}"), f, g);
+        }
     }
 }
