@@ -71,9 +71,11 @@ fn a_format_1_run_resumes_and_exports() {
     let full = without_wall(&std::fs::read_to_string(fixture().join("full-metrics.csv")).unwrap());
     assert_eq!(rows.len(), full.len(), "header and three iterations");
     assert_eq!(rows[..3], full[..3], "the header and the two stored rows");
-    // The resumed iteration recomputes with burn's matrix kernels, which gemm picks per CPU
-    // (the fixture was written on an AVX2 machine without AVX-512): the same bits are only
-    // expected on a CPU of that kind.
+    // The resumed iteration recomputes with burn's matrix kernels, which gemm picks per CPU: its
+    // expected row and formulas were computed by this build from the fixture's checkpoint on an
+    // AVX2 machine without AVX-512 (the format-1 writer's own third iteration used the
+    // element-wise kernels of its time), so the same bits are only expected on a CPU of that
+    // kind.
     #[cfg(target_arch = "x86_64")]
     if !std::arch::is_x86_feature_detected!("avx512f") {
         assert_eq!(
