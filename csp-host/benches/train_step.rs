@@ -15,38 +15,14 @@
 #![allow(missing_docs)]
 
 use criterion::{Criterion, Throughput, criterion_group, criterion_main};
-use csp_host::nn::rng::{normals, seeded};
+use csp_host::nn::rng::seeded;
 use csp_host::nn::train_device;
-use csp_host::pearl::buffer::Batch;
 use csp_host::pearl::encoder::EncoderConfig;
 use csp_host::policies::csp::CspConfig;
 use csp_host::policies::pearl_mlp::PearlMlpConfig;
 use csp_host::policies::{PolicySizes, TrainPolicy as _};
 use csp_host::sac::{Sac, SacConfig, StepBatch, ValueNets};
 use std::time::Duration;
-
-fn paper_batch(t: usize, b: usize, c: usize, n: usize, a: usize) -> StepBatch {
-    let mut rng = seeded(1, 0);
-    StepBatch {
-        tasks: t,
-        rows: b,
-        rl: Batch {
-            rows: t * b,
-            obs: normals(&mut rng, t * b * n),
-            actions: normals(&mut rng, t * b * a)
-                .iter()
-                .map(|x| x.tanh())
-                .collect(),
-            rewards: vec![1.0; t * b],
-            next_obs: normals(&mut rng, t * b * n),
-            terminals: (0..t * b)
-                .map(|i| if i % 50 == 0 { 1.0 } else { 0.0 })
-                .collect(),
-        },
-        context_rows: c,
-        context: normals(&mut rng, t * c * (2 * n + a + 1)),
-    }
-}
 
 /// The step's sizes: meta-batch, RL rows and context rows per task, and the hidden sizes of
 /// the critics, the encoder and PEARL's policy.
@@ -104,7 +80,7 @@ fn bench(c: &mut Criterion) {
                 action_dim: a,
                 latent_dim: 5,
             };
-            let batch = paper_batch(sz.tasks, sz.rows, sz.context_rows, n, a);
+            let batch = StepBatch::synthetic(sz.tasks, sz.rows, sz.context_rows, n, a, 1);
             // The historical name of the first case (PEARL at CartPole's paper sizes) is kept so
             // that earlier reports compare.
             let pearl_name = if env == "cartpole" && sz.name == "paper_sizes" {

@@ -91,6 +91,43 @@ pub struct StepBatch {
     pub context: Vec<f32>,
 }
 
+impl StepBatch {
+    /// A seeded synthetic batch for benchmarks and determinism checks: Gaussian observations,
+    /// rewards and next observations, actions `tanh` of Gaussians, a terminal every 50th row and
+    /// Gaussian context rows of `2 n + a + 1` values.
+    pub fn synthetic(
+        tasks: usize,
+        rows: usize,
+        context_rows: usize,
+        obs_dim: usize,
+        action_dim: usize,
+        seed: u64,
+    ) -> Self {
+        let (t, b, n, a) = (tasks, rows, obs_dim, action_dim);
+        let mut rng = crate::nn::rng::seeded(seed, 0);
+        let mut normals = |k| crate::nn::rng::normals(&mut rng, k);
+        let obs = normals(t * b * n);
+        let actions = normals(t * b * a).iter().map(|x| x.tanh()).collect();
+        let rewards = normals(t * b);
+        let next_obs = normals(t * b * n);
+        let context = normals(t * context_rows * (2 * n + a + 1));
+        Self {
+            tasks: t,
+            rows: b,
+            rl: Batch {
+                rows: t * b,
+                obs,
+                actions,
+                rewards,
+                next_obs,
+                terminals: (0..t * b).map(|i| f32::from(i % 50 == 0)).collect(),
+            },
+            context_rows,
+            context,
+        }
+    }
+}
+
 /// The names of the loss terms every SAC step reports, in column order; the policy's own terms
 /// ([`TrainPolicy::loss_terms`]) follow.
 pub const SAC_TERMS: [&str; 5] = ["q_loss", "kl", "policy_loss", "log_pi", "q_pi"];

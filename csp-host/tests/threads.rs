@@ -3,9 +3,8 @@
 //! product) give the same bytes on every repetition with 2 threads, and the same bytes as with
 //! 1 thread: the products split the output between threads, never the sum of one element.
 
-use csp_host::nn::rng::{normals, seeded};
+use csp_host::nn::rng::seeded;
 use csp_host::nn::{NamedValues, Parameters, train_device};
-use csp_host::pearl::buffer::Batch;
 use csp_host::pearl::encoder::EncoderConfig;
 use csp_host::policies::csp::CspConfig;
 use csp_host::policies::pearl_mlp::PearlMlpConfig;
@@ -19,25 +18,7 @@ const SIZES: PolicySizes = PolicySizes {
 };
 
 fn batch() -> StepBatch {
-    let (t, b, c, n, a) = (8, 128, 64, SIZES.obs_dim, SIZES.action_dim);
-    let mut rng = seeded(1, 0);
-    StepBatch {
-        tasks: t,
-        rows: b,
-        rl: Batch {
-            rows: t * b,
-            obs: normals(&mut rng, t * b * n),
-            actions: normals(&mut rng, t * b * a)
-                .iter()
-                .map(|x| x.tanh())
-                .collect(),
-            rewards: normals(&mut rng, t * b),
-            next_obs: normals(&mut rng, t * b * n),
-            terminals: (0..t * b).map(|i| f32::from(i % 50 == 0)).collect(),
-        },
-        context_rows: c,
-        context: normals(&mut rng, t * c * (2 * n + a + 1)),
-    }
+    StepBatch::synthetic(8, 128, 64, SIZES.obs_dim, SIZES.action_dim, 1)
 }
 
 /// Every parameter after three steps of `policy` (`pearl` or `csp`) in a pool of `threads`.
