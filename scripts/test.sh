@@ -7,6 +7,9 @@ cd "$(dirname "$0")/.."
 
 bash scripts/setup.sh
 
+# A clean run gains nothing from incremental caches (~0.8 GB of disk); a caller may still set it.
+export CARGO_INCREMENTAL="${CARGO_INCREMENTAL:-0}"
+
 echo "== format and lints"
 cargo fmt --all -- --check
 (cd csp-embedded && cargo fmt --all -- --check)
@@ -34,3 +37,5 @@ cargo test -p csp-host --features mujoco --test mujoco_parity --test cli_env --t
 
 echo "== firmware under QEMU"
 bash csp-embedded/run-qemu-tests.sh
+
+echo "== disk: $(du -sh target | cut -f1) in target/, $(df -h . | awk 'NR==2 {print $4}') left on the device"
