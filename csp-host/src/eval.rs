@@ -82,3 +82,200 @@ pub fn evaluate_run(dir: &Path, num_evals: Option<usize>) -> Result<RunEval, Tra
         lqr,
     })
 }
+
+/// Errors of evaluating a bank or crossing a run's contexts.
+#[derive(Debug, thiserror::Error)]
+#[non_exhaustive]
+pub enum CheckError {
+    /// Loading or running the agent failed.
+    #[error(transparent)]
+    Train(#[from] TrainError),
+    /// The environment failed.
+    #[error(transparent)]
+    Env(#[from] crate::envs::EnvError),
+    /// Running the cross-context matrix failed.
+    #[error(transparent)]
+    Adapt(#[from] crate::adapt::AdaptError),
+    /// The bank was not made for this env.
+    #[error("the bank does not fit env {env}: {why}")]
+    Mismatch {
+        /// The env id.
+        env: String,
+        /// What differs.
+        why: String,
+    },
+    /// The run's policy infers no latent (the LQR oracle).
+    #[error("a {0} run has no context encoder: nothing to cross")]
+    NoContext(PolicyKind),
+}
+
+/// One context of a bank on its task.
+#[derive(Clone, Debug, PartialEq, serde::Serialize)]
+pub struct BankTaskEval {
+    /// The context id (the task's index in the env's list when `csp export` made the bank).
+    pub context: u32,
+    /// The task parameters the context carries, by name (a JSON object in `--json`).
+    #[serde(serialize_with = "as_object")]
+    pub params: Vec<(String, f64)>,
+    /// Mean return over the episodes.
+    pub mean_return: f64,
+    /// Return of each episode.
+    pub returns: Vec<f64>,
+}
+
+/// Writes name-value pairs as one JSON object, in their order.
+fn as_object<S: serde::Serializer>(pairs: &[(String, f64)], s: S) -> Result<S::Ok, S::Error> {
+    use serde::ser::SerializeMap;
+    let mut m = s.serialize_map(Some(pairs.len()))?;
+    for (k, v) in pairs {
+        m.serialize_entry(k, v)?;
+    }
+    m.end()
+}
+
+/// A bank on its env's tasks: what `csp eval --bank --json` prints.
+#[derive(Clone, Debug, PartialEq, serde::Serialize)]
+pub struct BankEval {
+    /// The env id.
+    pub env: String,
+    /// Mean over contexts of their mean return.
+    pub mean_return: f64,
+    /// Episodes per context.
+    pub episodes: usize,
+    /// Per context, in the bank's order.
+    pub per_task: Vec<BankTaskEval>,
+}
+
+/// Runs every policy of `bank` on the task its context describes (the task rebuilt from the
+/// parameter values the bank stores), `episodes` deterministic episodes of the env's length
+/// each, from resets drawn from `seed`. The bank alone is enough: no run folder is read.
+///
+/// Episode `e` of the `i`-th context starts from the same reset as episode `e` of row `i` of
+/// [`crate::adapt::compiled_cross`] with the same seed.
+pub fn evaluate_bank(
+    bank: &crate::bank::HostBank,
+    env_id: &str,
+    episodes: usize,
+    seed: u64,
+) -> Result<BankEval, CheckError> {
+    let spec = crate::envs::env_spec(env_id)?;
+    let mismatch = |why: String| CheckError::Mismatch {
+        env: env_id.to_string(),
+        why,
+    };
+    if (bank.n_obs(), bank.n_actions()) != (spec.obs_dim, spec.action_dim) {
+        return Err(mismatch(format!(
+            "its policies read {} observation values and give {} actions, the env has {} and {}",
+            bank.n_obs(),
+            bank.n_actions(),
+            spec.obs_dim,
+            spec.action_dim
+        )));
+    }
+    let mut env = crate::envs::make_env(spec.id, seed)?;
+    let episodes = episodes.max(1);
+    let mut per_task = Vec::with_capacity(bank.len());
+    for (i, policy) in bank.iter().enumerate() {
+        let ctx = policy.context();
+        if ctx.values.len() != spec.params.len() {
+            return Err(mismatch(format!(
+                "context {} carries {} task values, the env's tasks have {} ({})",
+                ctx.id,
+                ctx.values.len(),
+                spec.params.len(),
+                spec.params
+                    .iter()
+                    .map(|p| p.name)
+                    .collect::<Vec<_>>()
+                    .join(", ")
+            )));
+        }
+        let params: Vec<(String, f64)> = spec
+            .params
+            .iter()
+            .zip(&ctx.values)
+            .map(|(p, v)| (p.name.to_string(), f64::from(*v)))
+            .collect();
+        let obj = params
+            .iter()
+            .map(|(n, v)| (n.clone(), serde_json::Value::from(*v)))
+            .collect();
+        let task = spec.task_from_json(&serde_json::Value::Object(obj))?;
+        env.set_task_params(&task)?;
+        let returns = crate::adapt::row_seeds(seed, i, episodes)
+            .into_iter()
+            .map(|s| crate::export::run_compiled(env.as_mut(), &policy, spec.max_path_length, s))
+            .collect::<Result<Vec<f64>, _>>()?;
+        per_task.push(BankTaskEval {
+            context: ctx.id,
+            params,
+            mean_return: returns.iter().sum::<f64>() / episodes as f64,
+            returns,
+        });
+    }
+    let mean_return =
+        per_task.iter().map(|t| t.mean_return).sum::<f64>() / per_task.len().max(1) as f64;
+    Ok(BankEval {
+        env: spec.id.to_string(),
+        mean_return,
+        episodes,
+        per_task,
+    })
+}
+
+/// The full agent of the run in `dir` on each test task with each test task's inferred z: z is
+/// inferred per task as `csp export` does (context collected with the protocol, one posterior
+/// sample), then every task runs `episodes` deterministic episodes on every task's z. The LQR
+/// oracle, which reads the task instead of inferring it, runs every task with every task's
+/// controller.
+pub fn cross_run(
+    dir: &Path,
+    episodes: usize,
+    seed: u64,
+) -> Result<crate::adapt::CrossMatrix, CheckError> {
+    use crate::adapt::{CrossBy, agent_cross};
+    let LoadedAgent {
+        cfg,
+        mut env,
+        mut agent,
+        ..
+    } = LoadedAgent::load(&RunDir::open(dir))?;
+    let t = &cfg.train;
+    let ntrain = env.num_train_tasks();
+    let tasks: Vec<usize> = (ntrain..env.tasks().len()).collect();
+    let max_path_length = t.collect.max_path_length;
+    let actor = agent.policy.actor();
+    let Some(nets) = agent.nets.as_ref() else {
+        if cfg.policy != PolicyKind::Lqr {
+            return Err(CheckError::NoContext(cfg.policy));
+        }
+        let defs: Vec<crate::envs::Task> = tasks.iter().map(|&i| env.tasks()[i].clone()).collect();
+        let by = CrossBy::Task(&defs);
+        return Ok(agent_cross(
+            env.as_mut(),
+            actor,
+            by,
+            &tasks,
+            max_path_length,
+            episodes,
+            seed,
+        )?);
+    };
+    let mut rng = seeded(seed, 0xE9_0127);
+    let mut zs = Vec::with_capacity(tasks.len());
+    for &task in &tasks {
+        env.set_task(task)?;
+        let (z, _) =
+            crate::export::posterior_sample(env.as_mut(), actor, &nets.encoder, t, &mut rng)?;
+        zs.push(z);
+    }
+    Ok(agent_cross(
+        env.as_mut(),
+        actor,
+        CrossBy::Latent(&zs),
+        &tasks,
+        max_path_length,
+        episodes,
+        seed,
+    )?)
+}

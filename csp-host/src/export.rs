@@ -13,12 +13,12 @@
 //! Every choice is compiled with csp-core and run on its own task (deterministic, from fresh
 //! resets), beside the full agent (the same posterior z, its own Bernoulli mask per episode).
 
+use crate::adapt::{CrossMatrix, compiled_cross};
 use crate::bank::{BankEntry, BankError, HostBank, build_bank};
 use crate::envs::MetaEnv;
 use crate::nn::rng::{Rng, seeded};
 use crate::nn::{infer_device, tensor2, to_vec};
 use crate::pearl::buffer::Batch;
-use crate::pearl::encoder::Belief;
 use crate::pearl::sampler::rollout;
 use crate::policies::Actor;
 use crate::policies::csp::{CspPolicy, Generated, MaskMode};
@@ -86,6 +86,12 @@ pub enum ExportError {
     /// An env failure.
     #[error(transparent)]
     Env(#[from] crate::envs::EnvError),
+    /// Measuring the adaptation gain failed.
+    #[error(transparent)]
+    Adapt(#[from] crate::adapt::AdaptError),
+    /// A request that does not fit the run (an action dimension it lacks, a sweep of no axes).
+    #[error("{0}")]
+    Invalid(String),
 }
 
 /// The outcome on one task.
@@ -118,6 +124,10 @@ pub struct ExportReport {
     /// Table 2's "mostly selected": per action dimension, the edges valid in at least 90% of the
     /// exported tasks, averaged over action dimensions.
     pub mostly_selected: f64,
+    /// Each exported task run with each exported policy of the bank (the adaptation gain).
+    pub cross: CrossMatrix,
+    /// The full agent on each task with each task's inferred z, where asked for.
+    pub agent_cross: Option<CrossMatrix>,
 }
 
 impl ExportReport {
@@ -169,13 +179,16 @@ pub fn run_compiled<const P: usize, const N: usize>(
 }
 
 /// Exports the CSP agent in `dir` for `tasks`. `choices[0]` goes into the bank; every choice is
-/// measured. Returns the bank and the report.
+/// measured, and the bank's policies are crossed with the tasks (each task run with every task's
+/// policy). With `agent_cross` the full agent is crossed too (each task with every task's z).
+/// Returns the bank and the report.
 pub fn export_run(
     dir: &Path,
     tasks: TaskSet,
     choices: &[MaskChoice],
     episodes: usize,
     seed: u64,
+    agent_cross: bool,
 ) -> Result<(Box<HostBank>, ExportReport), ExportError> {
     let CspAgent {
         cfg,
@@ -196,6 +209,7 @@ pub fn export_run(
     let maps = action_maps(env.as_ref());
     let mut entries_data: Vec<(usize, Vec<f32>, Generated, Vec<bool>)> = Vec::new();
     let mut rows = Vec::new();
+    let mut zs = Vec::new();
     let (encoder, qf) = (&nets.encoder, &nets.qf);
     let episodes = episodes.max(1);
     for &task in &indices {
@@ -257,6 +271,7 @@ pub fn export_run(
             g,
             masks.into_iter().next().unwrap_or_default(),
         ));
+        zs.push(z);
     }
     let entries: Vec<BankEntry<'_>> = entries_data
         .iter()
@@ -274,6 +289,28 @@ pub fn export_run(
         maps.len(),
         entries_data.iter().map(|(_, _, _, m)| m.as_slice()),
     );
+    let cross = compiled_cross(
+        env.as_mut(),
+        &bank,
+        &indices,
+        max_path_length,
+        episodes,
+        seed,
+    )?;
+    let agent_cross = if agent_cross {
+        let m = crate::adapt::agent_cross(
+            env.as_mut(),
+            &mut csp,
+            crate::adapt::CrossBy::Latent(&zs),
+            &indices,
+            max_path_length,
+            episodes,
+            seed,
+        )?;
+        Some(m)
+    } else {
+        None
+    };
     Ok((
         bank,
         ExportReport {
@@ -282,6 +319,8 @@ pub fn export_run(
             episodes,
             selected_paths,
             mostly_selected,
+            cross,
+            agent_cross,
         },
     ))
 }
@@ -289,14 +328,14 @@ pub fn export_run(
 /// Collects context on the env's current task as the evaluation protocol does (trajectories with
 /// deterministic actions, z resampled from the prior after each, `num_exp_traj_eval` of them),
 /// infers the posterior from the whole online context and samples z from it.
-fn posterior_sample(
+pub(crate) fn posterior_sample(
     env: &mut dyn MetaEnv,
     policy: &mut dyn Actor,
     encoder: &crate::pearl::encoder::ContextEncoder,
     t: &crate::config::TrainConfig,
     rng: &mut Rng,
-) -> Result<(Vec<f32>, Batch), ExportError> {
-    let prior = Belief::prior(t.encoder.latent_dim);
+) -> Result<(Vec<f32>, Batch), TrainError> {
+    let prior = encoder.prior();
     policy.set_rollout_z(&prior.sample(rng), rng);
     let mut context = Batch::default();
     for _ in 0..t.eval.num_exp_traj_eval {
@@ -459,31 +498,46 @@ impl SweepAxis {
 }
 
 /// One grid point of a sweep: the task values and the compiled policy's linear coefficients on
-/// each observation input (of action dimension 0's output unit) and its constant.
+/// each observation input (of one action dimension's output unit) and its constant.
 #[derive(Clone, Debug, PartialEq)]
 pub struct SweepPoint {
-    /// Values of the two axes.
-    pub at: (f64, f64),
+    /// Value of each axis.
+    pub at: Vec<f64>,
     /// Coefficient per observation input (0 where the formula has no direct term).
     pub coefs: Vec<f32>,
     /// The constant: folded terms plus the bias.
     pub constant: f32,
     /// Whether the formula has operator nodes beyond the linear terms.
     pub nonlinear: bool,
-    /// Selected paths of action dimension 0.
+    /// Selected paths of the action dimension.
     pub paths: usize,
+    /// Mean return of the compiled policy on the point's task (`episodes` deterministic
+    /// episodes).
+    pub ret: f64,
 }
 
-/// Sweeps a CSP run over a grid of two task parameters: at each point the task is made, z is
-/// inferred from experience collected in it (as the protocol does), and the generated policy
-/// (mask by `choice`) is compiled and its coefficients recorded (the paper's Figure 5).
-pub fn sweep(
-    dir: &Path,
-    x: &SweepAxis,
-    y: &SweepAxis,
-    choice: MaskChoice,
-    seed: u64,
-) -> Result<Vec<SweepPoint>, ExportError> {
+/// What a sweep reads: one or two axes, the mask choice, the action dimension whose formula is
+/// taken apart, and the episodes each point's compiled policy runs.
+#[derive(Clone, Debug)]
+pub struct SweepSpec {
+    /// One or two task parameters with their grid values; parameters not on an axis keep their
+    /// Gymnasium default.
+    pub axes: Vec<SweepAxis>,
+    /// How the mask is chosen.
+    pub choice: MaskChoice,
+    /// The action dimension whose coefficients are recorded.
+    pub action_dim: usize,
+    /// Episodes per point for the return.
+    pub episodes: usize,
+    /// Seed of the context collection, masks and episodes.
+    pub seed: u64,
+}
+
+/// Sweeps a CSP run over a grid of one or two task parameters: at each point the task is made,
+/// z is inferred from experience collected in it (as the protocol does), and the generated policy
+/// (mask by `spec.choice`) is compiled, its coefficients recorded (the paper's Figure 5) and its
+/// return measured. Points run with the last axis outermost.
+pub fn sweep(dir: &Path, spec: &SweepSpec) -> Result<Vec<SweepPoint>, ExportError> {
     let CspAgent {
         cfg,
         mut env,
@@ -491,43 +545,77 @@ pub fn sweep(
         nets,
     } = CspAgent::load(&RunDir::open(dir))?;
     let t = cfg.train.clone();
-    let spec = crate::envs::env_spec(&cfg.env)?;
+    let env_spec = crate::envs::env_spec(&cfg.env)?;
+    if spec.action_dim >= env.action_dim() {
+        return Err(ExportError::Invalid(format!(
+            "action dimension {} does not exist: {} has {} (0..{})",
+            spec.action_dim,
+            cfg.env,
+            env.action_dim(),
+            env.action_dim()
+        )));
+    }
     let (encoder, qf) = (&nets.encoder, &nets.qf);
     let maps = action_maps(env.as_ref());
-    let mut rng = seeded(seed, 0x5EE9);
-    let mut points = Vec::new();
-    for &yv in &y.values {
-        for &xv in &x.values {
-            let mut obj = serde_json::Map::new();
-            obj.insert(x.name.clone(), xv.into());
-            obj.insert(y.name.clone(), yv.into());
-            let task = spec.task_from_json(&serde_json::Value::Object(obj))?;
-            env.set_task_params(&task)?;
-            let (z, context) = posterior_sample(env.as_mut(), &mut csp, encoder, &t, &mut rng)?;
-            let g = csp.generate(&z);
-            let mask = choose_mask(&csp, &g, choice, &context.obs, &z, qf, &mut rng);
-            let bank = build_bank(
-                csp.arch(),
-                &maps,
-                &[BankEntry {
-                    id: 0,
-                    values: &[],
-                    weights: &g.weights,
-                    mask: &mask,
-                    biases: &g.biases,
-                }],
-            )?;
-            points.push(linear_part(&bank, (xv, yv)));
+    let mut rng = seeded(spec.seed, 0x5EE9);
+    let grid: Vec<Vec<f64>> = match spec.axes.as_slice() {
+        [x] => x.values.iter().map(|&v| vec![v]).collect(),
+        [x, y] => y
+            .values
+            .iter()
+            .flat_map(|&yv| x.values.iter().map(move |&xv| vec![xv, yv]))
+            .collect(),
+        _ => {
+            return Err(ExportError::Invalid("a sweep takes one or two axes".into()));
         }
+    };
+    let mut points = Vec::with_capacity(grid.len());
+    for at in grid {
+        let obj = spec
+            .axes
+            .iter()
+            .zip(&at)
+            .map(|(a, v)| (a.name.clone(), serde_json::Value::from(*v)))
+            .collect();
+        let task = env_spec.task_from_json(&serde_json::Value::Object(obj))?;
+        env.set_task_params(&task)?;
+        let (z, context) = posterior_sample(env.as_mut(), &mut csp, encoder, &t, &mut rng)?;
+        let g = csp.generate(&z);
+        let mask = choose_mask(&csp, &g, spec.choice, &context.obs, &z, qf, &mut rng);
+        let bank = build_bank(
+            csp.arch(),
+            &maps,
+            &[BankEntry {
+                id: 0,
+                values: &[],
+                weights: &g.weights,
+                mask: &mask,
+                biases: &g.biases,
+            }],
+        )?;
+        let policy = bank.policy(0).expect("one policy");
+        let episodes = spec.episodes.max(1);
+        let mut ret = 0.0;
+        for _ in 0..episodes {
+            ret += run_compiled(
+                env.as_mut(),
+                &policy,
+                t.collect.max_path_length,
+                rng.next_u64(),
+            )?;
+        }
+        let mut point = linear_part(&bank, spec.action_dim, at);
+        point.ret = ret / episodes as f64;
+        points.push(point);
     }
     Ok(points)
 }
 
-/// The linear coefficients of the first policy's action dimension 0.
-fn linear_part(bank: &HostBank, at: (f64, f64)) -> SweepPoint {
+/// The linear coefficients of the first policy's action dimension `dim`.
+fn linear_part(bank: &HostBank, dim: usize, at: Vec<f64>) -> SweepPoint {
     let n = bank.n_obs();
     let p = bank.policy(0).expect("one policy");
-    let prog = p.program(0).expect("one action dim");
+    let prog = p.program(dim).expect("the action dim exists");
     let out = bank.units()[prog.output_unit as usize];
     let mut coefs = vec![0.0f32; n];
     let mut constant = out.init;
@@ -544,6 +632,7 @@ fn linear_part(bank: &HostBank, at: (f64, f64)) -> SweepPoint {
         coefs,
         constant: constant + out.bias,
         nonlinear: prog.n_nodes > 0,
-        paths: p.selected_paths(0).unwrap_or(0),
+        paths: p.selected_paths(dim).unwrap_or(0),
+        ret: 0.0,
     }
 }

@@ -4,6 +4,7 @@
 //! encoder -> policies -> training and evaluation.
 #![forbid(unsafe_code)]
 
+pub mod adapt;
 pub mod bank;
 pub mod cli;
 pub mod compare;

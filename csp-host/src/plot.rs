@@ -1,4 +1,4 @@
-//! Learning curves as PNG and SVG (plotters).
+//! Learning curves, line plots and heatmaps as PNG and SVG (plotters).
 
 use plotters::prelude::*;
 use std::path::Path;
@@ -34,6 +34,7 @@ pub struct Series {
 fn draw<DB: DrawingBackend>(
     root: DrawingArea<DB, plotters::coord::Shift>,
     title: &str,
+    axes: (&str, &str),
     series: &[Series],
 ) -> Result<(), PlotError>
 where
@@ -68,8 +69,8 @@ where
         .map_err(|x| e(&x))?;
     chart
         .configure_mesh()
-        .x_desc("environment steps")
-        .y_desc("return")
+        .x_desc(axes.0)
+        .y_desc(axes.1)
         .draw()
         .map_err(|x| e(&x))?;
     let colors = [BLUE, RED, BLACK, GREEN, MAGENTA];
@@ -99,17 +100,30 @@ where
     Ok(())
 }
 
-/// Writes `<stem>.svg` and `<stem>.png` into `dir`, each atomically.
+/// Writes learning curves (return against environment steps) as `<stem>.svg` and `<stem>.png`
+/// into `dir`, each atomically.
 pub fn write_curve(
     dir: &Path,
     stem: &str,
     title: &str,
     series: &[Series],
 ) -> Result<(), PlotError> {
+    write_lines(dir, stem, title, ("environment steps", "return"), series)
+}
+
+/// Writes a line plot with the axis descriptions `axes` (x, y) as `<stem>.svg` and
+/// `<stem>.png` into `dir`, each atomically.
+pub fn write_lines(
+    dir: &Path,
+    stem: &str,
+    title: &str,
+    axes: (&str, &str),
+    series: &[Series],
+) -> Result<(), PlotError> {
     let mut svg = String::new();
     {
         let root = SVGBackend::with_string(&mut svg, (800, 500)).into_drawing_area();
-        draw(root, title, series)?;
+        draw(root, title, axes, series)?;
     }
     let svg_path = dir.join(format!("{stem}.svg"));
     crate::io::write_atomic(&svg_path, svg.as_bytes()).map_err(|source| PlotError::Io {
@@ -121,7 +135,7 @@ pub fn write_curve(
     let tmp = crate::io::temporary_path(&png_path, Some("png"));
     {
         let root = BitMapBackend::new(&tmp, (800, 500)).into_drawing_area();
-        draw(root, title, series)?;
+        draw(root, title, axes, series)?;
     }
     std::fs::rename(&tmp, &png_path).map_err(|source| PlotError::Io {
         path: png_path.display().to_string(),

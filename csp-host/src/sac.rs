@@ -13,7 +13,7 @@ use crate::config::{ConfigError, check};
 use crate::nn::rng::Rng;
 use crate::nn::{
     Adam, AdamConfig, AdamState, Device, Ensemble, MlpInit, NamedValues, NnError, Parameters,
-    Tensor, soft_update, tensor2, to_scalar,
+    Tensor, soft_update, tensor1, tensor2, to_scalar,
 };
 use crate::pearl::buffer::Batch;
 use crate::pearl::encoder::{ContextEncoder, EncoderConfig};
@@ -200,7 +200,8 @@ impl ValueNets {
             sizes.latent_dim,
             rng,
             device,
-        );
+        )
+        .with_context_free(enc.context_free);
         Self {
             qf_target: qf.clone(),
             qf,
@@ -335,16 +336,23 @@ impl Sac {
         let a = rl.actions.len() / rows.max(1);
         let inner = device.clone().inner();
 
-        // 1. Posterior and reparameterised z for every task.
-        let ctx = ContextEncoder::context_tensor(
-            batch.context.clone(),
-            t,
-            batch.context_rows,
-            nets.encoder.input_dim(),
-            device,
-        );
-        let post = nets.encoder.posterior(ctx);
-        let z = post.rsample(rng);
+        // 1. Posterior and reparameterised z for every task; the context-free control holds z at
+        // the prior mean, so the encoder neither runs nor learns.
+        let context_free = nets.encoder.is_context_free();
+        let (z, post) = if context_free {
+            let l = nets.encoder.latent_dim();
+            (tensor2(vec![0.0; t * l], t, l, device), None)
+        } else {
+            let ctx = ContextEncoder::context_tensor(
+                batch.context.clone(),
+                t,
+                batch.context_rows,
+                nets.encoder.input_dim(),
+                device,
+            );
+            let post = nets.encoder.posterior(ctx);
+            (post.rsample(rng), Some(post))
+        };
         let z_const = z.clone().inner();
 
         // 2-3. Critic target without gradients.
@@ -374,11 +382,13 @@ impl Sac {
         let x = Tensor::cat(vec![obs.clone(), act, Self::per_row(z.clone(), b)], 1);
         let q = nets.qf.forward_shared(x, false);
         let q_loss = (q - y).powi_scalar(2).mean().mul_scalar(2.0);
-        let kl = post.kl_to_prior();
+        let kl = post.map_or_else(|| tensor1(vec![0.0], device), |p| p.kl_to_prior());
         let total = q_loss.clone() + kl.clone().mul_scalar(self.kl_lambda);
         let grads = total.backward();
         self.q_opt.step(nets.qf.params_mut(), &grads, None);
-        self.enc_opt.step(nets.encoder.params_mut(), &grads, None);
+        if !context_free {
+            self.enc_opt.step(nets.encoder.params_mut(), &grads, None);
+        }
         drop(grads);
         soft_update(&mut nets.qf_target, &nets.qf, self.cfg.soft_target_tau);
 
@@ -535,6 +545,47 @@ mod tests {
                 assert!((b.values[i] - expect).abs() < 1e-6);
             }
         }
+    }
+
+    #[test]
+    fn the_context_free_control_trains_critics_and_policy_on_a_zero_latent() {
+        let (_, _, mut policy) = tiny();
+        let dev = train_device();
+        let mut rng = seeded(0, 1);
+        let sizes = PolicySizes {
+            obs_dim: 2,
+            action_dim: 1,
+            latent_dim: 2,
+        };
+        let sac_cfg = SacConfig {
+            q_hidden: vec![8],
+            ..Default::default()
+        };
+        let enc_cfg = EncoderConfig {
+            hidden: vec![8],
+            context_free: true,
+            ..Default::default()
+        };
+        let mut nets = ValueNets::new(sizes, &sac_cfg, &enc_cfg, &mut rng, &dev);
+        let mut sac = Sac::new(&sac_cfg, &enc_cfg, &nets, &policy);
+        let batch = StepBatch::synthetic(2, 4, 3, 2, 1, 9);
+        let (q0, e0, p0) = (
+            nets.qf.snapshot(),
+            nets.encoder.snapshot(),
+            policy.snapshot(),
+        );
+        let stats = sac.step(&mut policy, &mut nets, &batch, &mut rng, &dev);
+        assert_eq!(stats.get("kl"), Some(0.0), "no posterior, no KL");
+        assert!(stats.get("q_loss").unwrap().is_finite());
+        assert_ne!(q0, nets.qf.snapshot());
+        assert_ne!(p0, policy.snapshot());
+        assert_eq!(e0, nets.encoder.snapshot(), "the encoder never learns");
+        // Every belief is the point mass at the prior mean, with or without context.
+        let enc = &nets.encoder;
+        assert!(enc.is_context_free());
+        assert_eq!(enc.prior().sample(&mut rng), vec![0.0, 0.0]);
+        let rows = &batch.context[..3 * enc.input_dim()];
+        assert_eq!(enc.belief(rows).sample(&mut rng), vec![0.0, 0.0]);
     }
 }
 

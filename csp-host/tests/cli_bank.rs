@@ -167,3 +167,56 @@ fn bad_files_are_named_and_nothing_is_written() {
     assert!(String::from_utf8_lossy(&o.stderr).contains("no-such-run"));
     let _ = std::fs::remove_dir_all(d);
 }
+
+#[test]
+fn eval_runs_a_bank_alone_and_refuses_the_wrong_env() {
+    let o = csp()
+        .args(["eval", "--env", "cartpole-fl-ood", "--json", "--bank"])
+        .arg(trained_bank())
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    assert_eq!(v["env"], "cartpole-fl-ood");
+    let per_task = v["per_task"].as_array().unwrap();
+    assert_eq!(per_task.len(), 10);
+    // The committed bank balances every test task for the whole episode (200 steps), from every
+    // start: the firmware's bank is a working controller, not only a bit-exact one.
+    for t in per_task {
+        assert_eq!(t["mean_return"], 200.0, "{t}");
+        assert_eq!(
+            t["returns"].as_array().unwrap().len(),
+            3,
+            "the default episodes"
+        );
+    }
+    assert_eq!(v["mean_return"], 200.0);
+    let o = csp()
+        .args(["eval", "--env", "cartpole-fl-ood", "--bank"])
+        .arg(trained_bank())
+        .output()
+        .unwrap();
+    let s = String::from_utf8_lossy(&o.stdout);
+    assert!(
+        s.contains("context") && s.contains("force_mag=3.2035"),
+        "{s}"
+    );
+
+    let o = csp()
+        .args(["eval", "--env", "pendulum-params", "--bank"])
+        .arg(trained_bank())
+        .output()
+        .unwrap();
+    assert!(!o.status.success());
+    let e = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        e.starts_with("error: the bank does not fit env pendulum-params") && e.lines().count() == 1,
+        "{e}"
+    );
+    let o = csp()
+        .args(["eval", "--bank"])
+        .arg(trained_bank())
+        .output()
+        .unwrap();
+    assert!(!o.status.success(), "--bank needs --env");
+}

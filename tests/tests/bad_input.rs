@@ -578,12 +578,12 @@ fn every_subcommand_rejects_bad_input_by_name_and_changes_nothing() {
                 "sweep",
                 &csp_s,
                 "--grid",
-                "force_mag=1:20:3",
+                "force_mag=1:20:3,length=0.1:1:3,force_mag=1:2:2",
                 "--out",
                 &out_dir,
             ],
             1,
-            &["two"],
+            &["one or two axes", "got 3"],
         ),
         case(
             &[

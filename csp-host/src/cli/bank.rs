@@ -13,11 +13,15 @@ const EXPORT_EXAMPLES: &str = "\
 Examples:
   csp export runs/csp-s0 --tasks test --out bank.bin
   csp export runs/csp-s0 --mask best-of-8 --compare bernoulli,threshold --out bank.bin
+  csp export runs/csp-s0 --out bank.bin --cross results/cross
 
 For each task the agent collects context as the evaluation protocol does, infers z, and the
 generator and selector give the coefficients and the mask; csp-core compiles them to the live
 paths. Each compiled policy then runs on its own task beside the full agent, and the table shows
-both returns. The bank file is written atomically; an existing file is only replaced on success.";
+both returns. Every task is also run with every other task's exported policy: the `gain` column
+is the own policy's return minus the mean of the others' on that task (the adaptation gain; near
+zero means the context changes nothing that matters). The bank file is written atomically; an
+existing file is only replaced on success.";
 
 /// Which tasks `csp export` takes.
 #[derive(Clone, Copy, Debug, ValueEnum)]
@@ -59,6 +63,11 @@ pub struct ExportArgs {
     /// Also write the per-task returns as CSV.
     #[arg(long, value_name = "FILE")]
     csv: Option<PathBuf>,
+    /// Write the cross-context matrices into this folder: `cross.csv` and a heatmap
+    /// (`cross.png`, `cross.svg`) of every exported task run with every exported policy, and
+    /// `cross-agent.*`, the full agent on every task with every task's inferred z.
+    #[arg(long, value_name = "DIR")]
+    cross: Option<PathBuf>,
 }
 
 fn parse_choice(s: &str) -> Result<MaskChoice, String> {
@@ -81,20 +90,30 @@ pub fn export(args: ExportArgs) -> CliResult {
         TasksArg::Train => TaskSet::Train,
         TasksArg::All => TaskSet::All,
     };
-    let (bank, report) = export_run(&args.run, tasks, &choices, args.episodes, args.seed)?;
+    let (bank, report) = export_run(
+        &args.run,
+        tasks,
+        &choices,
+        args.episodes,
+        args.seed,
+        args.cross.is_some(),
+    )?;
     write_bank(&args.out, &bank)?;
     let names: Vec<String> = choices.iter().map(MaskChoice::name).collect();
     outln!(
-        "{:<6} {:<36} {:>8} {}",
+        "{:<6} {:<36} {:>8} {} {:>8}",
         "task",
         "parameters",
         "agent",
-        names.iter().map(|n| format!("{n:>12}")).collect::<String>()
+        names.iter().map(|n| format!("{n:>12}")).collect::<String>(),
+        "gain"
     )?;
-    let mut csv = format!("task,parameters,agent_return,{}\n", names.join(","));
-    for r in &report.rows {
+    let mut csv = format!("task,parameters,agent_return,{},gain\n", names.join(","));
+    let gain = |i: usize| report.cross.gain(i);
+    let show = |g: Option<f64>| g.map_or_else(|| "-".to_string(), |g| format!("{g:.1}"));
+    for (i, r) in report.rows.iter().enumerate() {
         outln!(
-            "{:<6} {:<36} {:>8.1} {}   paths {:?}",
+            "{:<6} {:<36} {:>8.1} {} {:>8}   paths {:?}",
             r.task,
             r.task_name,
             r.agent_return,
@@ -102,10 +121,11 @@ pub fn export(args: ExportArgs) -> CliResult {
                 .iter()
                 .map(|v| format!("{v:>12.1}"))
                 .collect::<String>(),
+            show(gain(i)),
             r.selected_paths
         )?;
         csv.push_str(&format!(
-            "{},\"{}\",{},{}\n",
+            "{},\"{}\",{},{},{}\n",
             r.task,
             r.task_name,
             r.agent_return,
@@ -113,7 +133,8 @@ pub fn export(args: ExportArgs) -> CliResult {
                 .iter()
                 .map(|v| v.to_string())
                 .collect::<Vec<_>>()
-                .join(",")
+                .join(","),
+            gain(i).map_or(String::new(), |g| g.to_string())
         ));
     }
     let agent = report.agent_mean();
@@ -121,7 +142,7 @@ pub fn export(args: ExportArgs) -> CliResult {
     for i in 0..choices.len() {
         out!("{:>12.1}", report.exported_mean(i))?;
     }
-    outln!()?;
+    outln!(" {:>8}", show(report.cross.mean_gain()))?;
     for (i, n) in names.iter().enumerate() {
         let exported = report.exported_mean(i);
         if agent > 0.0 {
@@ -150,6 +171,24 @@ pub fn export(args: ExportArgs) -> CliResult {
         names[0],
         report.episodes
     )?;
+    outln!(
+        "adaptation gain of the exported policies (own return minus the others' mean, per task): {}",
+        show(report.cross.mean_gain())
+    )?;
+    if let Some(dir) = &args.cross {
+        std::fs::create_dir_all(dir)?;
+        report
+            .cross
+            .write(dir, "cross", "exported policies: return")?;
+        if let Some(m) = &report.agent_cross {
+            m.write(dir, "cross-agent", "full agent, z of the task: return")?;
+            outln!(
+                "adaptation gain of the full agent (its own z against other tasks'): {}",
+                show(m.mean_gain())
+            )?;
+        }
+        outln!("wrote {}/cross{{,-agent}}.{{csv,png,svg}}", dir.display())?;
+    }
     if let Some(path) = args.csv {
         write_atomic(&path, csv.as_bytes())?;
     }
@@ -409,22 +448,32 @@ pub fn bench(args: BenchArgs) -> CliResult {
 /// Arguments of `csp sweep`.
 #[derive(Args)]
 #[command(
-    after_help = "Example:\n  csp sweep runs/csp-s0 --grid force_mag=1:20:20,length=0.05:1.0:20 --out sweep\n\n\
-At each grid point the task is made, z is inferred from experience the agent collects in it (as \
-the evaluation protocol does), and the generated policy is compiled. The coefficients of the \
-formula's linear terms (one per observation input) and its constant are written to sweep.csv, and \
-one heatmap per coefficient (PNG and SVG) against the two parameters: the paper's Figure 5."
+    after_help = "Examples:\n  csp sweep runs/csp-s0 --grid force_mag=1:20:20,length=0.05:1.0:20 --out sweep\n  \
+csp sweep runs/cheetah-s0 --grid goal_velocity=0:3:13 --action-dim 0 --out sweep-goal\n\n\
+At each grid point the task is made (parameters not on an axis keep their Gymnasium default), z \
+is inferred from experience the agent collects in it (as the evaluation protocol does), and the \
+generated policy is compiled and run. The coefficients of the formula's linear terms (one per \
+observation input) and its constant, its selected paths and its return are written to sweep.csv. \
+Two axes also give one heatmap per coefficient (PNG and SVG) against the two parameters: the \
+paper's Figure 5. One axis gives line plots instead: coefficients.{png,svg} (every coefficient \
+and the constant against the parameter) and return.{png,svg}."
 )]
 pub struct SweepArgs {
     /// A CSP run folder.
     run: PathBuf,
-    /// Two axes, `NAME=LO:HI:COUNT,NAME=LO:HI:COUNT` (task parameter names: `csp envs`).
+    /// One or two axes, `NAME=LO:HI:COUNT[,NAME=LO:HI:COUNT]` (task parameter names: `csp envs`).
     #[arg(long)]
     grid: String,
     /// Mask choice, as in `csp export` (default: the deterministic 0.5 threshold).
     #[arg(long, default_value = "threshold")]
     mask: String,
-    /// Seed of the context collection.
+    /// The action dimension whose formula is taken apart.
+    #[arg(long, default_value_t = 0)]
+    action_dim: usize,
+    /// Episodes of the compiled policy per point, for the return column.
+    #[arg(long, default_value_t = 1)]
+    episodes: usize,
+    /// Seed of the context collection, masks and episodes.
     #[arg(long, default_value_t = 0)]
     seed: u64,
     /// Output folder.
@@ -434,23 +483,38 @@ pub struct SweepArgs {
 
 /// Runs `csp sweep`.
 pub fn sweep(args: SweepArgs) -> CliResult {
-    let axes: Vec<&str> = args.grid.split(',').collect();
-    let parse = |s: &str| {
-        crate::export::SweepAxis::parse(s).ok_or_else(|| {
-            format!("--grid axis `{s}`: expected NAME=LO:HI:COUNT with LO <= HI and COUNT >= 1")
-        })
-    };
-    if axes.len() != 2 {
+    let parts: Vec<&str> = args.grid.split(',').collect();
+    if !(1..=2).contains(&parts.len()) {
         return Err(format!(
-            "--grid `{}`: expected two axes, NAME=LO:HI:COUNT,NAME=LO:HI:COUNT, got {}",
+            "--grid `{}`: expected one or two axes, NAME=LO:HI:COUNT[,NAME=LO:HI:COUNT], got {}",
             args.grid,
-            axes.len()
+            parts.len()
         )
         .into());
     }
-    let (x, y) = (parse(axes[0])?, parse(axes[1])?);
-    let choice = parse_choice(&args.mask)?;
-    let points = crate::export::sweep(&args.run, &x, &y, choice, args.seed)?;
+    let axes = parts
+        .iter()
+        .map(|s| {
+            crate::export::SweepAxis::parse(s).ok_or_else(|| {
+                format!("--grid axis `{s}`: expected NAME=LO:HI:COUNT with LO <= HI and COUNT >= 1")
+            })
+        })
+        .collect::<Result<Vec<_>, _>>()?;
+    if axes.len() == 2 && axes[0].name == axes[1].name {
+        return Err(format!(
+            "--grid `{}`: the two axes are the same parameter",
+            args.grid
+        )
+        .into());
+    }
+    let spec = crate::export::SweepSpec {
+        axes,
+        choice: parse_choice(&args.mask)?,
+        action_dim: args.action_dim,
+        episodes: args.episodes.max(1),
+        seed: args.seed,
+    };
+    let points = crate::export::sweep(&args.run, &spec)?;
     std::fs::create_dir_all(&args.out)?;
     let run_cfg = crate::config::RunConfig::from_toml(&std::fs::read_to_string(
         args.run.join(crate::train::CONFIG_FILE),
@@ -462,52 +526,100 @@ pub fn sweep(args: SweepArgs) -> CliResult {
             .get(i)
             .map_or_else(|| format!("s{i}"), |s| s.to_string())
     };
-    let mut csv = format!("{},{}", x.name, y.name);
+    let axes = &spec.axes;
+    let mut csv = axes
+        .iter()
+        .map(|a| a.name.as_str())
+        .collect::<Vec<_>>()
+        .join(",");
     for i in 0..n {
         csv.push_str(&format!(",c_{}", name(i)));
     }
-    csv.push_str(",constant,nonlinear,paths\n");
+    csv.push_str(",constant,nonlinear,paths,return\n");
     for p in &points {
-        csv.push_str(&format!("{},{}", p.at.0, p.at.1));
+        csv.push_str(
+            &p.at
+                .iter()
+                .map(|v| v.to_string())
+                .collect::<Vec<_>>()
+                .join(","),
+        );
         for c in &p.coefs {
             csv.push_str(&format!(",{c}"));
         }
-        csv.push_str(&format!(",{},{},{}\n", p.constant, p.nonlinear, p.paths));
+        csv.push_str(&format!(
+            ",{},{},{},{}\n",
+            p.constant, p.nonlinear, p.paths, p.ret
+        ));
     }
     write_atomic(&args.out.join("sweep.csv"), csv.as_bytes())?;
-    let grid = |f: &dyn Fn(&crate::export::SweepPoint) -> f64| -> Vec<Vec<f64>> {
-        points
-            .chunks(x.values.len())
-            .map(|row| row.iter().map(f).collect())
-            .collect()
-    };
-    for i in 0..n {
-        let values = grid(&|p| f64::from(p.coefs[i]));
-        if values.iter().flatten().all(|v| *v == 0.0) {
-            continue;
+    let used: Vec<usize> = (0..n)
+        .filter(|&i| points.iter().any(|p| p.coefs[i] != 0.0))
+        .collect();
+    let dim = spec.action_dim;
+    if let [x] = axes.as_slice() {
+        let line =
+            |label: String, f: &dyn Fn(&crate::export::SweepPoint) -> f64| crate::plot::Series {
+                label,
+                points: points.iter().map(|p| (p.at[0], f(p))).collect(),
+                band: Vec::new(),
+            };
+        let mut series: Vec<_> = used
+            .iter()
+            .map(|&i| line(name(i), &|p| f64::from(p.coefs[i])))
+            .collect();
+        series.push(line("constant".into(), &|p| f64::from(p.constant)));
+        crate::plot::write_lines(
+            &args.out,
+            "coefficients",
+            &format!("action {dim}: coefficients against {}", x.name),
+            (&x.name, "coefficient"),
+            &series,
+        )?;
+        crate::plot::write_lines(
+            &args.out,
+            "return",
+            &format!("compiled policy's return against {}", x.name),
+            (&x.name, "return"),
+            &[line("return".into(), &|p| p.ret)],
+        )?;
+    } else {
+        let (x, y) = (&axes[0], &axes[1]);
+        let grid = |f: &dyn Fn(&crate::export::SweepPoint) -> f64| -> Vec<Vec<f64>> {
+            points
+                .chunks(x.values.len())
+                .map(|row| row.iter().map(f).collect())
+                .collect()
+        };
+        for &i in &used {
+            crate::plot::write_heatmap(
+                &args.out,
+                &format!("coef_{}", name(i)),
+                &format!("coefficient of {}", name(i)),
+                (&x.name, &y.name),
+                &x.values,
+                &y.values,
+                &grid(&|p| f64::from(p.coefs[i])),
+            )?;
         }
         crate::plot::write_heatmap(
             &args.out,
-            &format!("coef_{}", name(i)),
-            &format!("coefficient of {}", name(i)),
+            "constant",
+            "constant term",
             (&x.name, &y.name),
             &x.values,
             &y.values,
-            &values,
+            &grid(&|p| f64::from(p.constant)),
         )?;
     }
-    crate::plot::write_heatmap(
-        &args.out,
-        "constant",
-        "constant term",
-        (&x.name, &y.name),
-        &x.values,
-        &y.values,
-        &grid(&|p| f64::from(p.constant)),
-    )?;
     let nonlinear = points.iter().filter(|p| p.nonlinear).count();
+    let plots = if axes.len() == 1 {
+        "line plots"
+    } else {
+        "heatmaps"
+    };
     outln!(
-        "{} grid points; {} with operator nodes beyond the linear terms; wrote {}/sweep.csv and heatmaps",
+        "{} grid points; {} with operator nodes beyond the linear terms; wrote {}/sweep.csv and {plots}",
         points.len(),
         nonlinear,
         args.out.display()

@@ -58,8 +58,8 @@ enum Command {
     Compare(bank::CompareArgs),
     /// The paper's Table 1: FLOPs and wall time per step for 5000 robots, CSP vs PEARL vs Hyper.
     Bench(bank::BenchArgs),
-    /// Sweep a CSP run over a grid of two task parameters and map the formula's coefficients
-    /// (the paper's Figure 5).
+    /// Sweep a CSP run over one or two task parameters and plot the formula's coefficients and
+    /// return against them (the paper's Figure 5).
     Sweep(bank::SweepArgs),
 }
 

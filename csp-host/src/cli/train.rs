@@ -147,16 +147,51 @@ pub fn config(args: ConfigArgs) -> CliResult {
 
 /// Arguments of `csp eval`.
 #[derive(Args)]
-#[command(
-    after_help = "Examples:\n  csp eval runs/pearl-s0\n  csp eval runs/pearl-s0 --num-evals 5"
-)]
+#[command(after_help = EVAL_HELP)]
 pub struct EvalArgs {
     /// A run folder written by `csp train`.
-    dir: PathBuf,
+    #[arg(required_unless_present = "bank", conflicts_with = "bank")]
+    dir: Option<PathBuf>,
     /// Runs per task (default: the run's num_evals).
     #[arg(long)]
     num_evals: Option<usize>,
+    /// Also cross the run's contexts: every test task with the full agent on every test task's
+    /// inferred z. Writes `cross-agent.csv` and a heatmap (`.png`, `.svg`) into this folder and
+    /// prints the adaptation gain (own z against the others').
+    #[arg(long, value_name = "DIR", conflicts_with = "bank")]
+    cross: Option<PathBuf>,
+    /// Evaluate an exported policy bank instead of a run: each context on the task its stored
+    /// parameters describe. Needs --env.
+    #[arg(long, value_name = "FILE", requires = "env")]
+    bank: Option<PathBuf>,
+    /// The env the bank was made for (with --bank).
+    #[arg(long, value_name = "ID", requires = "bank")]
+    env: Option<String>,
+    /// Episodes per context (with --bank) or per cell of the cross matrix (with --cross).
+    #[arg(long, default_value_t = 3)]
+    episodes: usize,
+    /// Seed of the episodes' resets (with --bank or --cross).
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// Print the result as one JSON object instead of a table.
+    #[arg(long)]
+    json: bool,
 }
+
+const EVAL_HELP: &str = "\
+Examples:
+  csp eval runs/pearl-s0
+  csp eval runs/pearl-s0 --num-evals 5
+  csp eval runs/csp-s0 --cross results/cross
+  csp eval --bank docs/results/banks/cartpole-fl-ood.bin --env cartpole-fl-ood --json
+
+A run is scored with the authors' protocol on its test tasks (exploration trajectories on the
+prior, then the posterior; the score is the last trajectory's return). A bank needs no run
+folder: each policy runs deterministic episodes on the task rebuilt from its context's stored
+parameter values. JSON: {\"env\", \"mean_return\", \"episodes\", \"per_task\": [{\"context\",
+\"params\", \"mean_return\", \"returns\"}]} for a bank; for a run {\"env\", \"policy\", \"seed\",
+\"iteration\", \"mean_return\", \"lqr_mean_return\", \"per_task\": [{\"task\", \"parameters\",
+\"mean_return\", \"lqr_mean_return\"}]}, and \"adaptation_gain\" with --cross.";
 
 /// Runs `csp train`.
 pub fn train(args: TrainArgs) -> CliResult {
@@ -224,7 +259,54 @@ pub fn train(args: TrainArgs) -> CliResult {
 
 /// Runs `csp eval`.
 pub fn eval(args: EvalArgs) -> CliResult {
-    let r = evaluate_run(&args.dir, args.num_evals)?;
+    if args.episodes == 0 {
+        return Err("--episodes 0: at least 1 episode is needed".into());
+    }
+    if let (Some(bank), Some(env)) = (&args.bank, &args.env) {
+        return eval_bank(bank, env, args.episodes, args.seed, args.json);
+    }
+    let dir = args
+        .dir
+        .as_deref()
+        .expect("clap requires a run folder without --bank");
+    let r = evaluate_run(dir, args.num_evals)?;
+    let cross = match &args.cross {
+        Some(out) => {
+            let m = crate::eval::cross_run(dir, args.episodes, args.seed)?;
+            std::fs::create_dir_all(out)?;
+            m.write(out, "cross-agent", "full agent, z of the task: return")?;
+            Some((m, out))
+        }
+        None => None,
+    };
+    if args.json {
+        let per_task: Vec<serde_json::Value> = r
+            .tasks
+            .iter()
+            .zip(&r.task_names)
+            .enumerate()
+            .map(|(i, (e, name))| {
+                serde_json::json!({
+                    "task": e.task,
+                    "parameters": name,
+                    "mean_return": e.mean(),
+                    "lqr_mean_return": r.lqr.as_ref().map(|l| l[i].mean()),
+                })
+            })
+            .collect();
+        let v = serde_json::json!({
+            "env": r.config.env,
+            "policy": r.config.policy.to_string(),
+            "seed": r.config.seed,
+            "iteration": r.iteration,
+            "mean_return": r.mean(),
+            "lqr_mean_return": r.lqr_mean(),
+            "per_task": per_task,
+            "adaptation_gain": cross.as_ref().and_then(|(m, _)| m.mean_gain()),
+        });
+        outln!("{v}")?;
+        return Ok(());
+    }
     outln!(
         "{} / {} (seed {}), checkpoint after {} iterations; protocol: {} runs per task, score = return of the last trajectory",
         r.config.env,
@@ -272,5 +354,50 @@ pub fn eval(args: EvalArgs) -> CliResult {
         )?,
         None => outln!("mean   {:>10.2}", r.mean())?,
     }
+    if let Some((m, out)) = &cross {
+        outln!(
+            "cross-context ({} episodes per cell): own z {:.2}, other tasks' z {:.2}, adaptation gain {}",
+            args.episodes,
+            m.own_mean(),
+            m.own_mean() - m.mean_gain().unwrap_or(0.0),
+            m.mean_gain()
+                .map_or_else(|| "- (one task)".to_string(), |g| format!("{g:.2}"))
+        )?;
+        outln!("wrote {}/cross-agent.{{csv,png,svg}}", out.display())?;
+    }
+    Ok(())
+}
+
+/// `csp eval --bank FILE --env ID`.
+fn eval_bank(
+    bank: &std::path::Path,
+    env: &str,
+    episodes: usize,
+    seed: u64,
+    json: bool,
+) -> CliResult {
+    let bank = crate::bank::read_bank(bank)?;
+    let r = crate::eval::evaluate_bank(&bank, env, episodes, seed)?;
+    if json {
+        outln!("{}", serde_json::to_string(&r)?)?;
+        return Ok(());
+    }
+    outln!(
+        "{}: {} contexts, {} deterministic episodes each on the task of the context's parameters",
+        r.env,
+        r.per_task.len(),
+        r.episodes
+    )?;
+    outln!("{:>8}  {:>10}  parameters", "context", "return")?;
+    for t in &r.per_task {
+        let params = t
+            .params
+            .iter()
+            .map(|(n, v)| format!("{n}={v:.4}"))
+            .collect::<Vec<_>>()
+            .join(" ");
+        outln!("{:>8}  {:>10.2}  {params}", t.context, t.mean_return)?;
+    }
+    outln!("{:>8}  {:>10.2}", "mean", r.mean_return)?;
     Ok(())
 }

@@ -33,6 +33,7 @@ pub const FLAT_KEYS: &[(&str, &str)] = &[
     ("kl_lambda", "encoder.kl_lambda"),
     ("embedding_batch_size", "encoder.embedding_batch_size"),
     ("use_next_obs_in_context", "encoder.use_next_obs_in_context"),
+    ("context_free", "encoder.context_free"),
     ("q_hidden", "sac.q_hidden"),
     ("discount", "sac.discount"),
     ("reward_scale", "sac.reward_scale"),

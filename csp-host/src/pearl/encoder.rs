@@ -29,6 +29,10 @@ pub struct EncoderConfig {
     pub embedding_batch_size: usize,
     /// Context rows include the next observation.
     pub use_next_obs_in_context: bool,
+    /// The context-free control: z is held at the prior mean (zero) in every rollout, training
+    /// step and evaluation, and the encoder is never trained. The same agent at the same budget
+    /// without its context, to measure what the context is worth.
+    pub context_free: bool,
 }
 
 impl Default for EncoderConfig {
@@ -41,6 +45,7 @@ impl Default for EncoderConfig {
             kl_lambda: 0.1,
             embedding_batch_size: 100,
             use_next_obs_in_context: true,
+            context_free: false,
         }
     }
 }
@@ -74,6 +79,7 @@ pub struct ContextEncoder {
     mlp: Mlp,
     input_dim: usize,
     latent_dim: usize,
+    context_free: bool,
 }
 
 /// A batch of posteriors as tensors (training): `mu`, `var` of shape `[T, L]`.
@@ -118,6 +124,14 @@ impl Belief {
         Self {
             mu: vec![0.0; latent_dim],
             var: vec![1.0; latent_dim],
+        }
+    }
+
+    /// The point mass at the prior mean (zero variance): every sample is zero.
+    pub fn point(latent_dim: usize) -> Self {
+        Self {
+            mu: vec![0.0; latent_dim],
+            var: vec![0.0; latent_dim],
         }
     }
 
@@ -173,6 +187,29 @@ impl ContextEncoder {
             mlp: Mlp::new("encoder", &sizes, false, MlpInit::RLKIT, rng, device),
             input_dim,
             latent_dim,
+            context_free: false,
+        }
+    }
+
+    /// The same encoder as the context-free control ([`EncoderConfig::context_free`]): every
+    /// belief it gives is the point mass at the prior mean.
+    pub fn with_context_free(mut self, context_free: bool) -> Self {
+        self.context_free = context_free;
+        self
+    }
+
+    /// Whether this is the context-free control.
+    pub fn is_context_free(&self) -> bool {
+        self.context_free
+    }
+
+    /// The belief before any context: the prior `N(0, I)`, or for the context-free control the
+    /// point mass at its mean.
+    pub fn prior(&self) -> Belief {
+        if self.context_free {
+            Belief::point(self.latent_dim)
+        } else {
+            Belief::prior(self.latent_dim)
         }
     }
 
@@ -207,8 +244,11 @@ impl ContextEncoder {
     }
 
     /// Inference on one task's context rows (row-major, `rows * input_dim` values) without
-    /// gradients.
+    /// gradients (the point mass at zero for the context-free control).
     pub fn belief(&self, rows: &[f32]) -> Belief {
+        if self.context_free {
+            return Belief::point(self.latent_dim);
+        }
         let n = rows.len() / self.input_dim;
         assert!(
             n > 0 && n * self.input_dim == rows.len(),

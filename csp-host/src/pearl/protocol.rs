@@ -132,7 +132,7 @@ pub fn evaluate_task(
     let mut scores = Vec::with_capacity(cfg.num_evals);
     let mut all = Vec::with_capacity(cfg.num_evals);
     for _ in 0..cfg.num_evals {
-        let mut belief = Belief::prior(latent_dim);
+        let mut belief = encoder.map_or_else(|| Belief::prior(latent_dim), ContextEncoder::prior);
         let z = belief.sample(rng);
         policy.set_rollout_z(&z, rng);
         let mut context = Batch::default();

@@ -7,7 +7,7 @@
 //! buffer.
 
 use super::buffer::{MultiTaskBuffer, Transition};
-use super::encoder::{Belief, ContextEncoder};
+use super::encoder::ContextEncoder;
 use crate::envs::{EnvError, MetaEnv};
 use crate::nn::rng::Rng;
 use crate::policies::Actor;
@@ -153,7 +153,7 @@ pub fn collect(
     sizes: CollectSizes,
     rng: &mut Rng,
 ) -> Result<usize, EnvError> {
-    let mut belief = Belief::prior(encoder.latent_dim());
+    let mut belief = encoder.prior();
     let z = belief.sample(rng);
     policy.set_rollout_z(&z, rng);
     let mut total = 0;

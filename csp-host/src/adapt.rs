@@ -1,0 +1,290 @@
+//! How much an agent uses its context: cross-context return matrices and the adaptation gain.
+//!
+//! A contextual policy earns its context when the policy made for a task does better on that task
+//! than the policies made for the other tasks. The matrix runs every task `i` with the policy
+//! made for every task `j` (`returns[i][j]`); the adaptation gain of task `i` is its own
+//! policy's return minus the mean return of the others' policies on it. A gain near zero says
+//! the context changes nothing that matters; a clearly positive gain says it does.
+//!
+//! Episodes of one row share their reset seeds across policies (common random numbers), so a
+//! row's differences come from the policies, not from the starts.
+
+use crate::bank::HostBank;
+use crate::envs::{EnvError, MetaEnv};
+use crate::export::run_compiled;
+use crate::nn::rng::seeded;
+use crate::pearl::sampler::rollout;
+use crate::plot::{PlotError, write_heatmap};
+use crate::policies::Actor;
+use rand::RngCore;
+use std::path::Path;
+
+/// Mean returns of each task under the policy made for each task.
+#[derive(Clone, Debug, PartialEq)]
+pub struct CrossMatrix {
+    /// The env's task indices, in row (and column) order.
+    pub tasks: Vec<usize>,
+    /// Task parameters, for display, per row.
+    pub names: Vec<String>,
+    /// `returns[i][j]`: mean return on task `tasks[i]` of the policy made for task `tasks[j]`.
+    pub returns: Vec<Vec<f64>>,
+}
+
+impl CrossMatrix {
+    /// Return of task `i` under its own policy.
+    pub fn own(&self, i: usize) -> f64 {
+        self.returns[i][i]
+    }
+
+    /// Mean return of task `i` under the other tasks' policies (`None` with a single task).
+    pub fn others(&self, i: usize) -> Option<f64> {
+        let n = self.tasks.len();
+        (n > 1).then(|| {
+            let s: f64 = (0..n).filter(|&j| j != i).map(|j| self.returns[i][j]).sum();
+            s / (n - 1) as f64
+        })
+    }
+
+    /// Adaptation gain of task `i`: own return minus the others' mean.
+    pub fn gain(&self, i: usize) -> Option<f64> {
+        self.others(i).map(|o| self.own(i) - o)
+    }
+
+    /// Mean adaptation gain over tasks.
+    pub fn mean_gain(&self) -> Option<f64> {
+        let n = self.tasks.len();
+        (n > 1).then(|| (0..n).filter_map(|i| self.gain(i)).sum::<f64>() / n as f64)
+    }
+
+    /// Mean own-policy return over tasks.
+    pub fn own_mean(&self) -> f64 {
+        let n = self.tasks.len().max(1);
+        (0..self.tasks.len()).map(|i| self.own(i)).sum::<f64>() / n as f64
+    }
+
+    /// The matrix as CSV: one row per task run, one `policy_<task>` column per policy, then the
+    /// own return, the others' mean and the gain.
+    pub fn csv(&self) -> String {
+        let mut s = String::from("task,parameters");
+        for t in &self.tasks {
+            s.push_str(&format!(",policy_{t}"));
+        }
+        s.push_str(",own,others_mean,gain\n");
+        for (i, t) in self.tasks.iter().enumerate() {
+            s.push_str(&format!("{t},\"{}\"", self.names[i]));
+            for v in &self.returns[i] {
+                s.push_str(&format!(",{v}"));
+            }
+            let opt = |v: Option<f64>| v.map_or(String::new(), |v| v.to_string());
+            s.push_str(&format!(
+                ",{},{},{}\n",
+                self.own(i),
+                opt(self.others(i)),
+                opt(self.gain(i))
+            ));
+        }
+        s
+    }
+
+    /// Writes `<stem>.csv` and a heatmap `<stem>.png` / `<stem>.svg` (columns: the policy's
+    /// task, rows: the task run; positions in [`CrossMatrix::tasks`]) into `dir`.
+    pub fn write(&self, dir: &Path, stem: &str, title: &str) -> Result<(), AdaptError> {
+        let csv_path = dir.join(format!("{stem}.csv"));
+        crate::io::write_atomic(&csv_path, self.csv().as_bytes()).map_err(|source| {
+            AdaptError::Io {
+                path: csv_path.display().to_string(),
+                source,
+            }
+        })?;
+        let axis: Vec<f64> = (0..self.tasks.len()).map(|i| i as f64).collect();
+        let gain = self
+            .mean_gain()
+            .map_or(String::new(), |g| format!(", gain {g:.1}"));
+        write_heatmap(
+            dir,
+            stem,
+            &format!("{title}{gain}"),
+            ("policy made for task #", "task run #"),
+            &axis,
+            &axis,
+            &self.returns,
+        )?;
+        Ok(())
+    }
+}
+
+/// Errors of the adaptation measures.
+#[derive(Debug, thiserror::Error)]
+#[non_exhaustive]
+pub enum AdaptError {
+    /// The environment failed.
+    #[error(transparent)]
+    Env(#[from] EnvError),
+    /// Plotting failed.
+    #[error(transparent)]
+    Plot(#[from] PlotError),
+    /// The policy cannot run on a task.
+    #[error(transparent)]
+    Policy(#[from] crate::policies::PolicyError),
+    /// Writing a file failed.
+    #[error("writing {path}: {source}")]
+    Io {
+        /// The file.
+        path: String,
+        /// The cause.
+        source: std::io::Error,
+    },
+}
+
+/// Reset seeds of the episodes of row `i`: the same for every policy of the row.
+pub fn row_seeds(seed: u64, i: usize, episodes: usize) -> Vec<u64> {
+    let mut rng = seeded(seed, 0xC055 + i as u64);
+    (0..episodes).map(|_| rng.next_u64()).collect()
+}
+
+/// Runs each of `tasks` with each of the bank's policies (`bank.policy(j)` was made for
+/// `tasks[j]`), `episodes` deterministic episodes of at most `max_path_length` steps each.
+pub fn compiled_cross(
+    env: &mut dyn MetaEnv,
+    bank: &HostBank,
+    tasks: &[usize],
+    max_path_length: usize,
+    episodes: usize,
+    seed: u64,
+) -> Result<CrossMatrix, AdaptError> {
+    let episodes = episodes.max(1);
+    let mut returns = Vec::with_capacity(tasks.len());
+    let mut names = Vec::with_capacity(tasks.len());
+    for (i, &task) in tasks.iter().enumerate() {
+        env.set_task(task)?;
+        names.push(env.tasks()[task].to_string());
+        let seeds = row_seeds(seed, i, episodes);
+        let mut row = Vec::with_capacity(tasks.len());
+        for j in 0..tasks.len() {
+            let policy = bank.policy(j).expect("one policy per task");
+            let mut r = 0.0;
+            for &s in &seeds {
+                r += run_compiled(env, &policy, max_path_length, s)?;
+            }
+            row.push(r / episodes as f64);
+        }
+        returns.push(row);
+    }
+    Ok(CrossMatrix {
+        tasks: tasks.to_vec(),
+        names,
+        returns,
+    })
+}
+
+/// What makes the policy of column `j` of an agent's cross matrix.
+#[derive(Clone, Copy, Debug)]
+pub enum CrossBy<'a> {
+    /// The latent inferred for each task (`[j]` for column `j`), held for the episode.
+    Latent(&'a [Vec<f32>]),
+    /// The task definition itself (`[j]` for column `j`): the LQR oracle designs its controller
+    /// from it, so its matrix shows what a perfectly informed controller gains by adapting.
+    Task(&'a [crate::envs::Task]),
+}
+
+/// Runs each of `tasks` with the full agent made for each task (by `by`), `episodes`
+/// deterministic episodes each. CSP samples a new mask per episode, as its rollouts do.
+pub fn agent_cross(
+    env: &mut dyn MetaEnv,
+    actor: &mut dyn Actor,
+    by: CrossBy<'_>,
+    tasks: &[usize],
+    max_path_length: usize,
+    episodes: usize,
+    seed: u64,
+) -> Result<CrossMatrix, AdaptError> {
+    let episodes = episodes.max(1);
+    let columns = match by {
+        CrossBy::Latent(zs) => zs.len(),
+        CrossBy::Task(t) => t.len(),
+    };
+    let mut returns = Vec::with_capacity(tasks.len());
+    let mut names = Vec::with_capacity(tasks.len());
+    for (i, &task) in tasks.iter().enumerate() {
+        env.set_task(task)?;
+        names.push(env.tasks()[task].to_string());
+        let seeds = row_seeds(seed, i, episodes);
+        let mut row = Vec::with_capacity(columns);
+        for j in 0..columns {
+            let mut r = 0.0;
+            for &s in &seeds {
+                // Every policy of the row gets the same streams: the episode's (whose first draw
+                // is the reset seed) and the mask's.
+                match by {
+                    CrossBy::Latent(zs) => actor.set_rollout_z(&zs[j], &mut seeded(s, 1)),
+                    CrossBy::Task(t) => actor.set_rollout_task(&t[j])?,
+                }
+                let path = rollout(env, actor, max_path_length, true, &mut seeded(s, 0))?;
+                r += path.ret;
+            }
+            row.push(r / episodes as f64);
+        }
+        returns.push(row);
+    }
+    Ok(CrossMatrix {
+        tasks: tasks.to_vec(),
+        names,
+        returns,
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn matrix() -> CrossMatrix {
+        CrossMatrix {
+            tasks: vec![7, 8, 9],
+            names: vec!["a".into(), "b".into(), "c".into()],
+            // Task 7 does best with its own policy, task 8 does not, task 9 does not care.
+            returns: vec![
+                vec![10.0, 4.0, 2.0],
+                vec![5.0, 1.0, 3.0],
+                vec![6.0, 6.0, 6.0],
+            ],
+        }
+    }
+
+    #[test]
+    fn the_gain_is_own_return_minus_the_others_mean() {
+        let m = matrix();
+        assert_eq!(m.own(0), 10.0);
+        assert_eq!(m.others(0), Some(3.0));
+        assert_eq!(m.gain(0), Some(7.0));
+        assert_eq!(m.gain(1), Some(-3.0));
+        assert_eq!(m.gain(2), Some(0.0));
+        assert_eq!(m.mean_gain(), Some(4.0 / 3.0));
+        assert_eq!(m.own_mean(), 17.0 / 3.0);
+        let one = CrossMatrix {
+            tasks: vec![1],
+            names: vec!["x".into()],
+            returns: vec![vec![3.0]],
+        };
+        assert_eq!((one.gain(0), one.mean_gain()), (None, None));
+    }
+
+    #[test]
+    fn the_csv_has_a_column_per_policy_and_the_gain() {
+        let csv = matrix().csv();
+        let lines: Vec<&str> = csv.lines().collect();
+        assert_eq!(
+            lines[0],
+            "task,parameters,policy_7,policy_8,policy_9,own,others_mean,gain"
+        );
+        assert_eq!(lines[1], "7,\"a\",10,4,2,10,3,7");
+        assert_eq!(lines[2], "8,\"b\",5,1,3,1,4,-3");
+        assert_eq!(lines.len(), 4);
+    }
+
+    #[test]
+    fn rows_share_their_reset_seeds_and_differ_from_each_other() {
+        assert_eq!(row_seeds(5, 2, 3), row_seeds(5, 2, 3));
+        assert_ne!(row_seeds(5, 2, 3), row_seeds(5, 3, 3));
+        assert_eq!(row_seeds(5, 2, 3)[..2], row_seeds(5, 2, 2)[..]);
+    }
+}
