@@ -8,7 +8,9 @@
 //! - `bernoulli`: one Bernoulli sample, as the authors' rollouts do;
 //! - `threshold`: the weights whose probability exceeds 0.5;
 //! - `best-of-K`: K Bernoulli samples, the one with the highest mean `min(Q1, Q2)(s, a(s), z)` over
-//!   the collected context's states (judged without new interaction).
+//!   the collected context's states (judged without new interaction);
+//! - `rollout-best-of-K`: K Bernoulli samples, each compiled and run for one episode on the task,
+//!   the one with the best return (judged by new interaction, as a host with the simulator can).
 //!
 //! Every choice is compiled with csp-core and run on its own task (deterministic, from fresh
 //! resets), beside the full agent (the same posterior z, its own Bernoulli mask per episode).
@@ -47,19 +49,25 @@ pub enum MaskChoice {
     Threshold,
     /// Best of K Bernoulli samples by the critics on the collected context.
     BestOf(usize),
+    /// Best of K Bernoulli samples by the return of one episode of each, compiled, on the task
+    /// (new interaction; the reported returns come from other episodes).
+    RolloutBestOf(usize),
 }
 
 impl MaskChoice {
-    /// Parses `bernoulli`, `threshold` or `best-of-K`.
+    /// Parses `bernoulli`, `threshold`, `best-of-K` or `rollout-best-of-K`.
     pub fn parse(s: &str) -> Option<Self> {
+        let k = |rest: &str| rest.parse().ok().filter(|k: &usize| *k > 0);
         match s {
             "bernoulli" => Some(Self::Bernoulli),
             "threshold" => Some(Self::Threshold),
-            _ => s
-                .strip_prefix("best-of-")
-                .and_then(|k| k.parse().ok())
-                .filter(|k| *k > 0)
-                .map(Self::BestOf),
+            _ => {
+                if let Some(rest) = s.strip_prefix("rollout-best-of-") {
+                    k(rest).map(Self::RolloutBestOf)
+                } else {
+                    s.strip_prefix("best-of-").and_then(k).map(Self::BestOf)
+                }
+            }
         }
     }
 
@@ -69,6 +77,7 @@ impl MaskChoice {
             Self::Bernoulli => "bernoulli".into(),
             Self::Threshold => "threshold".into(),
             Self::BestOf(k) => format!("best-of-{k}"),
+            Self::RolloutBestOf(k) => format!("rollout-best-of-{k}"),
         }
     }
 }
@@ -226,10 +235,17 @@ pub fn export_run(
                 .ret;
         }
         let g = csp.generate(&z);
+        let judge = MaskJudge {
+            states: &context.obs,
+            z: &z,
+            qf,
+            maps: &maps,
+            max_path_length,
+        };
         let masks: Vec<Vec<bool>> = choices
             .iter()
-            .map(|c| choose_mask(&csp, &g, *c, &context.obs, &z, qf, &mut rng))
-            .collect();
+            .map(|c| choose_mask(&csp, &g, *c, &judge, env.as_mut(), &mut rng))
+            .collect::<Result<_, _>>()?;
         let values: Vec<f32> = task_def.params.iter().map(|(_, v)| *v as f32).collect();
         let mut exported = Vec::new();
         for mask in &masks {
@@ -378,29 +394,64 @@ fn critic_score(
         / rows as f64
 }
 
+/// What judges a mask: the collected context's states and the latent (for the critics), and the
+/// env on the task with its episode limit (for rollouts).
+/// Scores one candidate mask (higher is better), drawing what it needs from the stream.
+type MaskScore<'s> = dyn FnMut(&[bool], &mut Rng) -> Result<f64, ExportError> + 's;
+
+struct MaskJudge<'a> {
+    states: &'a [f32],
+    z: &'a [f32],
+    qf: &'a crate::nn::Ensemble,
+    maps: &'a [ActionMap],
+    max_path_length: usize,
+}
+
 fn choose_mask(
     csp: &CspPolicy,
     g: &Generated,
     choice: MaskChoice,
-    states: &[f32],
-    z: &[f32],
-    qf: &crate::nn::Ensemble,
+    judge: &MaskJudge<'_>,
+    env: &mut dyn MetaEnv,
     rng: &mut Rng,
-) -> Vec<bool> {
-    match choice {
-        MaskChoice::Bernoulli => csp.make_mask(g, MaskMode::Bernoulli, rng),
-        MaskChoice::Threshold => csp.make_mask(g, MaskMode::Threshold, rng),
-        MaskChoice::BestOf(k) => {
-            let mut best: Option<(f64, Vec<bool>)> = None;
-            for _ in 0..k {
-                let m = csp.make_mask(g, MaskMode::Bernoulli, rng);
-                let score = critic_score(csp, g, &m, states, z, qf);
-                if best.as_ref().is_none_or(|(b, _)| score > *b) {
-                    best = Some((score, m));
-                }
+) -> Result<Vec<bool>, ExportError> {
+    let mut best_of = |k: usize, score: &mut MaskScore<'_>| -> Result<Vec<bool>, ExportError> {
+        let mut best: Option<(f64, Vec<bool>)> = None;
+        for _ in 0..k {
+            let m = csp.make_mask(g, MaskMode::Bernoulli, rng);
+            let s = score(&m, rng)?;
+            if best.as_ref().is_none_or(|(b, _)| s > *b) {
+                best = Some((s, m));
             }
-            best.map(|(_, m)| m).unwrap_or_default()
         }
+        Ok(best.map(|(_, m)| m).unwrap_or_default())
+    };
+    match choice {
+        MaskChoice::Bernoulli => Ok(csp.make_mask(g, MaskMode::Bernoulli, rng)),
+        MaskChoice::Threshold => Ok(csp.make_mask(g, MaskMode::Threshold, rng)),
+        MaskChoice::BestOf(k) => best_of(k, &mut |m, _| {
+            Ok(critic_score(csp, g, m, judge.states, judge.z, judge.qf))
+        }),
+        MaskChoice::RolloutBestOf(k) => best_of(k, &mut |m, rng| {
+            let bank = build_bank(
+                csp.arch(),
+                judge.maps,
+                &[BankEntry {
+                    id: 0,
+                    values: &[],
+                    weights: &g.weights,
+                    mask: m,
+                    biases: &g.biases,
+                }],
+            )?;
+            let p = bank.policy(0).expect("one policy");
+            Ok(run_compiled(
+                env,
+                &p,
+                judge.max_path_length,
+                rng.next_u64(),
+            )?)
+        }),
     }
 }
 
@@ -442,6 +493,31 @@ pub fn path_statistics<'m>(
 mod tests {
     use super::*;
     use csp_core::{Arch, ArchKind};
+
+    #[test]
+    fn mask_choices_parse_and_name_themselves() {
+        for c in [
+            MaskChoice::Bernoulli,
+            MaskChoice::Threshold,
+            MaskChoice::BestOf(8),
+            MaskChoice::RolloutBestOf(3),
+        ] {
+            assert_eq!(MaskChoice::parse(&c.name()), Some(c));
+        }
+        assert_eq!(
+            MaskChoice::parse("rollout-best-of-16"),
+            Some(MaskChoice::RolloutBestOf(16))
+        );
+        for bad in [
+            "best-of-0",
+            "rollout-best-of-0",
+            "rollout-best-of-",
+            "best-of-x",
+            "best",
+        ] {
+            assert_eq!(MaskChoice::parse(bad), None, "{bad}");
+        }
+    }
 
     #[test]
     fn path_statistics_count_selected_and_mostly_selected() {
@@ -581,7 +657,14 @@ pub fn sweep(dir: &Path, spec: &SweepSpec) -> Result<Vec<SweepPoint>, ExportErro
         env.set_task_params(&task)?;
         let (z, context) = posterior_sample(env.as_mut(), &mut csp, encoder, &t, &mut rng)?;
         let g = csp.generate(&z);
-        let mask = choose_mask(&csp, &g, spec.choice, &context.obs, &z, qf, &mut rng);
+        let judge = MaskJudge {
+            states: &context.obs,
+            z: &z,
+            qf,
+            maps: &maps,
+            max_path_length: t.collect.max_path_length,
+        };
+        let mask = choose_mask(&csp, &g, spec.choice, &judge, env.as_mut(), &mut rng)?;
         let bank = build_bank(
             csp.arch(),
             &maps,

@@ -153,6 +153,19 @@ fn a_contextual_run_crosses_its_contexts_and_its_bank_evaluates_alone() {
         .arg(&cross)
         .output()
         .unwrap());
+    // Masks judged by rollouts of the compiled policy on the task.
+    let s = ok(&csp()
+        .arg("export")
+        .arg(&run)
+        .args(["--mask", "rollout-best-of-3", "--compare", "threshold"])
+        .args(["--episodes", "1", "--out"])
+        .arg(dir.join("rollout.bin"))
+        .output()
+        .unwrap());
+    assert!(
+        s.contains("rollout-best-of-3: ") && s.contains("threshold: "),
+        "{s}"
+    );
     // The context reaches the formula: z differs per task, and so do the coefficients.
     let f = formulas(&bank);
     assert!(f.iter().any(|x| *x != f[0]), "{f:?}");

@@ -44,8 +44,10 @@ pub struct ExportArgs {
     #[arg(long, value_enum, default_value = "test")]
     tasks: TasksArg,
     /// How the exported mask is chosen: `bernoulli` (one sample, as the authors' rollouts),
-    /// `threshold` (probability > 0.5) or `best-of-K` (K samples judged by the critics on the
-    /// collected context).
+    /// `threshold` (probability > 0.5), `best-of-K` (K samples judged by the critics on the
+    /// collected context) or `rollout-best-of-K` (K samples, each compiled and run for one
+    /// episode on the task; the best return wins, and the reported returns come from other
+    /// episodes).
     #[arg(long, default_value = "best-of-8")]
     mask: String,
     /// Other mask choices to measure beside it (comma separated), for the report only.
@@ -72,7 +74,9 @@ pub struct ExportArgs {
 
 fn parse_choice(s: &str) -> Result<MaskChoice, String> {
     MaskChoice::parse(s).ok_or_else(|| {
-        format!("unknown mask choice `{s}`; valid: bernoulli, threshold, best-of-K (K >= 1)")
+        format!(
+            "unknown mask choice `{s}`; valid: bernoulli, threshold, best-of-K, rollout-best-of-K (K >= 1)"
+        )
     })
 }
 
