@@ -13,6 +13,7 @@ use crate::bank::HostBank;
 use crate::envs::{EnvError, MetaEnv};
 use crate::export::run_compiled;
 use crate::nn::rng::seeded;
+use crate::pearl::encoder::Belief;
 use crate::pearl::sampler::rollout;
 use crate::plot::{PlotError, write_heatmap};
 use crate::policies::Actor;
@@ -110,6 +111,74 @@ impl CrossMatrix {
             &self.returns,
         )?;
         Ok(())
+    }
+}
+
+/// The posterior the encoder inferred for each task: whether it tells the tasks apart at all.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Posteriors {
+    /// The env's task indices.
+    pub tasks: Vec<usize>,
+    /// Task parameters, for display.
+    pub names: Vec<String>,
+    /// The posterior of each task.
+    pub beliefs: Vec<Belief>,
+}
+
+impl Posteriors {
+    /// How far apart the tasks' posteriors are against their own width:
+    /// `sqrt(sum_d Var_tasks(mu_d) / sum_d mean_tasks(var_d))`. Well below 1, z is mostly the
+    /// sampling noise of one shared posterior and cannot carry the task; above 1 the tasks'
+    /// latents separate. `None` with fewer than two tasks or zero widths (the context-free
+    /// control).
+    pub fn separation(&self) -> Option<f64> {
+        let n = self.beliefs.len();
+        let l = self.beliefs.first().map_or(0, |b| b.mu.len());
+        if n < 2 {
+            return None;
+        }
+        let (mut between, mut within) = (0.0f64, 0.0f64);
+        for d in 0..l {
+            let mean = self.beliefs.iter().map(|b| f64::from(b.mu[d])).sum::<f64>() / n as f64;
+            between += self
+                .beliefs
+                .iter()
+                .map(|b| (f64::from(b.mu[d]) - mean).powi(2))
+                .sum::<f64>()
+                / n as f64;
+            within += self
+                .beliefs
+                .iter()
+                .map(|b| f64::from(b.var[d]))
+                .sum::<f64>()
+                / n as f64;
+        }
+        (within > 0.0).then(|| (between / within).sqrt())
+    }
+
+    /// One row per task: its parameters, the posterior means `mu_d` and variances `var_d`.
+    pub fn csv(&self) -> String {
+        let l = self.beliefs.first().map_or(0, |b| b.mu.len());
+        let mut s = String::from("task,parameters");
+        (0..l).for_each(|d| s.push_str(&format!(",mu_{d}")));
+        (0..l).for_each(|d| s.push_str(&format!(",var_{d}")));
+        s.push('\n');
+        for ((t, name), b) in self.tasks.iter().zip(&self.names).zip(&self.beliefs) {
+            s.push_str(&format!("{t},\"{name}\""));
+            b.mu.iter().for_each(|v| s.push_str(&format!(",{v}")));
+            b.var.iter().for_each(|v| s.push_str(&format!(",{v}")));
+            s.push('\n');
+        }
+        s
+    }
+
+    /// Writes `<stem>.csv` into `dir`.
+    pub fn write(&self, dir: &Path, stem: &str) -> Result<(), AdaptError> {
+        let path = dir.join(format!("{stem}.csv"));
+        crate::io::write_atomic(&path, self.csv().as_bytes()).map_err(|source| AdaptError::Io {
+            path: path.display().to_string(),
+            source,
+        })
     }
 }
 
@@ -279,6 +348,32 @@ mod tests {
         assert_eq!(lines[1], "7,\"a\",10,4,2,10,3,7");
         assert_eq!(lines[2], "8,\"b\",5,1,3,1,4,-3");
         assert_eq!(lines.len(), 4);
+    }
+
+    #[test]
+    fn separation_compares_the_spread_of_the_means_with_the_widths() {
+        let b = |mu: f32, var: f32| Belief {
+            mu: vec![mu, 0.0],
+            var: vec![var, var],
+        };
+        let p = |beliefs| Posteriors {
+            tasks: vec![0, 1],
+            names: vec!["a".into(), "b".into()],
+            beliefs,
+        };
+        // Means 1 and 3: Var = 1 on dim 0, 0 on dim 1; widths 0.25 + 0.25.
+        let s = p(vec![b(1.0, 0.25), b(3.0, 0.25)]).separation().unwrap();
+        assert!((s - (1.0f64 / 0.5).sqrt()).abs() < 1e-12, "{s}");
+        assert_eq!(p(vec![b(1.0, 0.0), b(3.0, 0.0)]).separation(), None);
+        let csv = p(vec![b(1.0, 0.25), b(3.0, 0.25)]).csv();
+        assert_eq!(
+            csv.lines().collect::<Vec<_>>(),
+            [
+                "task,parameters,mu_0,mu_1,var_0,var_1",
+                "0,\"a\",1,0,0.25,0.25",
+                "1,\"b\",3,0,0.25,0.25"
+            ]
+        );
     }
 
     #[test]

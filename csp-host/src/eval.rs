@@ -232,8 +232,8 @@ pub fn cross_run(
     dir: &Path,
     episodes: usize,
     seed: u64,
-) -> Result<crate::adapt::CrossMatrix, CheckError> {
-    use crate::adapt::{CrossBy, agent_cross};
+) -> Result<(crate::adapt::CrossMatrix, Option<crate::adapt::Posteriors>), CheckError> {
+    use crate::adapt::{CrossBy, Posteriors, agent_cross};
     let LoadedAgent {
         cfg,
         mut env,
@@ -251,7 +251,7 @@ pub fn cross_run(
         }
         let defs: Vec<crate::envs::Task> = tasks.iter().map(|&i| env.tasks()[i].clone()).collect();
         let by = CrossBy::Task(&defs);
-        return Ok(agent_cross(
+        let m = agent_cross(
             env.as_mut(),
             actor,
             by,
@@ -259,17 +259,22 @@ pub fn cross_run(
             max_path_length,
             episodes,
             seed,
-        )?);
+        )?;
+        return Ok((m, None));
     };
     let mut rng = seeded(seed, 0xE9_0127);
     let mut zs = Vec::with_capacity(tasks.len());
+    let mut beliefs = Vec::with_capacity(tasks.len());
+    let mut names = Vec::with_capacity(tasks.len());
     for &task in &tasks {
         env.set_task(task)?;
-        let (z, _) =
+        names.push(env.tasks()[task].to_string());
+        let (z, _, belief) =
             crate::export::posterior_sample(env.as_mut(), actor, &nets.encoder, t, &mut rng)?;
         zs.push(z);
+        beliefs.push(belief);
     }
-    Ok(agent_cross(
+    let m = agent_cross(
         env.as_mut(),
         actor,
         CrossBy::Latent(&zs),
@@ -277,5 +282,11 @@ pub fn cross_run(
         max_path_length,
         episodes,
         seed,
-    )?)
+    )?;
+    let posteriors = Posteriors {
+        tasks,
+        names,
+        beliefs,
+    };
+    Ok((m, Some(posteriors)))
 }

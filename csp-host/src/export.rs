@@ -15,12 +15,13 @@
 //! Every choice is compiled with csp-core and run on its own task (deterministic, from fresh
 //! resets), beside the full agent (the same posterior z, its own Bernoulli mask per episode).
 
-use crate::adapt::{CrossMatrix, compiled_cross};
+use crate::adapt::{CrossMatrix, Posteriors, compiled_cross};
 use crate::bank::{BankEntry, BankError, HostBank, build_bank};
 use crate::envs::MetaEnv;
 use crate::nn::rng::{Rng, seeded};
 use crate::nn::{infer_device, tensor2, to_vec};
 use crate::pearl::buffer::Batch;
+use crate::pearl::encoder::Belief;
 use crate::pearl::sampler::rollout;
 use crate::policies::Actor;
 use crate::policies::csp::{CspPolicy, Generated, MaskMode};
@@ -137,6 +138,8 @@ pub struct ExportReport {
     pub cross: CrossMatrix,
     /// The full agent on each task with each task's inferred z, where asked for.
     pub agent_cross: Option<CrossMatrix>,
+    /// The posterior inferred on each exported task.
+    pub posteriors: Posteriors,
 }
 
 impl ExportReport {
@@ -219,13 +222,15 @@ pub fn export_run(
     let mut entries_data: Vec<(usize, Vec<f32>, Generated, Vec<bool>)> = Vec::new();
     let mut rows = Vec::new();
     let mut zs = Vec::new();
+    let mut beliefs = Vec::new();
     let (encoder, qf) = (&nets.encoder, &nets.qf);
     let episodes = episodes.max(1);
     for &task in &indices {
         env.set_task(task)?;
         let task_def = env.tasks()[task].clone();
         // Collect context as the protocol does, with the agent itself.
-        let (z, context) = posterior_sample(env.as_mut(), &mut csp, encoder, &t, &mut rng)?;
+        let (z, context, belief) = posterior_sample(env.as_mut(), &mut csp, encoder, &t, &mut rng)?;
+        beliefs.push(belief);
         // The full agent on the posterior z.
         let mut agent = 0.0;
         for _ in 0..episodes {
@@ -305,6 +310,7 @@ pub fn export_run(
         maps.len(),
         entries_data.iter().map(|(_, _, _, m)| m.as_slice()),
     );
+    let report_names: Vec<String> = rows.iter().map(|r| r.task_name.clone()).collect();
     let cross = compiled_cross(
         env.as_mut(),
         &bank,
@@ -335,6 +341,11 @@ pub fn export_run(
             episodes,
             selected_paths,
             mostly_selected,
+            posteriors: Posteriors {
+                tasks: indices.clone(),
+                names: report_names,
+                beliefs,
+            },
             cross,
             agent_cross,
         },
@@ -343,14 +354,15 @@ pub fn export_run(
 
 /// Collects context on the env's current task as the evaluation protocol does (trajectories with
 /// deterministic actions, z resampled from the prior after each, `num_exp_traj_eval` of them),
-/// infers the posterior from the whole online context and samples z from it.
+/// infers the posterior from the whole online context and samples z from it. Returns z, the
+/// context and the posterior.
 pub(crate) fn posterior_sample(
     env: &mut dyn MetaEnv,
     policy: &mut dyn Actor,
     encoder: &crate::pearl::encoder::ContextEncoder,
     t: &crate::config::TrainConfig,
     rng: &mut Rng,
-) -> Result<(Vec<f32>, Batch), TrainError> {
+) -> Result<(Vec<f32>, Batch, Belief), TrainError> {
     let prior = encoder.prior();
     policy.set_rollout_z(&prior.sample(rng), rng);
     let mut context = Batch::default();
@@ -361,7 +373,7 @@ pub(crate) fn posterior_sample(
         policy.set_rollout_z(&prior.sample(rng), rng);
     }
     let posterior = encoder.belief(&context.context_rows(t.encoder.use_next_obs_in_context));
-    Ok((posterior.sample(rng), context))
+    Ok((posterior.sample(rng), context, posterior))
 }
 
 /// Mean over `states` of `min(Q1, Q2)(s, tanh(mean(s)), z)` for a mask.
@@ -655,7 +667,7 @@ pub fn sweep(dir: &Path, spec: &SweepSpec) -> Result<Vec<SweepPoint>, ExportErro
             .collect();
         let task = env_spec.task_from_json(&serde_json::Value::Object(obj))?;
         env.set_task_params(&task)?;
-        let (z, context) = posterior_sample(env.as_mut(), &mut csp, encoder, &t, &mut rng)?;
+        let (z, context, _) = posterior_sample(env.as_mut(), &mut csp, encoder, &t, &mut rng)?;
         let g = csp.generate(&z);
         let judge = MaskJudge {
             states: &context.obs,

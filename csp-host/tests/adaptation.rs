@@ -194,6 +194,7 @@ fn a_contextual_run_crosses_its_contexts_and_its_bank_evaluates_alone() {
         .unwrap());
     let v: serde_json::Value = serde_json::from_str(s.trim()).unwrap();
     assert_eq!(v["policy"], "csp");
+    assert!(v["posterior_separation"].as_f64().unwrap() > 0.0, "{v}");
     assert_eq!(v["per_task"].as_array().unwrap().len(), 10);
     assert!(v["adaptation_gain"].is_f64(), "{v}");
     assert_eq!(cross_rows(&eval_cross.join("cross-agent.csv")).len(), 10);

@@ -67,7 +67,8 @@ pub struct ExportArgs {
     csv: Option<PathBuf>,
     /// Write the cross-context matrices into this folder: `cross.csv` and a heatmap
     /// (`cross.png`, `cross.svg`) of every exported task run with every exported policy, and
-    /// `cross-agent.*`, the full agent on every task with every task's inferred z.
+    /// `cross-agent.*`, the full agent on every task with every task's inferred z, and
+    /// `posteriors.csv`, each task's posterior mean and variance.
     #[arg(long, value_name = "DIR")]
     cross: Option<PathBuf>,
 }
@@ -179,8 +180,15 @@ pub fn export(args: ExportArgs) -> CliResult {
         "adaptation gain of the exported policies (own return minus the others' mean, per task): {}",
         show(report.cross.mean_gain())
     )?;
+    match report.posteriors.separation() {
+        Some(sep) => outln!(
+            "posterior separation (spread of the tasks' posterior means over the posteriors' own width): {sep:.3}"
+        )?,
+        None => outln!("posterior separation: - (one task, or the context-free control)")?,
+    }
     if let Some(dir) = &args.cross {
         std::fs::create_dir_all(dir)?;
+        report.posteriors.write(dir, "posteriors")?;
         report
             .cross
             .write(dir, "cross", "exported policies: return")?;
@@ -191,7 +199,10 @@ pub fn export(args: ExportArgs) -> CliResult {
                 show(m.mean_gain())
             )?;
         }
-        outln!("wrote {}/cross{{,-agent}}.{{csv,png,svg}}", dir.display())?;
+        outln!(
+            "wrote {}/cross{{,-agent}}.{{csv,png,svg}} and posteriors.csv",
+            dir.display()
+        )?;
     }
     if let Some(path) = args.csv {
         write_atomic(&path, csv.as_bytes())?;

@@ -191,7 +191,8 @@ folder: each policy runs deterministic episodes on the task rebuilt from its con
 parameter values. JSON: {\"env\", \"mean_return\", \"episodes\", \"per_task\": [{\"context\",
 \"params\", \"mean_return\", \"returns\"}]} for a bank; for a run {\"env\", \"policy\", \"seed\",
 \"iteration\", \"mean_return\", \"lqr_mean_return\", \"per_task\": [{\"task\", \"parameters\",
-\"mean_return\", \"lqr_mean_return\"}]}, and \"adaptation_gain\" with --cross.";
+\"mean_return\", \"lqr_mean_return\"}]}, and \"adaptation_gain\" and \"posterior_separation\" with
+--cross.";
 
 /// Runs `csp train`.
 pub fn train(args: TrainArgs) -> CliResult {
@@ -272,10 +273,13 @@ pub fn eval(args: EvalArgs) -> CliResult {
     let r = evaluate_run(dir, args.num_evals)?;
     let cross = match &args.cross {
         Some(out) => {
-            let m = crate::eval::cross_run(dir, args.episodes, args.seed)?;
+            let (m, posteriors) = crate::eval::cross_run(dir, args.episodes, args.seed)?;
             std::fs::create_dir_all(out)?;
             m.write(out, "cross-agent", "full agent, z of the task: return")?;
-            Some((m, out))
+            if let Some(p) = &posteriors {
+                p.write(out, "posteriors")?;
+            }
+            Some((m, out, posteriors))
         }
         None => None,
     };
@@ -302,7 +306,10 @@ pub fn eval(args: EvalArgs) -> CliResult {
             "mean_return": r.mean(),
             "lqr_mean_return": r.lqr_mean(),
             "per_task": per_task,
-            "adaptation_gain": cross.as_ref().and_then(|(m, _)| m.mean_gain()),
+            "adaptation_gain": cross.as_ref().and_then(|(m, _, _)| m.mean_gain()),
+            "posterior_separation": cross
+                .as_ref()
+                .and_then(|(_, _, p)| p.as_ref().and_then(|p| p.separation())),
         });
         outln!("{v}")?;
         return Ok(());
@@ -354,7 +361,7 @@ pub fn eval(args: EvalArgs) -> CliResult {
         )?,
         None => outln!("mean   {:>10.2}", r.mean())?,
     }
-    if let Some((m, out)) = &cross {
+    if let Some((m, out, posteriors)) = &cross {
         outln!(
             "cross-context ({} episodes per cell): own z {:.2}, other tasks' z {:.2}, adaptation gain {}",
             args.episodes,
@@ -363,7 +370,20 @@ pub fn eval(args: EvalArgs) -> CliResult {
             m.mean_gain()
                 .map_or_else(|| "- (one task)".to_string(), |g| format!("{g:.2}"))
         )?;
-        outln!("wrote {}/cross-agent.{{csv,png,svg}}", out.display())?;
+        if let Some(sep) = posteriors.as_ref().and_then(|p| p.separation()) {
+            outln!(
+                "posterior separation (spread of the tasks' posterior means over the posteriors' own width): {sep:.3}"
+            )?;
+        }
+        outln!(
+            "wrote {}/cross-agent.{{csv,png,svg}}{}",
+            out.display(),
+            if posteriors.is_some() {
+                " and posteriors.csv"
+            } else {
+                ""
+            }
+        )?;
     }
     Ok(())
 }
