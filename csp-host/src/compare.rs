@@ -65,8 +65,15 @@ fn read_run(dir: &Path) -> Result<Run, CompareError> {
             points.push((it, steps, f[3].parse().map_err(|_| bad())?));
         }
     }
+    // The context-free control is its own group: it is the ablation a comparison sets beside
+    // the contextual runs of the same policy.
+    let policy = if cfg.train.encoder.context_free {
+        format!("{}-context-free", cfg.policy)
+    } else {
+        cfg.policy.to_string()
+    };
     Ok(Run {
-        policy: cfg.policy.to_string(),
+        policy,
         seed: cfg.seed,
         points,
         wall_seconds: wall,

@@ -92,6 +92,15 @@ fn the_context_free_control_exports_one_policy_for_every_task_and_gains_nothing(
     train_csp(&run, &["encoder.context_free=true"]);
     let config = std::fs::read_to_string(run.join("config.toml")).unwrap();
     assert!(config.contains("context_free = true"), "{config}");
+    // `csp compare` keeps the control apart from contextual runs of the same policy.
+    let s = ok(&csp()
+        .arg("compare")
+        .arg(&run)
+        .arg("--out")
+        .arg(dir.join("compare"))
+        .output()
+        .unwrap());
+    assert!(s.starts_with("csp-context-free "), "{s}");
 
     // Threshold masks are deterministic: with z held at zero every task gets the same formula.
     let bank = dir.join("bank.bin");
