@@ -1,5 +1,5 @@
-//! Build script of the firmware: picks the memory layout (by cargo feature) and embeds the policy
-//! bank and its golden vectors (by file path, from the environment).
+//! Build script of the firmware: picks the memory layout (by target and cargo feature) and embeds
+//! the policy bank and its golden vectors (by file path, from the environment).
 //!
 //! - `CSP_BANK=path`: the policy-bank blob to embed (default `banks/trained-cartpole.bin`,
 //!   an exported, trained bank; `banks/handmade.bin` is the hand-made one); a relative path
@@ -24,26 +24,27 @@ fn main() {
     let out = PathBuf::from(env::var_os("OUT_DIR").expect("cargo sets OUT_DIR"));
     let root = PathBuf::from(env::var_os("CARGO_MANIFEST_DIR").expect("cargo sets it"));
 
-    // Memory layout.
+    // Memory layout: by target (the core's QEMU board) and by feature.
+    let target = env::var("TARGET").expect("cargo sets TARGET");
     let stm32 = env::var_os("CARGO_FEATURE_STM32F405").is_some();
     let full = env::var_os("CARGO_FEATURE_MPS2_FULL").is_some();
     if stm32 && full {
         panic!("features `stm32f405` and `mps2-full` pick different memory layouts: enable one");
     }
-    // (file, name, RAM bytes): the RAM lengths of the files' MEMORY blocks.
-    let (layout, layout_name, ram_bytes) = if stm32 {
-        ("stm32f405.x", "stm32f405", 128 * 1024)
-    } else if full {
-        ("mps2-an386-full.x", "mps2-full", 4 * 1024 * 1024)
-    } else {
-        ("mps2-an386.x", "mps2-an386", 64 * 1024)
-    };
-    let layout_path = root.join("memory").join(layout);
+    let layout = layout(&target, stm32, full);
+    let layout_path = root.join("memory").join(layout.file);
     fs::copy(&layout_path, out.join("memory.x")).expect("copy the memory layout");
     println!("cargo:rerun-if-changed={}", layout_path.display());
+    if target.starts_with("riscv") {
+        // The RISC-V layouts include riscv-rt's region aliases from a file of their own.
+        let regions = root.join("memory/riscv-regions.x");
+        fs::copy(&regions, out.join("riscv-regions.x")).expect("copy riscv-regions.x");
+        println!("cargo:rerun-if-changed={}", regions.display());
+    }
     println!("cargo:rustc-link-search={}", out.display());
     println!("cargo:rustc-link-arg=--nmagic");
     println!("cargo:rustc-link-arg=-Tlink.x");
+    let (layout_name, ram_bytes) = (layout.name, layout.ram_bytes);
 
     // Policy bank.
     println!("cargo:rerun-if-env-changed=CSP_BANK");
@@ -93,14 +94,62 @@ fn main() {
          /// The memory layout the firmware links with.\n\
          pub const LAYOUT: &str = {:?};\n\
          /// RAM of that layout, in bytes.\n\
-         pub const RAM_BYTES: usize = {};\n",
+         pub const RAM_BYTES: usize = {};\n\
+         /// The Rust target the firmware is built for.\n\
+         pub const TARGET: &str = {:?};\n\
+",
         policies.max(8),
         pool.max(64),
         blob.len(),
         layout_name,
-        ram_bytes
+        ram_bytes,
+        target
     );
     fs::write(out.join("config.rs"), config).expect("write config.rs");
+}
+
+/// A memory layout: a file of `memory/`, its name, and the RAM length of its MEMORY block.
+struct Layout {
+    file: &'static str,
+    name: &'static str,
+    ram_bytes: usize,
+}
+
+/// The layout of `target`: the STM32F405 (`stm32`), the board's whole memory (`full`), or by
+/// default the board capped to a realistic part. One row per target the crate supports.
+fn layout(target: &str, stm32: bool, full: bool) -> Layout {
+    const K: usize = 1024;
+    let l = |file, name, ram_bytes| Layout {
+        file,
+        name,
+        ram_bytes,
+    };
+    if stm32 && target != "thumbv7em-none-eabihf" {
+        panic!("feature `stm32f405` is a Cortex-M4F part: build it for thumbv7em-none-eabihf");
+    }
+    match (target, full) {
+        ("thumbv7em-none-eabihf", _) if stm32 => l("stm32f405.x", "stm32f405", 128 * K),
+        ("thumbv7em-none-eabihf", false) => l("mps2-an386.x", "mps2-an386", 64 * K),
+        ("thumbv7em-none-eabihf", true) => l("mps2-an386-full.x", "mps2-full", 4096 * K),
+        // The micro:bit's nRF51822 has 16 KiB of RAM; "full" is its 32 KiB variant (QFAC), the
+        // RAM the runner gives QEMU's board.
+        ("thumbv6m-none-eabi", false) => l("nrf51-microbit.x", "microbit", 16 * K),
+        ("thumbv6m-none-eabi", true) => l("nrf51-microbit-32k.x", "microbit-32k", 32 * K),
+        // mps2-an385 has mps2-an386's memory map.
+        ("thumbv7m-none-eabi", false) => l("mps2-an386.x", "mps2-an385", 64 * K),
+        ("thumbv7m-none-eabi", true) => l("mps2-an386-full.x", "mps2-an385-full", 4096 * K),
+        ("thumbv8m.main-none-eabihf", false) => l("mps2-an505.x", "mps2-an505", 64 * K),
+        ("thumbv8m.main-none-eabihf", true) => l("mps2-an505-full.x", "mps2-an505-full", 4096 * K),
+        ("riscv32imac-unknown-none-elf", false) => l("riscv-virt.x", "riscv-virt", 64 * K),
+        ("riscv32imac-unknown-none-elf", true) => {
+            l("riscv-virt-full.x", "riscv-virt-full", 4096 * K)
+        }
+        _ => panic!(
+            "csp-embedded has no memory layout for target {target}: use thumbv6m-none-eabi, \
+             thumbv7m-none-eabi, thumbv7em-none-eabihf, thumbv8m.main-none-eabihf or \
+             riscv32imac-unknown-none-elf (README, Targets)"
+        ),
+    }
 }
 
 /// Decodes the blob on the host; returns csp-core's generated Rust for it and, when it decodes,

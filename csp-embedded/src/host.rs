@@ -1,10 +1,12 @@
 //! Semihosting output without `core::fmt`, and the exit codes of the firmware.
 //!
 //! Only text, decimal integers and hexadecimal bits are written: no float formatting, so the
-//! inference firmware carries none of that code.
+//! inference firmware carries none of that code. The semihosting calls are this crate's own, the
+//! same on every core: `bkpt 0xab` on Arm, the `slli`/`ebreak`/`srai` sequence on RISC-V, each
+//! with the operation in the first argument register and its parameter block in the second.
+//! QEMU serves them with `-semihosting-config enable=on`.
 
-use cortex_m_semihosting::debug;
-use cortex_m_semihosting::hio::{self, HostStream};
+use core::sync::atomic::{AtomicUsize, Ordering};
 
 /// Exit code: everything ran and every policy kept the pole up.
 pub const EXIT_OK: u8 = 0;
@@ -21,22 +23,86 @@ pub const EXIT_PANIC: u8 = 101;
 /// Exit code: a hard fault.
 pub const EXIT_FAULT: u8 = 102;
 
+/// Semihosting operation numbers (the Arm semihosting specification, which RISC-V adopts).
+const SYS_OPEN: usize = 0x01;
+const SYS_WRITE: usize = 0x05;
+const SYS_EXIT: usize = 0x18;
+const SYS_EXIT_EXTENDED: usize = 0x20;
+/// `SYS_EXIT` reasons: the application exited, or a run-time error.
+const ADP_STOPPED_APPLICATION_EXIT: usize = 0x2_0026;
+const ADP_STOPPED_RUN_TIME_ERROR: usize = 0x2_0023;
+
+/// One semihosting call: operation `op`, parameter `arg` (a value, or the address of a block).
+///
+/// # Safety
+///
+/// `arg` must be what `op` expects; a block it points to must stay valid during the call.
+#[cfg(target_arch = "arm")]
+unsafe fn semihost(op: usize, arg: usize) -> usize {
+    let r;
+    // SAFETY: the caller passes a valid parameter; the host may read or write the block.
+    unsafe {
+        core::arch::asm!("bkpt #0xab", inout("r0") op => r, in("r1") arg, options(nostack));
+    }
+    r
+}
+
+/// One semihosting call: operation `op`, parameter `arg` (a value, or the address of a block).
+///
+/// # Safety
+///
+/// `arg` must be what `op` expects; a block it points to must stay valid during the call.
+#[cfg(target_arch = "riscv32")]
+unsafe fn semihost(op: usize, arg: usize) -> usize {
+    let r;
+    // The host recognises the three uncompressed instructions only within one page, hence the
+    // alignment; `norvc` keeps them 32-bit.
+    // SAFETY: the caller passes a valid parameter; the host may read or write the block.
+    unsafe {
+        core::arch::asm!(
+            ".option push",
+            ".option norvc",
+            ".balign 16",
+            "slli x0, x0, 0x1f",
+            "ebreak",
+            "srai x0, x0, 7",
+            ".option pop",
+            inout("a0") op => r,
+            in("a1") arg,
+            options(nostack)
+        );
+    }
+    r
+}
+
+/// The host's standard output handle once opened (`usize::MAX`: not yet, or no host).
+static STDOUT: AtomicUsize = AtomicUsize::new(usize::MAX);
+
 /// A semihosting writer of text and integers. Writes are dropped when no host listens.
 #[derive(Clone, Copy)]
-pub struct Out(Option<HostStream>);
+pub struct Out(Option<usize>);
 
 impl Out {
-    /// The host's standard output.
+    /// The host's standard output (opened once, on first use, as the special file `:tt`).
     pub fn stdout() -> Self {
-        Out(hio::hstdout().ok())
+        let h = STDOUT.load(Ordering::Relaxed);
+        if h != usize::MAX {
+            return Out(Some(h));
+        }
+        // Mode 4 is "w": `:tt` opened for writing is the host's standard output.
+        let block = [c":tt".as_ptr() as usize, 4, 3];
+        // SAFETY: SYS_OPEN with a three-word block naming a NUL-terminated string.
+        let h = unsafe { semihost(SYS_OPEN, block.as_ptr() as usize) };
+        if h == usize::MAX {
+            return Out(None);
+        }
+        STDOUT.store(h, Ordering::Relaxed);
+        Out(Some(h))
     }
 
     /// Writes `s`.
     pub fn str(&mut self, s: &str) -> &mut Self {
-        if let Some(h) = self.0.as_mut() {
-            let _ = h.write_all(s.as_bytes());
-        }
-        self
+        self.bytes(s.as_bytes())
     }
 
     /// Writes `v` in decimal.
@@ -102,8 +168,11 @@ impl Out {
     }
 
     fn bytes(&mut self, b: &[u8]) -> &mut Self {
-        if let Some(h) = self.0.as_mut() {
-            let _ = h.write_all(b);
+        if let Some(h) = self.0 {
+            let block = [h, b.as_ptr() as usize, b.len()];
+            // SAFETY: SYS_WRITE with a block naming `b`, which outlives the call. It returns the
+            // bytes not written; a console write is whole or lost, and nothing retries it.
+            unsafe { semihost(SYS_WRITE, block.as_ptr() as usize) };
         }
         self
     }
@@ -112,6 +181,25 @@ impl Out {
     pub fn nl(&mut self) -> &mut Self {
         self.str("\n")
     }
+}
+
+/// `core::fmt` through the same writer, for [`hprintln!`](crate::hprintln) in the tests and the
+/// cost report (the inference firmware formats nothing).
+impl core::fmt::Write for Out {
+    fn write_str(&mut self, s: &str) -> core::fmt::Result {
+        self.str(s);
+        Ok(())
+    }
+}
+
+/// Prints a formatted line to the host's standard output through semihosting.
+#[macro_export]
+macro_rules! hprintln {
+    ($($arg:tt)*) => {{
+        let mut out = $crate::host::Out::stdout();
+        let _ = core::fmt::Write::write_fmt(&mut out, format_args!($($arg)*));
+        out.nl();
+    }};
 }
 
 /// A short description of a bank error, without `core::fmt`.
@@ -156,33 +244,14 @@ pub fn eval_error_text(e: csp_core::EvalError) -> &'static str {
 /// support it, falls back to the plain success or failure report.
 pub fn exit(code: u8) -> ! {
     if code == EXIT_OK {
-        debug::exit(debug::EXIT_SUCCESS);
+        // SAFETY: SYS_EXIT takes the reason as its value on 32-bit cores.
+        unsafe { semihost(SYS_EXIT, ADP_STOPPED_APPLICATION_EXIT) };
     } else {
-        const SYS_EXIT_EXTENDED: usize = 0x20;
-        let block = [
-            debug::Exception::ApplicationExit as usize,
-            usize::from(code),
-        ];
+        let block = [ADP_STOPPED_APPLICATION_EXIT, usize::from(code)];
         // SAFETY: a semihosting call with a two-word parameter block that outlives the call.
-        unsafe {
-            cortex_m_semihosting::syscall(SYS_EXIT_EXTENDED, &block);
-        }
-        debug::exit(debug::EXIT_FAILURE);
+        unsafe { semihost(SYS_EXIT_EXTENDED, block.as_ptr() as usize) };
+        // SAFETY: as above.
+        unsafe { semihost(SYS_EXIT, ADP_STOPPED_RUN_TIME_ERROR) };
     }
-    loop {
-        cortex_m::asm::wfi();
-    }
-}
-
-/// Defines the hard-fault handler of a firmware binary: report and exit with [`EXIT_FAULT`]
-/// instead of hanging. Invoke once at the top level of each binary.
-#[macro_export]
-macro_rules! fault_handler {
-    () => {
-        #[cortex_m_rt::exception]
-        unsafe fn HardFault(_frame: &cortex_m_rt::ExceptionFrame) -> ! {
-            $crate::host::Out::stdout().str("hard fault").nl();
-            $crate::host::exit($crate::host::EXIT_FAULT)
-        }
-    };
+    crate::target::idle()
 }

@@ -1,4 +1,5 @@
-//! Firmware library of the CSP policy bank on a Cortex-M4F.
+//! Firmware library of the CSP policy bank on a microcontroller: Cortex-M0, M3, M4F, M7 and M33,
+//! and RV32IMAC (the README's table of targets).
 //!
 //! The bank the host exported (a csp-core blob) is embedded at build time (`CSP_BANK`, see
 //! `build.rs`), decoded at start-up into fixed-capacity pools ([`Bank`]), and used for
@@ -11,7 +12,8 @@
 //! - [`golden`]: the golden vectors the host computed for the embedded bank;
 //! - [`floor`]: a hand-written function of the first policy's formula (the cost floor);
 //! - [`host`]: semihosting output without `core::fmt`, and exit codes;
-//! - [`stack`]: peak stack use measured by stack painting.
+//! - [`stack`]: peak stack use measured by stack painting;
+//! - [`target`]: what differs between the cores (entry point, fault handler, stack painting).
 #![no_std]
 
 pub mod app;
@@ -32,18 +34,21 @@ pub mod generated {
 pub mod golden;
 pub mod host;
 pub mod stack;
+pub mod target;
 
 pub use csp_core;
+pub use target::entry;
 
 use csp_core::bank::PolicyBank;
 
 /// The build's configuration, written by the build script for the embedded bank and the chosen
-/// memory layout: [`MAX_POLICIES`], [`POOL`], [`BANK_LEN`], [`LAYOUT`] and [`RAM_BYTES`]. Whether
+/// memory layout: [`MAX_POLICIES`], [`POOL`], [`BANK_LEN`], [`LAYOUT`], [`RAM_BYTES`] and
+/// [`TARGET`]. Whether
 /// every policy must balance ([`MUST_BALANCE`]) is read from the golden vectors themselves.
 mod config {
     include!(concat!(env!("OUT_DIR"), "/config.rs"));
 }
-pub use config::{BANK_LEN, LAYOUT, MAX_POLICIES, POOL, RAM_BYTES};
+pub use config::{BANK_LEN, LAYOUT, MAX_POLICIES, POOL, RAM_BYTES, TARGET};
 pub use golden::MUST_BALANCE;
 
 /// The firmware's policy bank: [`MAX_POLICIES`] policies sharing pools of [`POOL`] entries. For

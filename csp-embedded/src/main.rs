@@ -19,9 +19,8 @@
 #![no_std]
 #![no_main]
 
-use cortex_m_rt::entry;
 use csp_embedded::host::{self, Out};
-use csp_embedded::{BANK_BLOB, app, stack};
+use csp_embedded::{BANK_BLOB, app, entry, stack};
 
 csp_embedded::fault_handler!();
 

@@ -1,4 +1,4 @@
-//! On-target tests, run on the Cortex-M4F under QEMU by `cargo test` (a `harness = false` test
+//! On-target tests, run on every target's core under QEMU by `cargo test` (a `harness = false` test
 //! with its own entry point). Each test prints one line; the last line is `N passed, M failed`
 //! and the exit status is non-zero when any test failed.
 //!
@@ -12,17 +12,17 @@
 #![no_main]
 
 use core::hint::black_box;
-use cortex_m_rt::entry;
-use cortex_m_semihosting::hprintln;
 use csp_core::blob::{FRAME_LEN, crc32};
 use csp_core::dense::{NetworkParams, evaluate};
 use csp_core::plants::cartpole::CartPoleState;
 use csp_core::{BlobError, CapacityError, EvalError, PolicyBank};
 use csp_embedded::golden::{DenseGolden, Expect, GOLDEN, PolicyGolden};
-use csp_embedded::{BANK_BLOB, BANK_LEN, Bank, MAX_POLICIES, POOL, app, empty_bank, floor, host};
-use panic_semihosting as _;
+use csp_embedded::{
+    BANK_BLOB, BANK_LEN, Bank, MAX_POLICIES, POOL, app, empty_bank, entry, floor, host, hprintln,
+};
 
 csp_embedded::fault_handler!();
+csp_embedded::panic_handler!();
 
 /// Why a test failed: what, and up to three values (printed in hexadecimal).
 struct Fail {
@@ -931,11 +931,12 @@ const TESTS: &[Test] = &[
 #[entry]
 fn main() -> ! {
     hprintln!(
-        "running {} on-target tests (bank: {} bytes, {} golden policies, must_balance {}, layout {})",
+        "running {} on-target tests (bank: {} bytes, {} golden policies, must_balance {}, target {}, layout {})",
         TESTS.len(),
         BANK_BLOB.len(),
         GOLDEN.policies.len(),
         GOLDEN.must_balance,
+        csp_embedded::TARGET,
         csp_embedded::LAYOUT
     );
     let (mut passed, mut failed, mut skipped) = (0u32, 0u32, 0u32);

@@ -1,11 +1,12 @@
-//! Cost report: instructions per action on the Cortex-M4F, under QEMU's mps2-an386 with
-//! `-icount shift=0`.
+//! Cost report: instructions per action on the target's core, under QEMU with `-icount shift=0`.
 //!
-//! QEMU's DWT cycle counter reads 0, so time is SysTick: with `-icount shift=0` each instruction
-//! is one nanosecond of virtual time and SysTick (on the 25 MHz core clock) advances once every
-//! 40 instructions. The ratio is calibrated here with a loop of known length (`subs`/`bne`), and
-//! each candidate runs many actions on the same observations so the 40-instruction resolution
-//! averages out; the cost of the measuring loop itself is measured and subtracted.
+//! Time comes from a counter of the core, calibrated here with a loop of known length: on Arm,
+//! SysTick (QEMU's DWT cycle counter reads 0; with `-icount shift=0` each instruction is one
+//! nanosecond of virtual time, and SysTick on the core clock advances once every 40 instructions
+//! on the 25 MHz MPS2 boards, every 62.5 on the 16 MHz micro:bit); on RISC-V, `minstret`, which
+//! QEMU counts in instructions under icount. Each candidate runs many actions on the same
+//! observations so the counter's resolution averages out; the cost of the measuring loop itself
+//! is measured and subtracted.
 //!
 //! Candidates, each producing the deployed action in `[-1, 1]`:
 //! - (a) the compiled CSP policy of the bank (`policy.act`), context selected once;
@@ -14,61 +15,137 @@
 //! - (c) a PEARL-sized MLP policy: [observation, 5-d z] = 9 inputs, three hidden layers of 300,
 //!   ReLU, f32, mean head only, tanh; its 183,601 parameters (734 KB) are generated
 //!   deterministically into RAM at start-up, which is why this binary links with the board's
-//!   whole memory (feature `mps2-full`): no microcontroller of the CSP class holds it;
+//!   whole memory (feature `mps2-full`): no microcontroller of the CSP class holds it. Where the
+//!   board has less than 1 MiB of RAM (the micro:bit), (c) is left out;
 //! - (d) the floor: a hand-written Rust function of the same formula as (a).
 //!
-//! Run: `cargo run --profile bench-report --features mps2-full --bin report`.
+//! Run: `cargo run --profile bench-report --features mps2-full --bin report` (with `--target`
+//! for another core).
 #![no_std]
 #![no_main]
 
 use core::hint::black_box;
-use core::sync::atomic::{AtomicU32, Ordering};
-use cortex_m::peripheral::SYST;
-use cortex_m::peripheral::syst::SystClkSource;
-use cortex_m_rt::{entry, exception};
-use cortex_m_semihosting::hprintln;
 use csp_core::ActionMap;
 use csp_core::dense::{NetworkParams, evaluate};
 use csp_core::plants::cartpole::observe;
 use csp_embedded::golden::GOLDEN;
-use csp_embedded::{BANK_BLOB, app, empty_bank, floor, host};
-use panic_semihosting as _;
+use csp_embedded::{BANK_BLOB, app, empty_bank, entry, floor, host, hprintln};
 
 csp_embedded::fault_handler!();
+csp_embedded::panic_handler!();
 
-/// SysTick wraps (every 2^24 ticks).
-static WRAPS: AtomicU32 = AtomicU32::new(0);
+/// The counter: SysTick on the core clock, its wraps counted by its interrupt.
+#[cfg(target_arch = "arm")]
+mod counter {
+    use core::sync::atomic::{AtomicU32, Ordering};
+    use cortex_m::peripheral::SYST;
+    use cortex_m::peripheral::syst::SystClkSource;
+    use cortex_m_rt::exception;
 
-#[exception]
-fn SysTick() {
-    WRAPS.fetch_add(1, Ordering::Relaxed);
-}
+    /// What one count is.
+    pub const UNIT: &str = "SysTick ticks";
 
-/// SysTick ticks since it was started (counting down from 2^24 - 1, wraps counted).
-fn now() -> u64 {
-    loop {
-        let w = WRAPS.load(Ordering::Relaxed);
-        let v = SYST::get_current();
-        if WRAPS.load(Ordering::Relaxed) == w {
-            return (u64::from(w) << 24) + u64::from(0x00FF_FFFF - v);
+    /// SysTick wraps (every 2^24 ticks).
+    static WRAPS: AtomicU32 = AtomicU32::new(0);
+
+    #[exception]
+    fn SysTick() {
+        // A load and a store: thumbv6m has no atomic read-modify-write, and nothing else
+        // writes WRAPS.
+        WRAPS.store(WRAPS.load(Ordering::Relaxed) + 1, Ordering::Relaxed);
+    }
+
+    /// Starts SysTick free-running from 2^24 - 1 on the core clock; false when the core
+    /// peripherals were already taken.
+    pub fn start() -> bool {
+        let Some(mut cp) = cortex_m::Peripherals::take() else {
+            return false;
+        };
+        cp.SYST.set_clock_source(SystClkSource::Core);
+        cp.SYST.set_reload(0x00FF_FFFF);
+        cp.SYST.clear_current();
+        cp.SYST.enable_interrupt();
+        cp.SYST.enable_counter();
+        true
+    }
+
+    /// Ticks since [`start`] (SysTick counts down; wraps counted).
+    pub fn now() -> u64 {
+        loop {
+            let w = WRAPS.load(Ordering::Relaxed);
+            let v = SYST::get_current();
+            if WRAPS.load(Ordering::Relaxed) == w {
+                return (u64::from(w) << 24) + u64::from(0x00FF_FFFF - v);
+            }
+        }
+    }
+
+    /// Exactly `2 * n` instructions (`subs`, `bne`) for `n >= 1`.
+    #[inline(always)]
+    pub fn spin(n: u32) {
+        // SAFETY: a register-only countdown loop.
+        unsafe {
+            core::arch::asm!(
+                "2:",
+                "subs {0}, {0}, #1",
+                "bne 2b",
+                inout(reg) n => _,
+                options(nomem, nostack)
+            );
         }
     }
 }
 
-/// Exactly `2 * n` instructions (`subs`, `bne`) for `n >= 1`.
-#[inline(always)]
-fn spin(n: u32) {
-    // SAFETY: a register-only countdown loop.
-    unsafe {
-        core::arch::asm!(
-            "2:",
-            "subs {0}, {0}, #1",
-            "bne 2b",
-            inout(reg) n => _,
-            options(nomem, nostack)
-        );
+/// The counter: `minstret`, instructions retired (machine mode reads it directly).
+#[cfg(target_arch = "riscv32")]
+mod counter {
+    /// What one count is.
+    pub const UNIT: &str = "minstret counts";
+
+    /// Nothing to start: the counter always runs.
+    pub fn start() -> bool {
+        true
+    }
+
+    /// `minstret` as 64 bits (high half read twice, so a carry between the reads is seen).
+    pub fn now() -> u64 {
+        loop {
+            let (hi, lo, hi2): (u32, u32, u32);
+            // SAFETY: reads of machine-mode counters.
+            unsafe {
+                core::arch::asm!(
+                    "csrr {0}, minstreth",
+                    "csrr {1}, minstret",
+                    "csrr {2}, minstreth",
+                    out(reg) hi,
+                    out(reg) lo,
+                    out(reg) hi2,
+                    options(nomem, nostack)
+                );
+            }
+            if hi == hi2 {
+                return (u64::from(hi) << 32) | u64::from(lo);
+            }
+        }
+    }
+
+    /// Exactly `2 * n` instructions (`addi`, `bnez`) for `n >= 1`.
+    #[inline(always)]
+    pub fn spin(n: u32) {
+        // SAFETY: a register-only countdown loop.
+        unsafe {
+            core::arch::asm!(
+                "2:",
+                "addi {0}, {0}, -1",
+                "bnez {0}, 2b",
+                inout(reg) n => _,
+                options(nomem, nostack)
+            );
+        }
     }
 }
+
+use counter::{now, spin};
 
 /// Ticks of `iters` calls of `body`.
 #[inline(never)]
@@ -80,7 +157,7 @@ fn ticks(iters: u32, mut body: impl FnMut(usize)) -> u64 {
     now() - t0
 }
 
-/// Instructions per tick as a ratio: `CAL_INSTR` instructions took `cal_ticks` ticks.
+/// Instructions per count as a ratio: `CAL_INSTR` instructions took `cal_ticks` counts.
 const CAL_INSTR: u64 = 4_000_000;
 
 struct Clock {
@@ -118,8 +195,13 @@ const PEARL_LEN: usize = PEARL_W[0]
     + PEARL_B[2]
     + PEARL_B[3];
 
-/// The MLP's parameters (734 KB of RAM), filled at start-up.
-static mut PEARL: [f32; PEARL_LEN] = [0.0; PEARL_LEN];
+/// Whether the PEARL-sized MLP fits the layout's RAM (it needs 734 KB; the boards with their
+/// whole memory have 4 MiB, the micro:bit 16 KiB).
+const PEARL_FITS: bool = csp_embedded::RAM_BYTES >= 1024 * 1024;
+
+/// The MLP's parameters (734 KB of RAM), filled at start-up; empty where they do not fit.
+static mut PEARL: [f32; if PEARL_FITS { PEARL_LEN } else { 0 }] =
+    [0.0; if PEARL_FITS { PEARL_LEN } else { 0 }];
 
 /// xorshift32: deterministic pseudo-random bits.
 struct XorShift(u32);
@@ -180,14 +262,9 @@ fn ratio_milli(num: u64, den: u64) -> (u64, u64) {
 
 #[entry]
 fn main() -> ! {
-    let Some(mut cp) = cortex_m::Peripherals::take() else {
+    if !counter::start() {
         host::exit(host::EXIT_FAILED)
-    };
-    cp.SYST.set_clock_source(SystClkSource::Core);
-    cp.SYST.set_reload(0x00FF_FFFF);
-    cp.SYST.clear_current();
-    cp.SYST.enable_interrupt();
-    cp.SYST.enable_counter();
+    }
 
     let mut bank = empty_bank();
     if let Err(e) = bank.decode_into(BANK_BLOB) {
@@ -296,32 +373,37 @@ fn main() -> ! {
         black_box(map.apply(libm::tanhf(v)));
     });
 
-    // (c) The PEARL-sized MLP, weights generated into RAM.
+    // (c) The PEARL-sized MLP, weights generated into RAM, where they fit.
     // SAFETY: the only reference ever made to PEARL, made once here before any use.
     let Some(pearl) = (unsafe { (&raw mut PEARL).as_mut() }) else {
         host::exit(host::EXIT_FAILED)
     };
-    let mut rng = XorShift(0x9E37_79B9);
-    let mut at = 0;
-    for (l, &nw) in PEARL_W.iter().enumerate() {
-        // Uniform in +-1/sqrt(fan_in), PyTorch's default initialisation of a linear layer.
-        let scale = if l == 0 { 0.333_333_34 } else { 0.057_735_03 };
-        pearl[at..at + nw]
-            .iter_mut()
-            .for_each(|x| *x = rng.uniform(scale));
-        at += nw;
-    }
-    for &nb in &PEARL_B {
-        pearl[at..at + nb]
-            .iter_mut()
-            .for_each(|x| *x = rng.uniform(0.05));
-        at += nb;
-    }
-    let pearl: &[f32; PEARL_LEN] = pearl;
-    let z = [0.3f32, -0.1, 0.7, 0.05, -0.4];
-    let c = clock.per_call(8, &obs, |i| {
-        black_box(pearl_action(pearl, black_box(&obs[i & 15]), &z));
-    });
+    let c = match <&mut [f32; PEARL_LEN]>::try_from(&mut pearl[..]) {
+        Ok(pearl) => {
+            let mut rng = XorShift(0x9E37_79B9);
+            let mut at = 0;
+            for (l, &nw) in PEARL_W.iter().enumerate() {
+                // Uniform in +-1/sqrt(fan_in), PyTorch's default initialisation of a linear layer.
+                let scale = if l == 0 { 0.333_333_34 } else { 0.057_735_03 };
+                pearl[at..at + nw]
+                    .iter_mut()
+                    .for_each(|x| *x = rng.uniform(scale));
+                at += nw;
+            }
+            for &nb in &PEARL_B {
+                pearl[at..at + nb]
+                    .iter_mut()
+                    .for_each(|x| *x = rng.uniform(0.05));
+                at += nb;
+            }
+            let pearl: &[f32; PEARL_LEN] = pearl;
+            let z = [0.3f32, -0.1, 0.7, 0.05, -0.4];
+            Some(clock.per_call(8, &obs, |i| {
+                black_box(pearl_action(pearl, black_box(&obs[i & 15]), &z));
+            }))
+        }
+        Err(_) => None,
+    };
 
     // (d) The floor.
     let d = clock.per_call(4096, &obs, |i| {
@@ -344,12 +426,15 @@ fn main() -> ! {
     let cal = clock.cal_ticks;
     let ipt = ratio_milli(CAL_INSTR, cal);
     hprintln!(
-        "CSP cost report: instructions per action, Cortex-M4F (QEMU mps2-an386, -icount shift=0)"
+        "CSP cost report: instructions per action, target {} (layout {}, QEMU -icount shift=0)",
+        csp_embedded::TARGET,
+        csp_embedded::LAYOUT
     );
     hprintln!(
-        "SysTick calibration: {} instructions in {} ticks = {}.{:03} instructions/tick",
+        "calibration: {} instructions in {} {} = {}.{:03} instructions each",
         CAL_INSTR,
         cal,
+        counter::UNIT,
         ipt.0,
         ipt.1
     );
@@ -385,13 +470,20 @@ fn main() -> ! {
         "(b') masked dense arch-0, fully-on mask (535 active)",
         dense_full,
     );
-    hprintln!(
-        "| (c) PEARL MLP 9-300-300-300-1, ReLU, f32 ({} parameters) | {} | {}.{:03}x |",
-        PEARL_LEN,
-        c,
-        ratio_milli(c, d).0,
-        ratio_milli(c, d).1
-    );
+    match c {
+        Some(c) => hprintln!(
+            "| (c) PEARL MLP 9-300-300-300-1, ReLU, f32 ({} parameters) | {} | {}.{:03}x |",
+            PEARL_LEN,
+            c,
+            ratio_milli(c, d).0,
+            ratio_milli(c, d).1
+        ),
+        None => hprintln!(
+            "| (c) PEARL MLP 9-300-300-300-1, ReLU, f32 ({} parameters) | does not fit ({} bytes of RAM) | |",
+            PEARL_LEN,
+            csp_embedded::RAM_BYTES
+        ),
+    }
     row(
         "(d) hand-written tanh(c1*theta + c2*theta_dot + b), the floor",
         d,
@@ -402,26 +494,47 @@ fn main() -> ! {
         d_sum,
         tanh
     );
-    let ca = ratio_milli(c, a);
     let ad = ratio_milli(a, d);
-    let ca_ok = c >= 1000 * a;
     let ad_ok = 2 * a <= 3 * d;
     let gd = ratio_milli(a_gen, d);
     hprintln!(
-        "(a2)/(d) = {}.{:03}x (target <= 1.5x: {}); (c)/(a2) = {}x",
+        "(a2)/(d) = {}.{:03}x (target <= 1.5x: {})",
         gd.0,
         gd.1,
-        if 2 * a_gen <= 3 * d { "met" } else { "NOT met" },
-        c / a_gen.max(1)
+        if 2 * a_gen <= 3 * d { "met" } else { "NOT met" }
     );
+    if let Some(c) = c {
+        let ca = ratio_milli(c, a);
+        hprintln!(
+            "(c)/(a) = {}.{:03}x (target >= 1000x: {}); (c)/(a2) = {}x",
+            ca.0,
+            ca.1,
+            if c >= 1000 * a { "met" } else { "NOT met" },
+            c / a_gen.max(1)
+        );
+    }
     hprintln!(
-        "(c)/(a) = {}.{:03}x (target >= 1000x: {}); (a)/(d) = {}.{:03}x (target <= 1.5x: {})",
-        ca.0,
-        ca.1,
-        if ca_ok { "met" } else { "NOT met" },
+        "(a)/(d) = {}.{:03}x (target <= 1.5x: {})",
         ad.0,
         ad.1,
         if ad_ok { "met" } else { "NOT met" }
     );
+    // One line for scripts: the README's table of cost per target is made from these.
+    let mut out = host::Out::stdout();
+    out.str("summary: target=").str(csp_embedded::TARGET);
+    out.str(" interpreted=")
+        .u64(a)
+        .str(" generated=")
+        .u64(a_gen);
+    out.str(" floor=")
+        .u64(d)
+        .str(" tanhf=")
+        .u64(tanh)
+        .str(" mlp=");
+    match c {
+        Some(c) => out.u64(c),
+        None => out.str("none"),
+    };
+    out.nl();
     host::exit(host::EXIT_OK)
 }
