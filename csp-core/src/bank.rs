@@ -428,7 +428,7 @@ impl<'a, const P: usize, const N: usize> PolicyRef<'a, P, N> {
         // One action dimension (CartPole, Pendulum, the double pendulum): no staging buffer.
         if let ([p], [o]) = (programs, &mut *out) {
             let a = squash(p, self.bank.eval_program(p, obs));
-            if a.is_nan() {
+            if is_nan_bits(a) {
                 return Err(EvalError::NonFiniteAction { dim: 0 });
             }
             *o = a;
@@ -437,7 +437,7 @@ impl<'a, const P: usize, const N: usize> PolicyRef<'a, P, N> {
         let mut actions = [0.0f32; MAX_ACTIONS];
         for (d, (a, p)) in actions.iter_mut().zip(programs).enumerate() {
             *a = squash(p, self.bank.eval_program(p, obs));
-            if a.is_nan() {
+            if is_nan_bits(*a) {
                 return Err(EvalError::NonFiniteAction { dim: d as u16 });
             }
         }
@@ -473,15 +473,30 @@ impl<'a, const P: usize, const N: usize> PolicyRef<'a, P, N> {
 /// The deployed action of a program's expression: `map(tanh(expr))`. `tanhf` lies in `[-1, 1]`
 /// (or is NaN), where `ActionMap::apply`'s first clip changes nothing, so only the map itself is
 /// applied: the same bits, fewer instructions on the device.
+///
+/// The unit box, the usual map, is recognised by its bits: `a * 1.0` is `a` itself (NaN stays a
+/// NaN, which `act` reports), so the multiply is left out. On a core without an FPU (Cortex-M0
+/// and M3, RV32IMAC) every float compare and multiply is a library call of tens of
+/// instructions, and integer compares of the bits are a few.
 #[inline(always)]
 fn squash(p: &Program, expr: f32) -> f32 {
     let a = tanh_call(expr);
     let m = p.map;
-    if m.low == -m.high {
+    if m.high.to_bits() == 1.0f32.to_bits() && m.low.to_bits() == (-1.0f32).to_bits() {
+        a
+    } else if m.low == -m.high {
         a * m.high
     } else {
         m.apply(a)
     }
+}
+
+/// `x.is_nan()` from the bits (exponent all ones, mantissa not zero): the same answer for every
+/// `x`, with integer instructions only where floats are soft (`is_nan` is a library compare
+/// there).
+#[inline(always)]
+fn is_nan_bits(x: f32) -> bool {
+    x.to_bits() & 0x7FFF_FFFF > 0x7F80_0000
 }
 
 /// `libm::tanhf`, kept out of line: inlined, its constants and branches crowd the caller's
@@ -494,6 +509,34 @@ fn tanh_call(x: f32) -> f32 {
 #[cfg(test)]
 mod tests {
     use super::ActionMap;
+
+    #[test]
+    fn nan_bits_and_the_unit_fast_path_agree_with_the_float_ops() {
+        // `is_nan_bits` is `is_nan`, and skipping `* 1.0` keeps every non-NaN value's bits:
+        // a sweep over the whole bit range plus the edges.
+        let edges = [
+            0x0000_0000u32,
+            0x8000_0000,
+            0x0000_0001,
+            0x8000_0001,
+            0x3F80_0000,
+            0xBF80_0000,
+            0x7F7F_FFFF,
+            0x7F80_0000,
+            0xFF80_0000,
+            0x7F80_0001,
+            0x7FC0_0000,
+            0xFFC0_0000,
+            0xFFFF_FFFF,
+        ];
+        for bits in (0..=u32::MAX).step_by(65_521).chain(edges) {
+            let x = f32::from_bits(bits);
+            assert_eq!(super::is_nan_bits(x), x.is_nan(), "{bits:#010x}");
+            if !x.is_nan() {
+                assert_eq!((x * 1.0).to_bits(), bits, "{bits:#010x}");
+            }
+        }
+    }
 
     #[test]
     fn action_map() {
