@@ -1,8 +1,10 @@
 #!/usr/bin/env bash
-# CI entry point of the firmware crate: installs what it needs (qemu-system-arm, the Rust target,
-# readelf), builds the firmware for both memory layouts, runs the on-target tests under QEMU on
-# mps2-an386 and netduinoplus2, checks that a corrupt bank is rejected cleanly, prints the cost
-# report, and checks the size budget. Run from anywhere: `bash csp-embedded/run-qemu-tests.sh`.
+# CI entry point of the firmware crate: installs what it needs (qemu-system-arm and
+# qemu-system-riscv32, the Rust targets, readelf), builds the firmware for both memory layouts,
+# runs the on-target tests under QEMU on mps2-an386 and netduinoplus2, checks that a corrupt bank
+# is rejected cleanly, prints the cost report, and checks the size budget; then does the same on
+# every other core: Cortex-M0 (microbit), M3 (mps2-an385), M7 (mps2-an500), M33 (mps2-an505) and
+# RV32IMAC (virt). Run from anywhere: `bash csp-embedded/run-qemu-tests.sh`.
 set -euo pipefail
 cd "$(dirname "$0")"
 
@@ -13,19 +15,34 @@ apt_install() {
   as_root env DEBIAN_FRONTEND=noninteractive apt-get install -y -qq "$@"
 }
 command -v qemu-system-arm >/dev/null || apt_install qemu-system-arm
+command -v qemu-system-riscv32 >/dev/null || apt_install qemu-system-misc
 command -v readelf >/dev/null || apt_install binutils
-if command -v rustup >/dev/null && ! rustup target list --installed | grep -qx thumbv7em-none-eabihf; then
-  rustup target add thumbv7em-none-eabihf
+# The default core (Cortex-M4F, also run as the M7) and the others, each with its QEMU board.
+CORES=(thumbv6m-none-eabi thumbv7m-none-eabi thumbv8m.main-none-eabihf riscv32imac-unknown-none-elf)
+if command -v rustup >/dev/null; then
+  installed=$(rustup target list --installed)
+  for t in thumbv7em-none-eabihf "${CORES[@]}"; do
+    grep -qx "$t" <<<"$installed" || rustup target add "$t"
+  done
 fi
 qemu-system-arm --version | head -1
+qemu-system-riscv32 --version | head -1
 
 NETDUINO="timeout 60 qemu-system-arm -cpu cortex-m4 -machine netduinoplus2 -nographic -semihosting-config enable=on,target=native -icount shift=0 -kernel"
+# The Cortex-M7 runs the M4F's very binaries (thumbv7em-none-eabihf) on mps2-an500.
+AN500="timeout 60 qemu-system-arm -machine mps2-an500 -nographic -semihosting-config enable=on,target=native -icount shift=0 -kernel"
+
+# Features of the on-target tests on target $1: the micro:bit needs its 32 KiB variant.
+test_features() { if [ "$1" = thumbv6m-none-eabi ]; then echo --features mps2-full; fi; }
 
 echo "== lint"
 cargo fmt --check
 cargo clippy --all-targets -- -D warnings
 cargo clippy --all-targets --features mps2-full -- -D warnings
 cargo clippy --all-targets --features stm32f405 -- -D warnings
+for t in "${CORES[@]}"; do
+  cargo clippy --all-targets --features mps2-full --target "$t" -- -D warnings
+done
 
 echo "== build: mps2-an386 layout (256 KiB flash / 64 KiB RAM) and STM32F405 layout (1 MiB / 128 KiB)"
 cargo build --release --features stm32f405
@@ -74,3 +91,28 @@ CSP_BANK=banks/handmade.bin cargo run -q --profile bench-report --features mps2-
 
 echo "== size check"
 ./check-size.sh
+
+echo "== Cortex-M7 (mps2-an500): the M4F's binaries, on-target tests and cost report"
+CARGO_TARGET_THUMBV7EM_NONE_EABIHF_RUNNER="$AN500" cargo test -q --release
+CARGO_TARGET_THUMBV7EM_NONE_EABIHF_RUNNER="$AN500" CSP_BANK=banks/handmade.bin \
+  cargo run -q --profile bench-report --features mps2-full --bin report
+
+# Every other core: the same firmware, the same on-target tests with the same banks (the golden
+# vectors do not change with the target: soft float gives the FPU's bits), the cost report and
+# the size check, each under its QEMU board (.cargo/config.toml). The every-operator bank's
+# tests need more RAM than the micro:bit has (tests/on_target.rs says why); the M3 and RV32IMAC
+# check its sin, cos, exp and log in soft float.
+for t in "${CORES[@]}"; do
+  echo "== $t: on-target tests, inference firmware, cost report, size check"
+  # shellcheck disable=SC2046 # test_features prints zero or two words
+  CSP_BANK=banks/handmade.bin cargo test -q --release --target "$t" $(test_features "$t")
+  if [ "$t" != thumbv6m-none-eabi ]; then
+    CSP_BANK=banks/operators.bin cargo test -q --release --target "$t"
+  fi
+  # shellcheck disable=SC2046
+  cargo test -q --release --target "$t" $(test_features "$t")
+  cargo run -q --release --target "$t"
+  CSP_BANK=banks/handmade.bin cargo run -q --profile bench-report --features mps2-full --bin report --target "$t"
+  ./check-size.sh "$t"
+done
+echo "== firmware stage: ${SECONDS} s"

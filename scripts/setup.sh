@@ -1,10 +1,13 @@
 #!/usr/bin/env bash
-# Installs what the builds and tests need on a fresh Debian machine: the bare-metal Rust targets,
-# QEMU for the on-target tests, and cmake with a C++ compiler for Box2D (lunarlander-g).
+# Installs what the builds and tests need on a fresh Debian machine: the bare-metal Rust targets
+# (Cortex-M0, M3, M4F/M7, M33 and RV32IMAC), QEMU for the on-target tests (qemu-system-arm, and
+# qemu-system-riscv32 from qemu-system-misc), and cmake with a C++ compiler for Box2D
+# (lunarlander-g).
 # Idempotent: does nothing that is already done.
 set -euo pipefail
 
-targets=(thumbv6m-none-eabi thumbv7m-none-eabi thumbv7em-none-eabihf)
+targets=(thumbv6m-none-eabi thumbv7m-none-eabi thumbv7em-none-eabihf thumbv8m.main-none-eabihf
+  riscv32imac-unknown-none-elf)
 installed=$(rustup target list --installed)
 for t in "${targets[@]}"; do
   grep -qx "$t" <<<"$installed" || rustup target add "$t"
@@ -14,6 +17,7 @@ rustup component list --installed | grep -q '^rustfmt' || rustup component add r
 
 apt_pkgs=()
 command -v qemu-system-arm >/dev/null || apt_pkgs+=(qemu-system-arm)
+command -v qemu-system-riscv32 >/dev/null || apt_pkgs+=(qemu-system-misc)
 # Box2D (the wrapped2d crate of lunarlander-g) builds with cmake and a C++ compiler.
 command -v cmake >/dev/null || apt_pkgs+=(cmake)
 command -v c++ >/dev/null || apt_pkgs+=(g++)

@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
 # Runs every test of the project: formatting and lints, the host workspace's tests (unit,
-# property, Gymnasium parity, CLI, end-to-end), the no_std builds of csp-core for three Cortex-M
-# targets, and the firmware's on-target tests and size budget under QEMU.
+# property, Gymnasium parity, CLI, end-to-end), the no_std builds of csp-core for every firmware
+# target, and the firmware's on-target tests, cost report and size budget under QEMU on every
+# core (Cortex-M0, M3, M4F, M7, M33 and RV32IMAC).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
@@ -15,8 +16,9 @@ cargo fmt --all -- --check
 (cd csp-embedded && cargo fmt --all -- --check)
 cargo clippy --workspace --all-targets -- -D warnings
 
-echo "== csp-core builds without std for Cortex-M0+, M3 and M4F"
-for t in thumbv6m-none-eabi thumbv7m-none-eabi thumbv7em-none-eabihf; do
+echo "== csp-core builds without std for Cortex-M0+, M3, M4F, M33 and RV32IMAC"
+for t in thumbv6m-none-eabi thumbv7m-none-eabi thumbv7em-none-eabihf thumbv8m.main-none-eabihf \
+    riscv32imac-unknown-none-elf; do
   cargo build -q -p csp-core --features plants --target "$t"
 done
 if cargo tree -p csp-core --features plants --target thumbv6m-none-eabi -e features,normal \
@@ -35,7 +37,7 @@ cargo clippy -p csp-host --all-targets --features mujoco -- -D warnings
 cargo test -p csp-host --features mujoco --lib
 cargo test -p csp-host --features mujoco --test mujoco_parity --test cli_env --test hostile
 
-echo "== firmware under QEMU"
+echo "== firmware under QEMU, every core"
 bash csp-embedded/run-qemu-tests.sh
 
 echo "== disk: $(du -sh target | cut -f1) in target/, $(df -h . | awk 'NR==2 {print $4}') left on the device"

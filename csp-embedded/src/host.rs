@@ -106,8 +106,25 @@ impl Out {
     }
 
     /// Writes `v` in decimal.
-    pub fn u64(&mut self, mut v: u64) -> &mut Self {
+    pub fn u64(&mut self, v: u64) -> &mut Self {
+        if let Ok(v) = u32::try_from(v) {
+            return self.u32(v);
+        }
         let mut buf = [0u8; 20];
+        let mut i = buf.len();
+        let mut v = v;
+        while v != 0 {
+            i -= 1;
+            buf[i] = b'0' + (v % 10) as u8;
+            v /= 10;
+        }
+        self.bytes(&buf[i..])
+    }
+
+    /// Writes `v` in decimal. A firmware that prints only `u32`s links no 64-bit division (a
+    /// library routine of about 1 KB on cores without one, RV32IMAC among them).
+    pub fn u32(&mut self, mut v: u32) -> &mut Self {
+        let mut buf = [0u8; 10];
         let mut i = buf.len();
         loop {
             i -= 1;
@@ -118,11 +135,6 @@ impl Out {
             }
         }
         self.bytes(&buf[i..])
-    }
-
-    /// Writes `v` in decimal.
-    pub fn u32(&mut self, v: u32) -> &mut Self {
-        self.u64(u64::from(v))
     }
 
     /// Writes `v` in decimal, with a sign when negative.

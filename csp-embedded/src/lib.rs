@@ -57,12 +57,21 @@ pub use golden::MUST_BALANCE;
 /// `BlobError::Capacity`.
 ///
 /// The bank lives on the stack (decoded in place with `decode_into`). The crate does not compile
-/// when twice the bank, plus the blob, plus 8 KiB for everything else, exceeds the layout's RAM:
+/// when twice the bank, plus the blob, plus an eighth of the RAM (at most 8 KiB) for everything
+/// else, exceeds the layout's RAM (the firmware's measured peak is one bank plus about 1 KB):
 /// a bank that large needs a larger part, or `--features mps2-full` under QEMU.
 pub type Bank = PolicyBank<MAX_POLICIES, POOL>;
 
+/// RAM left for everything but the bank in the check below: 8 KiB, or an eighth of a smaller
+/// part's RAM (2 KiB of the micro:bit's 16 KiB).
+const MARGIN: usize = if RAM_BYTES / 8 < 8 * 1024 {
+    RAM_BYTES / 8
+} else {
+    8 * 1024
+};
+
 const _: () = assert!(
-    2 * core::mem::size_of::<Bank>() + BANK_LEN + 8 * 1024 <= RAM_BYTES,
+    2 * core::mem::size_of::<Bank>() + BANK_LEN + MARGIN <= RAM_BYTES,
     "the embedded bank does not fit this memory layout's RAM when decoded: build with `--features mps2-full` (QEMU mps2-an386, whole memory) or embed a smaller bank"
 );
 

@@ -46,7 +46,8 @@ fn main() -> ! {
             .nl();
         host::exit(host::EXIT_NOT_CARTPOLE)
     }
-    let (mut balanced, mut steps) = (0u32, 0u64);
+    // u32 throughout: `host::Out::u32` needs no 64-bit division.
+    let (mut balanced, mut steps) = (0u32, 0u32);
     for index in 0..bank.len() {
         // The context the supervisor announces; the firmware switches by id.
         let Some(id) = bank.policy(index).map(|p| p.context().id) else {
@@ -73,13 +74,13 @@ fn main() -> ! {
             Ok(n) => n,
             Err(_) => ran,
         };
-        steps += n as u64;
+        steps += n as u32;
         if n == app::STEPS {
             balanced += 1;
         }
         out.str("csp-embedded: context ").u32(id).str(" balanced ");
-        out.u64(n as u64).str(" of ");
-        out.u64(app::STEPS as u64).str(" steps");
+        out.u32(n as u32).str(" of ");
+        out.u32(app::STEPS as u32).str(" steps");
         if let Err(e) = result {
             out.str(" (then an evaluation error: ")
                 .str(host::eval_error_text(e))
@@ -87,14 +88,14 @@ fn main() -> ! {
         }
         out.nl();
     }
-    out.str("csp-embedded: contexts=").u64(bank.len() as u64);
+    out.str("csp-embedded: contexts=").u32(bank.len() as u32);
     out.str(" balanced=")
         .u32(balanced)
         .str(" steps=")
-        .u64(steps);
-    out.str(" stack_peak=").u64(stack::peak_bytes() as u64);
+        .u32(steps);
+    out.str(" stack_peak=").u32(stack::peak_bytes() as u32);
     out.str(" stack_region=")
-        .u64(stack::region_bytes() as u64)
+        .u32(stack::region_bytes() as u32)
         .nl();
     host::exit(
         if balanced as usize == bank.len() || !csp_embedded::MUST_BALANCE {

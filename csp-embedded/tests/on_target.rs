@@ -24,6 +24,17 @@ use csp_embedded::{
 csp_embedded::fault_handler!();
 csp_embedded::panic_handler!();
 
+// The tests need about six banks of RAM: each test holds its bank by value (with the moves of
+// `bank()?`, up to four copies on the stack: a peak of 16.3 KB with the trained bank's 3.8 KB
+// `PolicyBank<10, 64>`), and the bad-update test's double buffer two more, as statics. The
+// micro:bit's 16 KiB is too little; its 32 KiB variant (`--features mps2-full` on
+// thumbv6m-none-eabi) holds the trained and hand-made banks' tests, not the every-operator
+// bank's (6.3 KB banks).
+const _: () = assert!(
+    6 * core::mem::size_of::<Bank>() + 2 * BANK_LEN + 4096 <= csp_embedded::RAM_BYTES,
+    "the on-target tests need more RAM than this layout has: build them with `--features mps2-full`"
+);
+
 /// Why a test failed: what, and up to three values (printed in hexadecimal).
 struct Fail {
     what: &'static str,
