@@ -324,12 +324,23 @@ impl<const P: usize, const N: usize> PolicyBank<P, N> {
     fn eval_affine(&self, unit: &Unit, obs: &[f32]) -> f32 {
         let start = unit.first_term as usize;
         let end = start + unit.n_terms as usize;
-        let mut acc = unit.init;
-        for t in self.terms.get(start..end).unwrap_or(&[]) {
-            acc += match obs.get(t.src as usize) {
-                Some(x) => t.coef * x,
-                None => t.coef,
-            };
+        let term = |t: &Term| match obs.get(t.src as usize) {
+            Some(x) => t.coef * x,
+            None => t.coef,
+        };
+        let mut terms = self.terms.get(start..end).unwrap_or(&[]).iter();
+        let mut acc = match terms.next() {
+            // `+0.0 + v` is `v` for every `v` but `-0.0`, which becomes `+0.0`, and a NaN, which
+            // stays a NaN (a finite coefficient times a checked, finite observation is never
+            // one): the same bits as the addition, without it. Units sum from `+0.0` as the
+            // dense network does, so this saves an addition per unit, a library call of about
+            // 90 instructions on a Cortex-M0.
+            Some(t) if unit.init.to_bits() == 0 => plus_zero(term(t)),
+            Some(t) => unit.init + term(t),
+            None => unit.init,
+        };
+        for t in terms {
+            acc += term(t);
         }
         acc + unit.bias
     }
@@ -463,7 +474,7 @@ impl<'a, const P: usize, const N: usize> PolicyRef<'a, P, N> {
         if out.len() != self.bank.n_actions() {
             return Err(EvalError::OutputLength);
         }
-        if let Some(i) = obs.iter().position(|v| !v.is_finite()) {
+        if let Some(i) = obs.iter().position(|&v| is_non_finite_bits(v)) {
             return Err(EvalError::NonFiniteObservation { index: i as u16 });
         }
         Ok(())
@@ -491,6 +502,20 @@ fn squash(p: &Program, expr: f32) -> f32 {
     }
 }
 
+/// `0.0 + v` for a `v` that is not NaN, without the addition: `v`, with `-0.0` made `+0.0`.
+#[inline(always)]
+fn plus_zero(v: f32) -> f32 {
+    if v.to_bits() == 0x8000_0000 { 0.0 } else { v }
+}
+
+/// `!x.is_finite()` from the bits: an all-ones exponent, with the sign shifted out, so a shift
+/// and one unsigned compare (the loop over an observation compiles tighter on a Cortex-M0 than
+/// with `is_finite`'s mask).
+#[inline(always)]
+fn is_non_finite_bits(x: f32) -> bool {
+    x.to_bits() << 1 >= 0xFF00_0000
+}
+
 /// `x.is_nan()` from the bits (exponent all ones, mantissa not zero): the same answer for every
 /// `x`, with integer instructions only where floats are soft (`is_nan` is a library compare
 /// there).
@@ -511,9 +536,10 @@ mod tests {
     use super::ActionMap;
 
     #[test]
-    fn nan_bits_and_the_unit_fast_path_agree_with_the_float_ops() {
-        // `is_nan_bits` is `is_nan`, and skipping `* 1.0` keeps every non-NaN value's bits:
-        // a sweep over the whole bit range plus the edges.
+    fn bit_tests_and_fast_paths_agree_with_the_float_ops() {
+        // `is_nan_bits` is `is_nan`, `is_non_finite_bits` is `!is_finite`, and skipping `* 1.0`
+        // or `+0.0 +` keeps every non-NaN value's bits: a sweep over the whole bit range plus
+        // the edges.
         let edges = [
             0x0000_0000u32,
             0x8000_0000,
@@ -532,8 +558,15 @@ mod tests {
         for bits in (0..=u32::MAX).step_by(65_521).chain(edges) {
             let x = f32::from_bits(bits);
             assert_eq!(super::is_nan_bits(x), x.is_nan(), "{bits:#010x}");
+            assert_eq!(super::is_non_finite_bits(x), !x.is_finite(), "{bits:#010x}");
             if !x.is_nan() {
                 assert_eq!((x * 1.0).to_bits(), bits, "{bits:#010x}");
+                // `eval_affine`'s first term: `+0.0 + x` without the addition.
+                assert_eq!(
+                    super::plus_zero(x).to_bits(),
+                    (0.0f32 + x).to_bits(),
+                    "{bits:#010x}"
+                );
             }
         }
     }
