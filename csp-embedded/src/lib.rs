@@ -43,8 +43,8 @@ use csp_core::bank::PolicyBank;
 
 /// The build's configuration, written by the build script for the embedded bank and the chosen
 /// memory layout: [`MAX_POLICIES`], [`POOL`], [`BANK_LEN`], [`LAYOUT`], [`RAM_BYTES`] and
-/// [`TARGET`]. Whether
-/// every policy must balance ([`MUST_BALANCE`]) is read from the golden vectors themselves.
+/// [`TARGET`]. Whether every policy must balance ([`MUST_BALANCE`]) is read from the golden
+/// vectors themselves.
 mod config {
     include!(concat!(env!("OUT_DIR"), "/config.rs"));
 }
@@ -72,7 +72,7 @@ const MARGIN: usize = if RAM_BYTES / 8 < 8 * 1024 {
 
 const _: () = assert!(
     2 * core::mem::size_of::<Bank>() + BANK_LEN + MARGIN <= RAM_BYTES,
-    "the embedded bank does not fit this memory layout's RAM when decoded: build with `--features mps2-full` (QEMU mps2-an386, whole memory) or embed a smaller bank"
+    "the embedded bank does not fit this memory layout's RAM when decoded: build with `--features mps2-full` (the QEMU board's whole memory) or embed a smaller bank"
 );
 
 /// The policy-bank blob embedded at build time (`CSP_BANK`, default `banks/trained-cartpole.bin`).
