@@ -1,4 +1,4 @@
-//! On-target tests, run on the Cortex-M4F under QEMU by `cargo test` (a `harness = false` test
+//! On-target tests, run on every target's core under QEMU by `cargo test` (a `harness = false` test
 //! with its own entry point). Each test prints one line; the last line is `N passed, M failed`
 //! and the exit status is non-zero when any test failed.
 //!
@@ -12,17 +12,28 @@
 #![no_main]
 
 use core::hint::black_box;
-use cortex_m_rt::entry;
-use cortex_m_semihosting::hprintln;
 use csp_core::blob::{FRAME_LEN, crc32};
 use csp_core::dense::{NetworkParams, evaluate};
 use csp_core::plants::cartpole::CartPoleState;
 use csp_core::{BlobError, CapacityError, EvalError, PolicyBank};
 use csp_embedded::golden::{DenseGolden, Expect, GOLDEN, PolicyGolden};
-use csp_embedded::{BANK_BLOB, BANK_LEN, Bank, MAX_POLICIES, POOL, app, empty_bank, floor, host};
-use panic_semihosting as _;
+use csp_embedded::{
+    BANK_BLOB, BANK_LEN, Bank, MAX_POLICIES, POOL, app, empty_bank, entry, floor, host, hprintln,
+};
 
 csp_embedded::fault_handler!();
+csp_embedded::panic_handler!();
+
+// The tests need about six banks of RAM: each test holds its bank by value (with the moves of
+// `bank()?`, up to four copies on the stack: a peak of 16.3 KB with the trained bank's 3.8 KB
+// `PolicyBank<10, 64>`), and the bad-update test's double buffer two more, as statics. The
+// micro:bit's 16 KiB is too little; its 32 KiB variant (`--features mps2-full` on
+// thumbv6m-none-eabi) holds the trained and hand-made banks' tests, not the every-operator
+// bank's (6.3 KB banks).
+const _: () = assert!(
+    6 * core::mem::size_of::<Bank>() + 2 * BANK_LEN + 4096 <= csp_embedded::RAM_BYTES,
+    "the on-target tests need more RAM than this layout has: build them with `--features mps2-full`"
+);
 
 /// Why a test failed: what, and up to three values (printed in hexadecimal).
 struct Fail {
@@ -931,11 +942,12 @@ const TESTS: &[Test] = &[
 #[entry]
 fn main() -> ! {
     hprintln!(
-        "running {} on-target tests (bank: {} bytes, {} golden policies, must_balance {}, layout {})",
+        "running {} on-target tests (bank: {} bytes, {} golden policies, must_balance {}, target {}, layout {})",
         TESTS.len(),
         BANK_BLOB.len(),
         GOLDEN.policies.len(),
         GOLDEN.must_balance,
+        csp_embedded::TARGET,
         csp_embedded::LAYOUT
     );
     let (mut passed, mut failed, mut skipped) = (0u32, 0u32, 0u32);
