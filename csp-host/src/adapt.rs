@@ -211,6 +211,44 @@ pub fn row_seeds(seed: u64, i: usize, episodes: usize) -> Vec<u64> {
     (0..episodes).map(|_| rng.next_u64()).collect()
 }
 
+/// One episode of a column's policy on the env's current task, from a reset seed: its return.
+type Episode<'e> = dyn FnMut(&mut dyn MetaEnv, usize, u64) -> Result<f64, AdaptError> + 'e;
+
+/// The matrix of `tasks` (rows) by `columns` policies: `episode(env, j, reset_seed)` runs one
+/// episode of column `j`'s policy on the env's current task and returns its return. Each row's
+/// episodes use the same reset seeds in every column.
+fn cross_matrix(
+    env: &mut dyn MetaEnv,
+    tasks: &[usize],
+    columns: usize,
+    episodes: usize,
+    seed: u64,
+    episode: &mut Episode<'_>,
+) -> Result<CrossMatrix, AdaptError> {
+    let episodes = episodes.max(1);
+    let mut returns = Vec::with_capacity(tasks.len());
+    let mut names = Vec::with_capacity(tasks.len());
+    for (i, &task) in tasks.iter().enumerate() {
+        env.set_task(task)?;
+        names.push(env.tasks()[task].to_string());
+        let seeds = row_seeds(seed, i, episodes);
+        let mut row = Vec::with_capacity(columns);
+        for j in 0..columns {
+            let mut r = 0.0;
+            for &s in &seeds {
+                r += episode(env, j, s)?;
+            }
+            row.push(r / episodes as f64);
+        }
+        returns.push(row);
+    }
+    Ok(CrossMatrix {
+        tasks: tasks.to_vec(),
+        names,
+        returns,
+    })
+}
+
 /// Runs each of `tasks` with each of the bank's policies (`bank.policy(j)` was made for
 /// `tasks[j]`), `episodes` deterministic episodes of at most `max_path_length` steps each.
 pub fn compiled_cross(
@@ -221,28 +259,9 @@ pub fn compiled_cross(
     episodes: usize,
     seed: u64,
 ) -> Result<CrossMatrix, AdaptError> {
-    let episodes = episodes.max(1);
-    let mut returns = Vec::with_capacity(tasks.len());
-    let mut names = Vec::with_capacity(tasks.len());
-    for (i, &task) in tasks.iter().enumerate() {
-        env.set_task(task)?;
-        names.push(env.tasks()[task].to_string());
-        let seeds = row_seeds(seed, i, episodes);
-        let mut row = Vec::with_capacity(tasks.len());
-        for j in 0..tasks.len() {
-            let policy = bank.policy(j).expect("one policy per task");
-            let mut r = 0.0;
-            for &s in &seeds {
-                r += run_compiled(env, &policy, max_path_length, s)?;
-            }
-            row.push(r / episodes as f64);
-        }
-        returns.push(row);
-    }
-    Ok(CrossMatrix {
-        tasks: tasks.to_vec(),
-        names,
-        returns,
+    cross_matrix(env, tasks, tasks.len(), episodes, seed, &mut |env, j, s| {
+        let policy = bank.policy(j).expect("one policy per task");
+        Ok(run_compiled(env, &policy, max_path_length, s)?)
     })
 }
 
@@ -267,38 +286,18 @@ pub fn agent_cross(
     episodes: usize,
     seed: u64,
 ) -> Result<CrossMatrix, AdaptError> {
-    let episodes = episodes.max(1);
     let columns = match by {
         CrossBy::Latent(zs) => zs.len(),
         CrossBy::Task(t) => t.len(),
     };
-    let mut returns = Vec::with_capacity(tasks.len());
-    let mut names = Vec::with_capacity(tasks.len());
-    for (i, &task) in tasks.iter().enumerate() {
-        env.set_task(task)?;
-        names.push(env.tasks()[task].to_string());
-        let seeds = row_seeds(seed, i, episodes);
-        let mut row = Vec::with_capacity(columns);
-        for j in 0..columns {
-            let mut r = 0.0;
-            for &s in &seeds {
-                // Every policy of the row gets the same streams: the episode's (whose first draw
-                // is the reset seed) and the mask's.
-                match by {
-                    CrossBy::Latent(zs) => actor.set_rollout_z(&zs[j], &mut seeded(s, 1)),
-                    CrossBy::Task(t) => actor.set_rollout_task(&t[j])?,
-                }
-                let path = rollout(env, actor, max_path_length, true, &mut seeded(s, 0))?;
-                r += path.ret;
-            }
-            row.push(r / episodes as f64);
+    cross_matrix(env, tasks, columns, episodes, seed, &mut |env, j, s| {
+        // Every policy of the row gets the same streams: the episode's (whose first draw is the
+        // reset seed) and the mask's.
+        match by {
+            CrossBy::Latent(zs) => actor.set_rollout_z(&zs[j], &mut seeded(s, 1)),
+            CrossBy::Task(t) => actor.set_rollout_task(&t[j])?,
         }
-        returns.push(row);
-    }
-    Ok(CrossMatrix {
-        tasks: tasks.to_vec(),
-        names,
-        returns,
+        Ok(rollout(env, actor, max_path_length, true, &mut seeded(s, 0))?.ret)
     })
 }
 

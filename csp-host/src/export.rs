@@ -254,17 +254,7 @@ pub fn export_run(
         let values: Vec<f32> = task_def.params.iter().map(|(_, v)| *v as f32).collect();
         let mut exported = Vec::new();
         for mask in &masks {
-            let bank = build_bank(
-                csp.arch(),
-                &maps,
-                &[BankEntry {
-                    id: task as u32,
-                    values: &values,
-                    weights: &g.weights,
-                    mask,
-                    biases: &g.biases,
-                }],
-            )?;
+            let bank = compile_one(&csp, &maps, task as u32, &values, &g, mask)?;
             let p = bank.policy(0).expect("one policy");
             let mut r = 0.0;
             for _ in 0..episodes {
@@ -406,6 +396,28 @@ fn critic_score(
         / rows as f64
 }
 
+/// A bank of the one policy `g` with `mask` gives, context `id` with task `values`.
+fn compile_one(
+    csp: &CspPolicy,
+    maps: &[ActionMap],
+    id: u32,
+    values: &[f32],
+    g: &Generated,
+    mask: &[bool],
+) -> Result<Box<HostBank>, BankError> {
+    build_bank(
+        csp.arch(),
+        maps,
+        &[BankEntry {
+            id,
+            values,
+            weights: &g.weights,
+            mask,
+            biases: &g.biases,
+        }],
+    )
+}
+
 /// What judges a mask: the collected context's states and the latent (for the critics), and the
 /// env on the task with its episode limit (for rollouts).
 /// Scores one candidate mask (higher is better), drawing what it needs from the stream.
@@ -445,17 +457,7 @@ fn choose_mask(
             Ok(critic_score(csp, g, m, judge.states, judge.z, judge.qf))
         }),
         MaskChoice::RolloutBestOf(k) => best_of(k, &mut |m, rng| {
-            let bank = build_bank(
-                csp.arch(),
-                judge.maps,
-                &[BankEntry {
-                    id: 0,
-                    values: &[],
-                    weights: &g.weights,
-                    mask: m,
-                    biases: &g.biases,
-                }],
-            )?;
+            let bank = compile_one(csp, judge.maps, 0, &[], g, m)?;
             let p = bank.policy(0).expect("one policy");
             Ok(run_compiled(
                 env,
@@ -677,17 +679,7 @@ pub fn sweep(dir: &Path, spec: &SweepSpec) -> Result<Vec<SweepPoint>, ExportErro
             max_path_length: t.collect.max_path_length,
         };
         let mask = choose_mask(&csp, &g, spec.choice, &judge, env.as_mut(), &mut rng)?;
-        let bank = build_bank(
-            csp.arch(),
-            &maps,
-            &[BankEntry {
-                id: 0,
-                values: &[],
-                weights: &g.weights,
-                mask: &mask,
-                biases: &g.biases,
-            }],
-        )?;
+        let bank = compile_one(&csp, &maps, 0, &[], &g, &mask)?;
         let policy = bank.policy(0).expect("one policy");
         let episodes = spec.episodes.max(1);
         let mut ret = 0.0;

@@ -183,7 +183,7 @@ Examples:
   csp eval runs/pearl-s0
   csp eval runs/pearl-s0 --num-evals 5
   csp eval runs/csp-s0 --cross results/cross
-  csp eval --bank docs/results/banks/cartpole-fl-ood.bin --env cartpole-fl-ood --json
+  csp eval --bank csp-embedded/banks/trained-cartpole.bin --env cartpole-fl-ood --json
 
 A run is scored with the authors' protocol on its test tasks (exploration trajectories on the
 prior, then the posterior; the score is the last trajectory's return). A bank needs no run
