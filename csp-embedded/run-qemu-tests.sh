@@ -92,8 +92,10 @@ CSP_BANK=banks/handmade.bin cargo run -q --profile bench-report --features mps2-
 echo "== size check"
 ./check-size.sh
 
-echo "== Cortex-M7 (mps2-an500): the M4F's binaries, on-target tests and cost report"
+echo "== Cortex-M7 (mps2-an500): the M4F's binaries, on-target tests with the three banks and cost report"
 CARGO_TARGET_THUMBV7EM_NONE_EABIHF_RUNNER="$AN500" cargo test -q --release
+CARGO_TARGET_THUMBV7EM_NONE_EABIHF_RUNNER="$AN500" CSP_BANK=banks/handmade.bin cargo test -q --release
+CARGO_TARGET_THUMBV7EM_NONE_EABIHF_RUNNER="$AN500" CSP_BANK=banks/operators.bin cargo test -q --release
 CARGO_TARGET_THUMBV7EM_NONE_EABIHF_RUNNER="$AN500" CSP_BANK=banks/handmade.bin \
   cargo run -q --profile bench-report --features mps2-full --bin report
 

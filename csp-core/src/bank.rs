@@ -9,6 +9,7 @@
 use crate::arch::{Arch, MAX_OPS};
 use crate::error::{CapacityError, EvalError};
 use crate::ops::Op;
+use crate::softfloat::{fadd, fmul};
 use heapless::Vec;
 use serde::{Deserialize, Serialize};
 
@@ -309,13 +310,14 @@ impl<const P: usize, const N: usize> PolicyBank<P, N> {
         for t in self.terms.get(start..end).unwrap_or(&[]) {
             let s = t.src as usize;
             // Observation terms first: the common case, and the only one of affine policies.
-            acc += match obs.get(s) {
-                Some(x) => t.coef * x,
+            let v = match obs.get(s) {
+                Some(&x) => fmul(t.coef, x),
                 None if t.src == CONST_SRC => t.coef,
-                None => t.coef * nodes.get(s - n).copied().unwrap_or(0.0),
+                None => fmul(t.coef, nodes.get(s - n).copied().unwrap_or(0.0)),
             };
+            acc = fadd(acc, v);
         }
-        acc + unit.bias
+        fadd(acc, unit.bias)
     }
 
     /// Sums a unit of a program without nodes: every term reads the observation or is a folded
@@ -325,7 +327,7 @@ impl<const P: usize, const N: usize> PolicyBank<P, N> {
         let start = unit.first_term as usize;
         let end = start + unit.n_terms as usize;
         let term = |t: &Term| match obs.get(t.src as usize) {
-            Some(x) => t.coef * x,
+            Some(&x) => fmul(t.coef, x),
             None => t.coef,
         };
         let mut terms = self.terms.get(start..end).unwrap_or(&[]).iter();
@@ -336,13 +338,13 @@ impl<const P: usize, const N: usize> PolicyBank<P, N> {
             // dense network does, so this saves an addition per unit, a library call of about
             // 90 instructions on a Cortex-M0.
             Some(t) if unit.init.to_bits() == 0 => plus_zero(term(t)),
-            Some(t) => unit.init + term(t),
+            Some(t) => fadd(unit.init, term(t)),
             None => unit.init,
         };
         for t in terms {
-            acc += term(t);
+            acc = fadd(acc, term(t));
         }
-        acc + unit.bias
+        fadd(acc, unit.bias)
     }
 
     /// Evaluates program `prog` for `obs`: the pre-squash expression value.
@@ -524,11 +526,12 @@ fn is_nan_bits(x: f32) -> bool {
     x.to_bits() & 0x7FFF_FFFF > 0x7F80_0000
 }
 
-/// `libm::tanhf`, kept out of line: inlined, its constants and branches crowd the caller's
-/// registers (the device's `act` then saves and restores seven double registers per call).
+/// `libm::tanhf`'s bits ([`crate::softfloat::tanh`]: its integer kernel where floats are soft),
+/// kept out of line: inlined, its constants and branches crowd the caller's registers (the
+/// device's `act` then saves and restores seven double registers per call).
 #[inline(never)]
 fn tanh_call(x: f32) -> f32 {
-    libm::tanhf(x)
+    crate::softfloat::tanh(x)
 }
 
 #[cfg(test)]

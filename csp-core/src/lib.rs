@@ -10,6 +10,8 @@
 //! - [`bank`]: a bank of compiled policies, one per context, with context switching;
 //! - [`batch`]: one policy, or a fleet in mixed contexts, over many observations at once, exact
 //!   (bit-identical to `act`) or fast ([`fastmath`]'s vectorisable kernels);
+//! - [`softfloat`]: `f32` arithmetic and `tanh` with the FPU's and `libm`'s bits, faster than the
+//!   compiler's soft float on the Arm cores without an FPU (Cortex-M0, M3);
 //! - [`expr`] and [`cost`]: readable formulas and operation counts;
 //! - [`blob`]: the postcard blob format that carries a bank to the device;
 //! - `plants` (feature `plants`): plant dynamics shared by host training and the device.
@@ -57,6 +59,7 @@ pub mod fastmath;
 pub mod ops;
 #[cfg(feature = "plants")]
 pub mod plants;
+pub mod softfloat;
 
 pub use arch::{Arch, ArchKind};
 pub use bank::{ActionMap, Context, PolicyBank, PolicyRef};

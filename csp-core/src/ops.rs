@@ -181,7 +181,7 @@ impl Op {
             Op::Cos => libm::cosf(u(0)),
             Op::Identity => u(0),
             Op::IfElse => ifelse(u(0), u(1), u(2)),
-            Op::Tanh => libm::tanhf(u(0)),
+            Op::Tanh => crate::softfloat::tanh(u(0)),
             Op::Relu => relu(u(0)),
         }
     }

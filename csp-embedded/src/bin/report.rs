@@ -423,6 +423,35 @@ fn main() -> ! {
         black_box(libm::tanhf(black_box(obs[i & 15][2])));
     });
 
+    // Each transcendental operator alone (libm), csp-core's `tanh` (its soft-float kernel where
+    // floats are soft, libm's elsewhere), and one add, multiply and divide: the compiler's
+    // operation against csp-core's (the compiler's divide is the faster one; csp-core has none).
+    let arg = |i: usize| obs[i & 15][2];
+    let arg2 = |i: usize| obs[i & 15][3] + 1.5;
+    let one = |f: &dyn Fn(f32) -> f32| {
+        clock.per_call(1024, &obs, |i| {
+            black_box(f(black_box(arg(i))));
+        })
+    };
+    let two = |f: &dyn Fn(f32, f32) -> f32| {
+        clock.per_call(1024, &obs, |i| {
+            black_box(f(black_box(arg(i)), black_box(arg2(i))));
+        })
+    };
+    let ops = [
+        one(&csp_core::softfloat::tanh),
+        one(&libm::sinf),
+        one(&libm::cosf),
+        one(&libm::expf),
+        one(&|x| libm::logf(x + 2.0)),
+        two(&|a, b| a + b),
+        two(&csp_core::softfloat::add),
+        two(&|a, b| a * b),
+        two(&csp_core::softfloat::mul),
+        two(&|a, b| a / b),
+        two(&|a, _| a),
+    ];
+
     let cal = clock.cal_ticks;
     let ipt = ratio_milli(CAL_INSTR, cal);
     hprintln!(
@@ -494,6 +523,22 @@ fn main() -> ! {
         d_sum,
         tanh
     );
+    hprintln!(
+        "operators alone: csp-core tanh {} (soft-float kernel: {}), sinf {}, cosf {}, expf {}, logf {}; \
+add {} (csp-core {}), mul {} ({}), div {}; each with a call of {}",
+        ops[0],
+        csp_core::softfloat::IN_USE,
+        ops[1],
+        ops[2],
+        ops[3],
+        ops[4],
+        ops[5],
+        ops[6],
+        ops[7],
+        ops[8],
+        ops[9],
+        ops[10]
+    );
     let ad = ratio_milli(a, d);
     let ad_ok = 2 * a <= 3 * d;
     let gd = ratio_milli(a_gen, d);
@@ -530,6 +575,8 @@ fn main() -> ! {
         .u64(d)
         .str(" tanhf=")
         .u64(tanh)
+        .str(" csp_tanh=")
+        .u64(ops[0])
         .str(" mlp=");
     match c {
         Some(c) => out.u64(c),
