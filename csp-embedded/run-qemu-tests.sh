@@ -32,7 +32,8 @@ NETDUINO="timeout 60 qemu-system-arm -cpu cortex-m4 -machine netduinoplus2 -nogr
 # The Cortex-M7 runs the M4F's very binaries (thumbv7em-none-eabihf) on mps2-an500.
 AN500="timeout 60 qemu-system-arm -machine mps2-an500 -nographic -semihosting-config enable=on,target=native -icount shift=0 -kernel"
 
-# Features of the on-target tests on target $1: the micro:bit needs its 32 KiB variant.
+# Features of the on-target tests on target $1: on the micro:bit, the every-operator and the
+# trained banks' tests need its 32 KiB variant (the hand-made bank's fit its 16 KiB).
 test_features() { if [ "$1" = thumbv6m-none-eabi ]; then echo --features mps2-full; fi; }
 
 echo "== lint"
@@ -101,16 +102,13 @@ CARGO_TARGET_THUMBV7EM_NONE_EABIHF_RUNNER="$AN500" CSP_BANK=banks/handmade.bin \
 
 # Every other core: the same firmware, the same on-target tests with the same banks (the golden
 # vectors do not change with the target: soft float gives the FPU's bits), the cost report and
-# the size check, each under its QEMU board (.cargo/config.toml). The every-operator bank's
-# tests need more RAM than the micro:bit has (tests/on_target.rs says why); the M3 and RV32IMAC
-# check its sin, cos, exp and log in soft float.
+# the size check, each under its QEMU board (.cargo/config.toml). The every-operator bank checks
+# sin, cos, exp and log in soft float on the M0, M3 and RV32IMAC.
 for t in "${CORES[@]}"; do
-  echo "== $t: on-target tests, inference firmware, cost report, size check"
+  echo "== $t: on-target tests with the three banks, inference firmware, cost report, size check"
+  CSP_BANK=banks/handmade.bin cargo test -q --release --target "$t"
   # shellcheck disable=SC2046 # test_features prints zero or two words
-  CSP_BANK=banks/handmade.bin cargo test -q --release --target "$t" $(test_features "$t")
-  if [ "$t" != thumbv6m-none-eabi ]; then
-    CSP_BANK=banks/operators.bin cargo test -q --release --target "$t"
-  fi
+  CSP_BANK=banks/operators.bin cargo test -q --release --target "$t" $(test_features "$t")
   # shellcheck disable=SC2046
   cargo test -q --release --target "$t" $(test_features "$t")
   cargo run -q --release --target "$t"

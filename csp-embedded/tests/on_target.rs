@@ -24,14 +24,12 @@ use csp_embedded::{
 csp_embedded::fault_handler!();
 csp_embedded::panic_handler!();
 
-// The tests need about six banks of RAM: each test holds its bank by value (with the moves of
-// `bank()?`, up to four copies on the stack: a peak of 16.3 KB with the trained bank's 3.8 KB
-// `PolicyBank<10, 64>`), and the bad-update test's double buffer two more, as statics. The
-// micro:bit's 16 KiB is too little; its 32 KiB variant (`--features mps2-full` on
-// thumbv6m-none-eabi) holds the trained and hand-made banks' tests, not the every-operator
-// bank's (6.3 KB banks).
+// The tests need about three banks of RAM, as statics: the bank they all decode into
+// (`bank_slot`) and the bad-update test's double buffer; and a few KB of stack, blob copies
+// included. The micro:bit's 16 KiB is too little for the larger banks; its 32 KiB variant
+// (`--features mps2-full` on thumbv6m-none-eabi) holds every bank's tests.
 const _: () = assert!(
-    6 * core::mem::size_of::<Bank>() + 2 * BANK_LEN + 4096 <= csp_embedded::RAM_BYTES,
+    3 * core::mem::size_of::<Bank>() + 2 * BANK_LEN + 4096 <= csp_embedded::RAM_BYTES,
     "the on-target tests need more RAM than this layout has: build them with `--features mps2-full`"
 );
 
@@ -66,12 +64,23 @@ macro_rules! ensure {
     };
 }
 
-/// The embedded bank, decoded in place.
-fn bank() -> Result<Bank, Fail> {
-    let mut bank = empty_bank();
+/// The embedded bank, decoded afresh for each test into [`bank_slot`].
+fn bank() -> Result<&'static mut Bank, Fail> {
+    let bank = bank_slot();
     bank.decode_into(BANK_BLOB)
         .map_err(|_| fail("the embedded bank does not decode", 0, 0, 0))?;
     Ok(bank)
+}
+
+/// The one bank that the tests decode into, a static: a bank is several KB (6.3 KB for the
+/// every-operator bank), and banks held by value on the stack were copied by every move, four
+/// at the peak, more than the Cortex-M0's RAM.
+fn bank_slot() -> &'static mut Bank {
+    static mut SLOT: Option<Bank> = None;
+    // SAFETY: the tests run one after another on one core, and each lets go of the reference it
+    // got before the next call.
+    let slot = unsafe { &mut *core::ptr::addr_of_mut!(SLOT) };
+    slot.get_or_insert_with(empty_bank)
 }
 
 /// The golden policies, or a skip when the bank came without golden vectors.
@@ -141,7 +150,7 @@ fn bank_decodes_with_golden_contexts() -> TestResult {
         0,
         0
     );
-    ensure!(app::is_cartpole(&bank), "not a CartPole bank");
+    ensure!(app::is_cartpole(bank), "not a CartPole bank");
     for (i, pg) in g.iter().enumerate() {
         let p = bank
             .policy(i)
@@ -455,8 +464,7 @@ impl Copy {
 }
 
 fn expect_err(bytes: &[u8], want: BlobError) -> Result<(), Fail> {
-    let mut bank = empty_bank();
-    match bank.decode_into(bytes) {
+    match bank_slot().decode_into(bytes) {
         Err(e) if e == want => Ok(()),
         Err(_) => Err(fail(
             "rejected with the wrong error",
@@ -544,7 +552,7 @@ fn capacity_too_small_is_rejected() -> TestResult {
 }
 
 fn failed_decode_leaves_bank_empty_then_recovers() -> TestResult {
-    let mut bank = bank()?;
+    let bank = bank()?;
     let n = bank.len();
     let mut c = Copy::new()?;
     c.buf[FRAME_LEN] ^= 0xFF;
