@@ -1,6 +1,7 @@
 #!/usr/bin/env bash
 # Runs every test of the project: formatting and lints, the host workspace's tests (unit,
-# property, Gymnasium parity, CLI, end-to-end), the no_std builds of csp-core for every firmware
+# property, Gymnasium parity, CLI, end-to-end), `csp grid slurm` on a one-node Slurm cluster
+# started on this machine, the no_std builds of csp-core for every firmware
 # target, and the firmware's on-target tests, cost report and size budget under QEMU on every
 # core (Cortex-M0, M3, M4F, M7, M33 and RV32IMAC).
 set -euo pipefail
@@ -30,6 +31,9 @@ fi
 
 echo "== host tests"
 cargo test --workspace
+
+echo "== csp grid on a one-node Slurm cluster on this machine (scripts/slurm-local.sh)"
+cargo test -p csp-host --test grid_slurm -- --ignored
 
 echo "== MuJoCo envs (feature mujoco): unit tests and Gymnasium parity"
 bash scripts/setup-mujoco.sh

@@ -111,10 +111,41 @@ pub fn compare(
         let r = read_run(dir)?;
         by_policy.entry(r.policy.clone()).or_default().push(r);
     }
+    compare_runs(&by_policy, references, title, out, stem)
+}
+
+/// [`compare`] with the groups given: each `(label, run folders)` is one curve with its band and
+/// one row of the table, whatever the runs' policies (`csp grid report` groups by policy and
+/// setting). [`PolicySummary::policy`] holds the label.
+pub fn compare_groups(
+    groups: &[(String, Vec<PathBuf>)],
+    references: &[(String, f64)],
+    title: &str,
+    out: &Path,
+    stem: &str,
+) -> Result<Vec<PolicySummary>, CompareError> {
+    let mut by_label: BTreeMap<String, Vec<Run>> = BTreeMap::new();
+    for (label, dirs) in groups {
+        for dir in dirs {
+            let mut r = read_run(dir)?;
+            r.policy = label.clone();
+            by_label.entry(label.clone()).or_default().push(r);
+        }
+    }
+    compare_runs(&by_label, references, title, out, stem)
+}
+
+fn compare_runs(
+    by_policy: &BTreeMap<String, Vec<Run>>,
+    references: &[(String, f64)],
+    title: &str,
+    out: &Path,
+    stem: &str,
+) -> Result<Vec<PolicySummary>, CompareError> {
     let mut series = Vec::new();
     let mut summaries = Vec::new();
     let (mut x_min, mut x_max) = (f64::MAX, f64::MIN);
-    for (policy, runs) in &by_policy {
+    for (policy, runs) in by_policy {
         // Iterations evaluated by every seed.
         let mut its: Vec<usize> = runs[0].points.iter().map(|p| p.0).collect();
         its.retain(|it| runs.iter().all(|r| r.points.iter().any(|p| p.0 == *it)));
@@ -174,9 +205,15 @@ pub fn compare(
     for s in &summaries {
         let seeds: Vec<String> = s.seeds.iter().map(|x| x.to_string()).collect();
         let finals: Vec<String> = s.finals.iter().map(|x| format!("{x:.1}")).collect();
+        // A group label may hold a comma (a setting such as `sac.q_hidden=32,32`).
+        let label = if s.policy.contains([',', '"']) {
+            format!("\"{}\"", s.policy.replace('"', "\"\""))
+        } else {
+            s.policy.clone()
+        };
         csv.push_str(&format!(
             "{},{},{},{},{},{}\n",
-            s.policy,
+            label,
             seeds.join(" "),
             finals.join(" "),
             s.mean,

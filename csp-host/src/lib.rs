@@ -12,6 +12,7 @@ pub mod config;
 pub mod envs;
 pub mod eval;
 pub mod export;
+pub mod grid;
 pub mod io;
 pub mod lqr;
 pub mod nn;

@@ -1,6 +1,8 @@
 //! The bad-input table: every subcommand of `csp` with wrong arguments, missing files, files of
 //! the wrong kind (a checkpoint where a bank is expected, a bank from a future format version,
-//! a truncated checkpoint), unknown config keys and out-of-range values. Each case must fail
+//! a truncated checkpoint), unknown config keys and out-of-range values, and `csp grid`'s
+//! (a grid file with an unknown env or key, a changed setting of a finished grid, a grid folder
+//! of another manifest version, a run folder deleted by hand, no `sbatch`). Each case must fail
 //! with the expected exit code (2 for a usage error clap catches, 1 for everything the command
 //! itself rejects) and a message that names the problem; and no run folder or bank that existed
 //! before is changed by any failed command.
@@ -33,6 +35,8 @@ struct Case {
     args: Vec<String>,
     code: i32,
     needles: Vec<&'static str>,
+    /// `PATH` of the command, where the case is about a missing tool.
+    path: Option<PathBuf>,
 }
 
 fn case(args: &[&str], code: i32, needles: &[&'static str]) -> Case {
@@ -40,6 +44,21 @@ fn case(args: &[&str], code: i32, needles: &[&'static str]) -> Case {
         args: args.iter().map(|s| s.to_string()).collect(),
         code,
         needles: needles.to_vec(),
+        path: None,
+    }
+}
+
+/// Copies the folder `from` to `to`.
+fn copy_dir(from: &Path, to: &Path) {
+    std::fs::create_dir_all(to).unwrap();
+    for e in std::fs::read_dir(from).unwrap() {
+        let e = e.unwrap();
+        let target = to.join(e.file_name());
+        if e.path().is_dir() {
+            copy_dir(&e.path(), &target);
+        } else {
+            std::fs::copy(e.path(), &target).unwrap();
+        }
     }
 }
 
@@ -101,8 +120,70 @@ fn every_subcommand_rejects_bad_input_by_name_and_changes_nothing() {
     let empty_dir = bad.join("empty-dir");
     std::fs::create_dir_all(&empty_dir).unwrap();
 
+    // A finished grid (the committed smoke grid) among the protected files, and grid folders
+    // made bad from copies of it.
+    let smoke = Path::new(env!("CARGO_MANIFEST_DIR")).join("../examples/grid-smoke.toml");
+    let grid = keep.join("grid");
+    run_ok(
+        "csp grid plan",
+        csp()
+            .args(["grid", "plan"])
+            .arg(&smoke)
+            .arg("--out")
+            .arg(&grid),
+    );
+    run_ok(
+        "csp grid run",
+        csp().args(["grid", "run", "--jobs", "2"]).arg(&grid),
+    );
+    let smoke_text = std::fs::read_to_string(&smoke).unwrap();
+    let grid_file = |name: &str, text: String| {
+        let f = bad.join(name);
+        std::fs::write(&f, text).unwrap();
+        f.display().to_string()
+    };
+    let unknown_env = grid_file(
+        "unknown-env.toml",
+        smoke_text.replace("\"cartpole-fl-ood\"]", "\"cartpole-fl-ood\", \"nope\"]"),
+    );
+    let unknown_key = grid_file(
+        "unknown-key.toml",
+        smoke_text.replace("[set]\n", "[set]\n\"metabatch\" = 2\n"),
+    );
+    let changed = grid_file(
+        "changed.toml",
+        smoke_text.replace("\"sac.q_hidden\" = [32, 32]", "\"sac.q_hidden\" = [32, 33]"),
+    );
+    let extended = grid_file(
+        "extended.toml",
+        smoke_text.replace("seeds = [0, 1]", "seeds = [0, 1, 2]"),
+    );
+    let future_grid = bad.join("grid-v2");
+    copy_dir(&grid, &future_grid);
+    let m = std::fs::read_to_string(future_grid.join("grid.json")).unwrap();
+    std::fs::write(
+        future_grid.join("grid.json"),
+        m.replacen("\"format\": 1", "\"format\": 2", 1),
+    )
+    .unwrap();
+    let deleted_grid = bad.join("grid-deleted");
+    copy_dir(&grid, &deleted_grid);
+    std::fs::remove_dir_all(deleted_grid.join("runs/cartpole-fl-ood__csp__s1")).unwrap();
+    let pending_grid = bad.join("grid-pending");
+    copy_dir(&grid, &pending_grid);
+    run_ok(
+        "csp grid plan (extended)",
+        csp()
+            .args(["grid", "plan", &extended, "--out"])
+            .arg(&pending_grid),
+    );
+    let no_tools = bad.join("no-tools");
+    std::fs::create_dir_all(&no_tools).unwrap();
+
     let p = |p: &Path| p.display().to_string();
     let (csp_s, pearl_s, bank_s) = (p(&csp_run), p(&pearl_run), p(&bank));
+    let (grid_s, future_s, deleted_s) = (p(&grid), p(&future_grid), p(&deleted_grid));
+    let grid_out = p(&bad.join("grid-out"));
     let ck_s = p(&csp_run.join("checkpoint.bin"));
     let bad_s = |n: &str| p(&bad.join(n));
     let missing = p(&bad.join("missing.bin"));
@@ -117,7 +198,7 @@ fn every_subcommand_rejects_bad_input_by_name_and_changes_nothing() {
     let acts = bad_s("good-actions.json");
     let lunar_acts = bad_s("lunar-actions.json");
 
-    let cases = vec![
+    let mut cases = vec![
         // The top level.
         case(
             &["frobnicate"],
@@ -599,10 +680,75 @@ fn every_subcommand_rejects_bad_input_by_name_and_changes_nothing() {
         ),
     ];
 
+    cases.extend([
+        // grid
+        case(
+            &["grid", "plan", &unknown_env, "--out", &grid_out],
+            1,
+            &["unknown-env.toml", "nope", "cartpole-fl-ood"],
+        ),
+        case(
+            &["grid", "plan", &unknown_key, "--out", &grid_out],
+            1,
+            &["unknown-key.toml", "metabatch", "meta_batch"],
+        ),
+        case(
+            &["grid", "plan", &missing, "--out", &grid_out],
+            1,
+            &["missing.bin"],
+        ),
+        case(
+            &["grid", "plan", &changed, "--out", &grid_s],
+            1,
+            &["run cartpole-fl-ood__csp__s0", "sac.q_hidden", "[32, 33]"],
+        ),
+        case(
+            &["grid", "plan", &p(&smoke), "--out", &csp_s],
+            1,
+            &["not a grid folder"],
+        ),
+        case(
+            &["grid", "run", &future_s],
+            1,
+            &["grid-v2", "format 2", "format 1"],
+        ),
+        case(&["grid", "status", &future_s], 1, &["format 2"]),
+        case(&["grid", "report", &future_s], 1, &["format 2"]),
+        case(
+            &["grid", "run", &deleted_s],
+            1,
+            &["cartpole-fl-ood__csp__s1", "missing", "csp grid plan"],
+        ),
+        case(
+            &["grid", "slurm", &deleted_s],
+            1,
+            &["cartpole-fl-ood__csp__s1", "missing"],
+        ),
+        case(
+            &["grid", "run", &empty_s],
+            1,
+            &["no grid manifest", "csp grid plan"],
+        ),
+        case(&["grid", "run", &grid_s, "--jobs", "0"], 2, &["--jobs"]),
+        Case {
+            path: Some(no_tools.clone()),
+            ..case(
+                &["grid", "slurm", &p(&pending_grid), "--submit"],
+                1,
+                &["sbatch not found", "job-1.sbatch"],
+            )
+        },
+    ]);
+
     let before = snapshot(&keep);
     let mut failures = Vec::new();
     for c in &cases {
-        let o = csp().args(&c.args).output().unwrap();
+        let mut cmd = csp();
+        cmd.args(&c.args);
+        if let Some(path) = &c.path {
+            cmd.env("PATH", path);
+        }
+        let o = cmd.output().unwrap();
         let err = String::from_utf8_lossy(&o.stderr);
         let code = o.status.code();
         let missing_needles: Vec<_> = c.needles.iter().filter(|n| !err.contains(**n)).collect();
@@ -634,6 +780,10 @@ fn every_subcommand_rejects_bad_input_by_name_and_changes_nothing() {
     assert!(
         !bad.join("x.bin").exists(),
         "a failed export wrote its output"
+    );
+    assert!(
+        !bad.join("grid-out").exists(),
+        "a refused grid plan wrote its folder"
     );
     eprintln!("{} bad-input cases, all rejected by name", cases.len());
     let _ = std::fs::remove_dir_all(d);

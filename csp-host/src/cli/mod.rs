@@ -22,6 +22,7 @@ macro_rules! outln {
 
 mod bank;
 mod env;
+mod grid;
 mod train;
 
 /// Train contextual symbolic policies (CSP) and their neural baselines with PEARL + SAC, and
@@ -61,6 +62,10 @@ enum Command {
     /// Sweep a CSP run over one or two task parameters and plot the formula's coefficients and
     /// return against them (the paper's Figure 5).
     Sweep(bank::SweepArgs),
+    /// Many runs as one: plan a grid of envs x policies x settings x seeds, run it on the local
+    /// cores or as a Slurm job array, follow it, and report it with compare's tables and plots.
+    #[command(subcommand)]
+    Grid(grid::GridCommand),
 }
 
 /// Parses the command line, runs the subcommand and turns an error into a readable message and a
@@ -79,6 +84,7 @@ pub fn run() -> ExitCode {
         Command::Compare(args) => bank::compare(args),
         Command::Bench(args) => bank::bench(args),
         Command::Sweep(args) => bank::sweep(args),
+        Command::Grid(cmd) => grid::run(cmd),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,
