@@ -147,7 +147,13 @@ start_db() {
       --port="$DB_PORT" --bind-address=127.0.0.1 --pid-file="$RUN/mysqld.pid" \
       --log-error="$LOG/mariadb.log" --innodb-buffer-pool-size=32M \
       --skip-name-resolve >/dev/null 2>&1 &
-    wait_for 60 db -e 'SELECT 1' || fail "MariaDB did not start" "$LOG/mariadb.log"
+    local pid=$! up=""
+    for _ in $(seq 300); do
+      if db -e 'SELECT 1' >/dev/null 2>&1; then up=1; break; fi
+      kill -0 "$pid" 2>/dev/null || break
+      sleep 0.2
+    done
+    [ -n "$up" ] || fail "MariaDB did not start" "$LOG/mariadb.log"
   fi
   db -e "CREATE USER IF NOT EXISTS 'slurm'@'127.0.0.1' IDENTIFIED BY 'csp-slurm';
          GRANT ALL ON slurm_acct_db.* TO 'slurm'@'127.0.0.1'; FLUSH PRIVILEGES;" ||
