@@ -33,7 +33,7 @@ echo "== host tests"
 cargo test --workspace
 
 echo "== csp grid on a one-node Slurm cluster on this machine (scripts/slurm-local.sh)"
-cargo test -p csp-host --test grid_slurm -- --ignored
+cargo test -p csp-host --test grid_slurm -- --ignored --nocapture
 
 echo "== MuJoCo envs (feature mujoco): unit tests and Gymnasium parity"
 bash scripts/setup-mujoco.sh

@@ -249,6 +249,7 @@ fn an_interrupted_and_killed_grid_finishes_every_run_once_as_lone_runs_do() {
     // the others resume or start.
     let o = grid_run(&grid).wait_with_output().unwrap();
     let out = ok("the last grid run", &o);
+    eprintln!("the run after the SIGKILL:\n{out}");
     assert!(
         out.contains("of 4 runs done") && out.contains("0 failed"),
         "{out}"

@@ -5,7 +5,8 @@
 //! at the end, pass or fail. When they cannot start, the test fails with their own error.
 //!
 //! Ignored in a plain `cargo test` (it needs root and the packages of `scripts/setup.sh`);
-//! `scripts/test.sh` runs it: `cargo test -p csp-host --test grid_slurm -- --ignored`.
+//! `scripts/test.sh` runs it: `cargo test -p csp-host --test grid_slurm -- --ignored --nocapture` (the daemons' start and
+//! the whole test's wall time are printed).
 
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};

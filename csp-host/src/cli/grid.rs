@@ -90,7 +90,9 @@ another process trains (a child of a runner that was killed, a Slurm task) is wa
 started twice. Ctrl-C (SIGINT) or SIGTERM stops the children and records them as interrupted;
 the next `csp grid run` resumes them. A failed run is recorded with its error in
 RUN/grid-run.json (and `csp grid status` shows it); the next run starts it again unless
---skip-failed. The display shows runs done, running and failed, the iterations and the ETA.")]
+--skip-failed. The display shows runs done, running and failed, the iterations and the ETA.
+Each child is pinned to one core: for a grid whose runs have `threads` > 1, use --no-pin (or
+fewer jobs than cores and --no-pin).")]
 pub struct RunArgs {
     /// The grid folder (made by `csp grid plan`).
     dir: PathBuf,
@@ -321,7 +323,11 @@ fn run_cmd(a: RunArgs) -> CliResult {
                 seconds,
                 test_return,
             } => Some(format!(
-                "done   {run} in {seconds:.1} s, test return {}",
+                "done   {run} {}, test return {}",
+                seconds.map_or_else(
+                    || "(trained by another process)".to_string(),
+                    |s| format!("in {s:.1} s")
+                ),
                 test_return.map_or_else(|| "-".into(), |r| format!("{r:.2}"))
             )),
             Event::Failed { run, error } => Some(format!("failed {run}: {error}")),

@@ -56,8 +56,8 @@ pub enum Event {
     Finished {
         /// The run.
         run: String,
-        /// Seconds this attempt took.
-        seconds: f64,
+        /// Seconds this runner's attempt took (`None`: another process trained it).
+        seconds: Option<f64>,
         /// Its last test return.
         test_return: Option<f64>,
     },
@@ -443,7 +443,7 @@ impl<'a> Runner<'a> {
         let log_start = log.metadata().map_err(io_err(&log_path))?.len();
         writeln!(
             log,
-            "== csp grid run: start {} of {}, iteration {from}/{total}, core {}, unix time {}",
+            "== csp grid run: attempt {} on {}, from iteration {from}/{total}, core {}, unix time {}",
             record.starts,
             spec.name,
             core.map_or_else(|| "any".to_string(), |c| c.to_string()),
@@ -538,7 +538,7 @@ impl<'a> Runner<'a> {
             on_event(
                 &Event::Finished {
                     run: spec.name.clone(),
-                    seconds: started.elapsed().as_secs_f64(),
+                    seconds: status.is_some().then(|| started.elapsed().as_secs_f64()),
                     test_return: info.last_return,
                 },
                 &self.counts,
@@ -630,4 +630,22 @@ pub fn open_log(run_dir: &Path) -> std::io::Result<File> {
         .create(true)
         .append(true)
         .open(run_dir.join(LOG_FILE))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn cpu_lists_parse_as_the_kernel_writes_them() {
+        assert_eq!(
+            parse_cpu_list("0-3,8,10-11"),
+            Some(vec![0, 1, 2, 3, 8, 10, 11])
+        );
+        assert_eq!(parse_cpu_list("5"), Some(vec![5]));
+        assert_eq!(parse_cpu_list(""), None);
+        assert_eq!(parse_cpu_list("0-x"), None);
+        let cores = allowed_cores();
+        assert!(!cores.is_empty(), "this process may run somewhere");
+    }
 }
