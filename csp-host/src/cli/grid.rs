@@ -312,7 +312,7 @@ fn run_cmd(a: RunArgs) -> CliResult {
                 "{} {run}{}{}",
                 if *from == 0 { "start " } else { "resume" },
                 if *from > 0 {
-                    format!(" at iteration {from}/{total}")
+                    format!(" from its checkpoint at iteration {from}/{total}")
                 } else {
                     String::new()
                 },

@@ -41,13 +41,13 @@ pub struct LocalOptions {
 /// Something that happened, for the display.
 #[derive(Clone, Debug, PartialEq)]
 pub enum Event {
-    /// A child started (`from` iterations were done before).
+    /// A child started (it continues after iteration `from`, its last checkpoint).
     Started {
         /// The run.
         run: String,
         /// Its core, when pinned.
         core: Option<usize>,
-        /// Iterations done before.
+        /// The iteration of its last checkpoint (0 for a fresh start).
         from: usize,
         /// Iterations of the run.
         total: usize,
@@ -433,7 +433,8 @@ impl<'a> Runner<'a> {
             Err(std::fs::TryLockError::Error(e)) => return Err(io_err(&log_path)(e)),
         }
         let core = self.free_core();
-        let from = metrics_rows(&dir).min(total);
+        // Where the run continues: its last checkpoint (agent.bin is saved with each one).
+        let from = super::state::agent_iteration(&dir).unwrap_or(0).min(total);
         let mut record = RunRecord::read(&dir);
         record.state = "running".into();
         record.starts += 1;

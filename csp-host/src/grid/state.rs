@@ -149,9 +149,10 @@ fn read_metrics(path: &Path) -> (usize, Option<f64>, Option<f64>) {
     (rows, best, last)
 }
 
-/// The iteration `agent.bin` holds: the file starts with its format, its configuration and the
-/// iteration count, so only that beginning is read.
-fn agent_iteration(run_dir: &Path) -> Option<usize> {
+/// The iteration `agent.bin` holds (written with every checkpoint, so the iteration a resumed
+/// run continues from): the file starts with its format, its configuration and the iteration
+/// count, so only that beginning is read.
+pub fn agent_iteration(run_dir: &Path) -> Option<usize> {
     let f = std::fs::File::open(run_dir.join(AGENT_FILE)).ok()?;
     let mut head = Vec::new();
     f.take(1 << 20).read_to_end(&mut head).ok()?;
