@@ -4,6 +4,8 @@
 #                                        # until the node is idle; prints SLURM_CONF=...
 #   bash scripts/slurm-local.sh stop     # stops what start started
 #   bash scripts/slurm-local.sh status
+# Ports: slurmctld $CSP_SLURM_PORT (default 16817), slurmd and slurmdbd the next two, MariaDB
+# $CSP_SLURM_DB_PORT (default 13306), all on 127.0.0.1 for this machine's own daemons.
 # Everything lives under $CSP_SLURM_STATE (default /tmp/csp-slurm): the configuration, the
 # spool and state folders, the accounting database and every daemon's log. Slurm's commands
 # find the cluster through SLURM_CONF=$CSP_SLURM_STATE/etc/slurm.conf. Debian 12's Slurm (22.05)

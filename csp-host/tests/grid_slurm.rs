@@ -51,10 +51,14 @@ fn a_grid_submitted_to_slurm_completes_in_its_run_folders() {
     let cluster = Cluster {
         state: state.clone(),
     };
+    // Ports of their own, so that a second test run on the machine does not collide with this.
+    let base = 20_000 + (std::process::id() % 2_000) * 4;
     let o = Command::new("bash")
         .arg(repo().join("scripts/slurm-local.sh"))
         .arg("start")
         .env("CSP_SLURM_STATE", &state)
+        .env("CSP_SLURM_PORT", base.to_string())
+        .env("CSP_SLURM_DB_PORT", (base + 3).to_string())
         .output()
         .expect("bash runs");
     assert!(
