@@ -242,7 +242,9 @@ fn an_interrupted_and_killed_grid_finishes_every_run_once_as_lone_runs_do() {
         assert!(t0.elapsed() < Duration::from_secs(300), "no progress");
         std::thread::sleep(Duration::from_millis(20));
     }
-    signal(&child, "-KILL");
+    if child.try_wait().unwrap().is_none() {
+        signal(&child, "-KILL");
+    }
     let _ = child.wait();
 
     // 3. Run to the end: runs still trained by the killed runner's children are waited for,
