@@ -7,7 +7,7 @@
 
 mod common;
 
-use common::metrics_without_wall;
+use common::{metrics_without_wall, snapshot};
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Output, Stdio};
@@ -45,50 +45,32 @@ fn error_line(what: &str, o: &Output) -> String {
     e
 }
 
-/// Every file under `dir` with its bytes.
-fn snapshot(dir: &Path) -> BTreeMap<PathBuf, Vec<u8>> {
-    let mut out = BTreeMap::new();
-    let mut stack = vec![dir.to_path_buf()];
-    while let Some(d) = stack.pop() {
-        for e in std::fs::read_dir(&d).unwrap() {
-            let p = e.unwrap().path();
-            if p.is_dir() {
-                stack.push(p);
-            } else {
-                out.insert(p.clone(), std::fs::read(&p).unwrap());
+/// Seconds-long runs ([`common::TINY`]) of 8 iterations of 40 gradient steps, with a checkpoint
+/// after every one.
+fn settings() -> Vec<String> {
+    common::TINY
+        .iter()
+        .map(|kv| match kv.split_once('=') {
+            Some(("schedule.num_iterations", _)) => format!("schedule.num_iterations={ITERATIONS}"),
+            Some(("schedule.checkpoint_every", _)) => "schedule.checkpoint_every=1".to_string(),
+            Some(("schedule.num_train_steps_per_itr", _)) => {
+                "schedule.num_train_steps_per_itr=40".to_string()
             }
-        }
-    }
-    out
+            _ => kv.to_string(),
+        })
+        .collect()
 }
 
-/// Seconds-long runs with a checkpoint every iteration.
-const SETTINGS: &[&str] = &[
-    "schedule.num_iterations=8",
-    "collect.num_initial_steps=200",
-    "collect.num_tasks_sample=2",
-    "collect.num_steps_prior=100",
-    "collect.num_extra_rl_steps_posterior=100",
-    "schedule.num_train_steps_per_itr=40",
-    "schedule.meta_batch=4",
-    "schedule.batch_size=32",
-    "encoder.embedding_batch_size=16",
-    "pearl.hidden=16,16",
-    "sac.q_hidden=32,32",
-    "encoder.hidden=16",
-    "eval.every=2",
-    "schedule.checkpoint_every=1",
-];
 const ITERATIONS: usize = 8;
 const SEEDS: [u64; 2] = [3, 4];
 const REWARD_SCALES: [&str; 2] = ["1", "5"];
 
-/// The grid file of the 4-run grid: SETTINGS fixed, two seeds, two reward scales.
+/// The grid file of the 4-run grid: [`settings`] fixed, two seeds, two reward scales.
 fn four_run_grid() -> String {
     let mut s = String::from(
         "envs = [\"cartpole-fl-ood\"]\npolicies = [\"pearl\"]\nseeds = [3, 4]\n[set]\n",
     );
-    for kv in SETTINGS {
+    for kv in settings() {
         let (k, v) = kv.split_once('=').unwrap();
         let v = if v.contains(',') {
             format!("[{v}]")
@@ -302,8 +284,8 @@ fn an_interrupted_and_killed_grid_finishes_every_run_once_as_lone_runs_do() {
                 c.args(["train", "--env", "cartpole-fl-ood", "--policy", "pearl"]);
                 c.args(["--seed", &seed.to_string(), "--quiet", "--out"])
                     .arg(&lone);
-                for s in SETTINGS {
-                    c.args(["--set", s]);
+                for s in settings() {
+                    c.args(["--set", &s]);
                 }
                 c.args(["--set", &format!("sac.reward_scale={scale}")]);
                 let child = c

@@ -337,18 +337,25 @@ pub struct CompareArgs {
     title: String,
 }
 
+/// `--reference LABEL=VALUE` options, as `csp compare` and `csp grid report` take them.
+pub(super) fn parse_references(options: &[String]) -> Result<Vec<(String, f64)>, String> {
+    options
+        .iter()
+        .map(|r| {
+            let (label, value) = r
+                .split_once('=')
+                .ok_or_else(|| format!("--reference `{r}`: expected LABEL=VALUE"))?;
+            let value: f64 = value
+                .parse()
+                .map_err(|_| format!("--reference `{r}`: `{value}` is not a number"))?;
+            Ok((label.to_string(), value))
+        })
+        .collect()
+}
+
 /// Runs `csp compare`.
 pub fn compare(args: CompareArgs) -> CliResult {
-    let mut refs = Vec::new();
-    for r in &args.references {
-        let (label, value) = r
-            .split_once('=')
-            .ok_or_else(|| format!("--reference `{r}`: expected LABEL=VALUE"))?;
-        let value: f64 = value
-            .parse()
-            .map_err(|_| format!("--reference `{r}`: `{value}` is not a number"))?;
-        refs.push((label.to_string(), value));
-    }
+    let refs = parse_references(&args.references)?;
     std::fs::create_dir_all(&args.out)?;
     let summaries = crate::compare::compare(&args.runs, &refs, &args.title, &args.out, &args.stem)?;
     for s in &summaries {

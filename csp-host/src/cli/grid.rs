@@ -568,16 +568,7 @@ fn status_cmd(a: StatusArgs) -> CliResult {
 }
 
 fn report_cmd(a: ReportArgs) -> CliResult {
-    let mut references = Vec::new();
-    for r in &a.references {
-        let (label, value) = r
-            .split_once('=')
-            .ok_or_else(|| format!("--reference `{r}`: expected LABEL=VALUE"))?;
-        let value: f64 = value
-            .parse()
-            .map_err(|_| format!("--reference `{r}`: `{value}` is not a number"))?;
-        references.push((label.to_string(), value));
-    }
+    let references = super::bank::parse_references(&a.references)?;
     let mask = MaskChoice::parse(&a.mask).ok_or_else(|| {
         format!(
             "unknown mask choice `{}`; valid: bernoulli, threshold, best-of-K, rollout-best-of-K (K >= 1)",
