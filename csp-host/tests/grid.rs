@@ -7,7 +7,8 @@
 
 mod common;
 
-use common::{metrics_without_wall, snapshot};
+use common::metrics_without_wall;
+use csp_test_kit::snapshot;
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Output, Stdio};

@@ -10,25 +10,8 @@
 mod common;
 
 use common::{csp, run_ok, scratch, train_tiny};
-use std::collections::BTreeMap;
+use csp_test_kit::snapshot;
 use std::path::{Path, PathBuf};
-
-/// Every file under `dir` with its bytes, to prove a failed command changed nothing.
-fn snapshot(dir: &Path) -> BTreeMap<PathBuf, Vec<u8>> {
-    let mut out = BTreeMap::new();
-    let mut stack = vec![dir.to_path_buf()];
-    while let Some(d) = stack.pop() {
-        for e in std::fs::read_dir(&d).unwrap() {
-            let p = e.unwrap().path();
-            if p.is_dir() {
-                stack.push(p);
-            } else {
-                out.insert(p.clone(), std::fs::read(&p).unwrap());
-            }
-        }
-    }
-    out
-}
 
 /// One row of the table: the arguments, the exit code, and what the message must contain.
 struct Case {

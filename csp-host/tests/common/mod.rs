@@ -1,8 +1,7 @@
 //! Helpers shared by the csp-host integration tests.
 #![allow(dead_code)]
 
-use std::collections::BTreeMap;
-use std::path::{Path, PathBuf};
+use std::path::Path;
 
 /// Settings that make a run take seconds.
 pub const TINY: &[&str] = &[
@@ -40,21 +39,4 @@ pub fn without_wall(text: &str) -> Vec<String> {
                 .join(",")
         })
         .collect()
-}
-
-/// Every file under `dir` with its bytes, to prove that a command changed nothing.
-pub fn snapshot(dir: &Path) -> BTreeMap<PathBuf, Vec<u8>> {
-    let mut out = BTreeMap::new();
-    let mut stack = vec![dir.to_path_buf()];
-    while let Some(d) = stack.pop() {
-        for e in std::fs::read_dir(&d).unwrap() {
-            let p = e.unwrap().path();
-            if p.is_dir() {
-                stack.push(p);
-            } else {
-                out.insert(p.clone(), std::fs::read(&p).unwrap());
-            }
-        }
-    }
-    out
 }
