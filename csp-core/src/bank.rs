@@ -143,6 +143,61 @@ pub struct BankHeader {
     pub n_actions: u8,
 }
 
+/// How [`PolicyRef::act`] runs one program, worked out once when the program enters the bank
+/// (built or decoded), so that `act` does only the arithmetic and the checks that depend on the
+/// input. Only where floats are in hardware: there a multiply-add is one instruction, and a dense
+/// row that also multiplies the observations a program does not read costs less than the
+/// sparse term loop's lookups. Where floats are soft every multiply is a library call, so the
+/// sparse loop stays.
+#[cfg(not(any(
+    all(target_arch = "arm", target_abi = "eabi"),
+    all(target_arch = "riscv32", not(target_feature = "f"))
+)))]
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub(crate) struct Form {
+    /// Start of the program's dense row in the bank's `dense` pool, or [`NO_DENSE`].
+    at: u16,
+    /// End of the row: `n_obs` coefficients, then the output unit's trailing constant terms in
+    /// order, then its bias.
+    end: u16,
+    /// The observation size the row was made for.
+    n_obs: u8,
+    /// The action map, classified.
+    map: MapKind,
+}
+
+/// [`Form::at`] of a program that has no dense row (it has operator nodes, its sum does not
+/// start from `+0.0`, its terms are out of slot order, or the pool was full).
+#[cfg(not(any(
+    all(target_arch = "arm", target_abi = "eabi"),
+    all(target_arch = "riscv32", not(target_feature = "f"))
+)))]
+const NO_DENSE: u16 = u16::MAX;
+
+/// The three ways a program's action map is applied (see [`squash`]).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+enum MapKind {
+    /// `[-1, 1]`: the identity.
+    Unit,
+    /// `[-h, h]`: `a * h`.
+    Symmetric,
+    /// Any other box: [`ActionMap::apply`].
+    General,
+}
+
+impl MapKind {
+    #[inline(always)]
+    fn of(m: &ActionMap) -> Self {
+        if m.high.to_bits() == 1.0f32.to_bits() && m.low.to_bits() == (-1.0f32).to_bits() {
+            MapKind::Unit
+        } else if m.low == -m.high {
+            MapKind::Symmetric
+        } else {
+            MapKind::General
+        }
+    }
+}
+
 /// A bank of up to `P` compiled policies whose programs, nodes, units and terms share pools of `N`
 /// entries each.
 #[derive(Clone, Debug)]
@@ -153,6 +208,18 @@ pub struct PolicyBank<const P: usize, const N: usize> {
     pub(crate) nodes: Vec<Node, N>,
     pub(crate) units: Vec<Unit, N>,
     pub(crate) terms: Vec<Term, N>,
+    /// One [`Form`] per program, worked out when the program enters the bank.
+    #[cfg(not(any(
+        all(target_arch = "arm", target_abi = "eabi"),
+        all(target_arch = "riscv32", not(target_feature = "f"))
+    )))]
+    pub(crate) forms: Vec<Form, N>,
+    /// The dense rows of the forms that have one.
+    #[cfg(not(any(
+        all(target_arch = "arm", target_abi = "eabi"),
+        all(target_arch = "riscv32", not(target_feature = "f"))
+    )))]
+    pub(crate) dense: Vec<f32, N>,
 }
 
 /// The capacity of every bank the host builds, exports and reads: up to 128 policies sharing 8192
@@ -178,6 +245,16 @@ impl<const P: usize, const N: usize> PolicyBank<P, N> {
             nodes: Vec::new(),
             units: Vec::new(),
             terms: Vec::new(),
+            #[cfg(not(any(
+                all(target_arch = "arm", target_abi = "eabi"),
+                all(target_arch = "riscv32", not(target_feature = "f"))
+            )))]
+            forms: Vec::new(),
+            #[cfg(not(any(
+                all(target_arch = "arm", target_abi = "eabi"),
+                all(target_arch = "riscv32", not(target_feature = "f"))
+            )))]
+            dense: Vec::new(),
         })
     }
 
@@ -249,12 +326,40 @@ impl<const P: usize, const N: usize> PolicyBank<P, N> {
             nodes: Vec::new(),
             units: Vec::new(),
             terms: Vec::new(),
+            #[cfg(not(any(
+                all(target_arch = "arm", target_abi = "eabi"),
+                all(target_arch = "riscv32", not(target_feature = "f"))
+            )))]
+            forms: Vec::new(),
+            #[cfg(not(any(
+                all(target_arch = "arm", target_abi = "eabi"),
+                all(target_arch = "riscv32", not(target_feature = "f"))
+            )))]
+            dense: Vec::new(),
         }
     }
 
     /// The policy at position `index`.
     pub fn policy(&self, index: usize) -> Option<PolicyRef<'_, P, N>> {
-        (index < self.policies.len()).then_some(PolicyRef { bank: self, index })
+        (index < self.policies.len()).then(|| self.policy_ref(index))
+    }
+
+    /// The view of policy `index < self.policies.len()`, its programs looked up once here so
+    /// that `act` does not.
+    fn policy_ref(&self, index: usize) -> PolicyRef<'_, P, N> {
+        let first = self.policies[index].first_program as usize;
+        let range = first..first + self.n_actions();
+        PolicyRef {
+            bank: self,
+            index,
+            // Validated at build and decode time: every policy's programs are in the pool.
+            programs: self.programs.get(range.clone()).unwrap_or(&[]),
+            #[cfg(not(any(
+                all(target_arch = "arm", target_abi = "eabi"),
+                all(target_arch = "riscv32", not(target_feature = "f"))
+            )))]
+            dense: self.dense_view(first),
+        }
     }
 
     /// The first policy whose context id is `id`.
@@ -262,13 +367,13 @@ impl<const P: usize, const N: usize> PolicyBank<P, N> {
         self.policies
             .iter()
             .position(|p| p.context.id == id)
-            .map(|index| PolicyRef { bank: self, index })
+            .map(|index| self.policy_ref(index))
             .ok_or(EvalError::NoSuchPolicy)
     }
 
     /// Iterates over the policies in bank order.
     pub fn iter(&self) -> impl Iterator<Item = PolicyRef<'_, P, N>> {
-        (0..self.policies.len()).map(move |index| PolicyRef { bank: self, index })
+        (0..self.policies.len()).map(move |index| self.policy_ref(index))
     }
 
     /// Removes every policy (the header stays).
@@ -278,6 +383,14 @@ impl<const P: usize, const N: usize> PolicyBank<P, N> {
         self.nodes.clear();
         self.units.clear();
         self.terms.clear();
+        #[cfg(not(any(
+            all(target_arch = "arm", target_abi = "eabi"),
+            all(target_arch = "riscv32", not(target_feature = "f"))
+        )))]
+        {
+            self.forms.clear();
+            self.dense.clear();
+        }
     }
 
     /// Restores the pools to earlier lengths, undoing a partly pushed policy.
@@ -297,6 +410,120 @@ impl<const P: usize, const N: usize> PolicyBank<P, N> {
             self.units.len(),
             self.terms.len(),
         )
+    }
+
+    /// The dense row of the policy whose first program is `first`, if it has one action
+    /// dimension and its program has a row.
+    #[cfg(not(any(
+        all(target_arch = "arm", target_abi = "eabi"),
+        all(target_arch = "riscv32", not(target_feature = "f"))
+    )))]
+    fn dense_view(&self, first: usize) -> DenseView<'_> {
+        let none = DenseView {
+            coefs: &[],
+            tail: &[],
+            kind: MapKind::General,
+            map: ActionMap::UNIT,
+        };
+        let (Some(f), Some(p), 1) = (
+            self.forms.get(first),
+            self.programs.get(first),
+            self.n_actions(),
+        ) else {
+            return none;
+        };
+        let row = match self.dense.get(f.at as usize..f.end as usize) {
+            Some(row) if f.at != NO_DENSE && f.n_obs as usize == self.n_obs() => row,
+            _ => return none,
+        };
+        let (coefs, tail) = row.split_at(self.n_obs().min(row.len()));
+        DenseView {
+            coefs,
+            tail,
+            kind: f.map,
+            map: p.map,
+        }
+    }
+
+    /// Works out the [`Form`] of every program that has none yet (those just pushed or decoded).
+    /// Never fails: a program whose dense row does not fit the pool runs the general path.
+    pub(crate) fn build_forms(&mut self) {
+        #[cfg(not(any(
+            all(target_arch = "arm", target_abi = "eabi"),
+            all(target_arch = "riscv32", not(target_feature = "f"))
+        )))]
+        while self.forms.len() < self.programs.len() {
+            let p = self.programs[self.forms.len()];
+            let form = self.form_of(&p);
+            // Cannot fail: one form per program, and both pools hold `N`.
+            let _ = self.forms.push(form);
+        }
+    }
+
+    /// The form of `p`, appending its dense row to the pool when it has one.
+    ///
+    /// A dense row is exact. The program is affine (no nodes), its output unit starts from
+    /// `+0.0` and reads the observations in increasing slot order before any folded constant
+    /// (the order the compiler emits). Its sum `((0 + c_j x_j) + ...) + bias` then gets the
+    /// same bits with a `0 * x` term for every observation it does not read: a sum that
+    /// starts at `+0.0` never becomes `-0.0` under round-to-nearest, and adding `+-0.0` to any
+    /// other value leaves it unchanged. A non-finite observation makes the dense sum non-finite
+    /// (`0 * inf` is NaN), which is how `act` knows to run its observation check.
+    #[cfg(not(any(
+        all(target_arch = "arm", target_abi = "eabi"),
+        all(target_arch = "riscv32", not(target_feature = "f"))
+    )))]
+    fn form_of(&mut self, p: &Program) -> Form {
+        let mut form = Form {
+            at: NO_DENSE,
+            end: NO_DENSE,
+            n_obs: 0,
+            map: MapKind::of(&p.map),
+        };
+        let n = self.n_obs();
+        let Some(unit) = self.units.get(p.output_unit as usize).copied() else {
+            return form;
+        };
+        let start = unit.first_term as usize;
+        let Some(terms) = self.terms.get(start..start + unit.n_terms as usize) else {
+            return form;
+        };
+        let at = self.dense.len();
+        let consts = terms.iter().filter(|t| t.src == CONST_SRC).count();
+        let len = n + consts + 1;
+        if p.n_nodes != 0
+            || unit.init.to_bits() != 0
+            || len > crate::arch::MAX_SLOTS + 1
+            || n > u8::MAX as usize
+            || at + len > N
+            || at + len >= NO_DENSE as usize
+        {
+            return form;
+        }
+        let mut row = [0.0f32; crate::arch::MAX_SLOTS + 1];
+        let mut next_obs = 0usize;
+        let mut k = n;
+        for t in terms {
+            if t.src == CONST_SRC {
+                row[k] = t.coef;
+                k += 1;
+            } else if k > n || (t.src as usize) < next_obs || t.src as usize >= n {
+                // A constant before an observation term, or slots out of order.
+                return form;
+            } else {
+                row[t.src as usize] = t.coef;
+                next_obs = t.src as usize + 1;
+            }
+        }
+        row[len - 1] = unit.bias;
+        for &c in &row[..len] {
+            // Cannot fail: the pool's room was checked above.
+            let _ = self.dense.push(c);
+        }
+        form.at = at as u16;
+        form.end = (at + len) as u16;
+        form.n_obs = n as u8;
+        form
     }
 
     /// Sums a unit; slot `s < obs.len()` reads the observation, later slots read `nodes`.
@@ -392,6 +619,29 @@ impl<const P: usize, const N: usize> PolicyBank<P, N> {
 pub struct PolicyRef<'a, const P: usize, const N: usize> {
     pub(crate) bank: &'a PolicyBank<P, N>,
     pub(crate) index: usize,
+    /// The policy's programs, one per action dimension.
+    programs: &'a [Program],
+    /// The dense row of a one-dimensional policy that has one, resolved when the view is made.
+    #[cfg(not(any(
+        all(target_arch = "arm", target_abi = "eabi"),
+        all(target_arch = "riscv32", not(target_feature = "f"))
+    )))]
+    dense: DenseView<'a>,
+}
+
+/// A one-dimensional policy's dense row, split as `act` reads it: the coefficients of every
+/// observation (empty when the policy has no dense row), then the trailing constants and the
+/// bias; and the action map, classified.
+#[cfg(not(any(
+    all(target_arch = "arm", target_abi = "eabi"),
+    all(target_arch = "riscv32", not(target_feature = "f"))
+)))]
+#[derive(Clone, Copy, Debug)]
+struct DenseView<'a> {
+    coefs: &'a [f32],
+    tail: &'a [f32],
+    kind: MapKind,
+    map: ActionMap,
 }
 
 impl<'a, const P: usize, const N: usize> PolicyRef<'a, P, N> {
@@ -412,11 +662,7 @@ impl<'a, const P: usize, const N: usize> PolicyRef<'a, P, N> {
 
     /// The program of action dimension `dim`.
     pub fn program(&self, dim: usize) -> Option<&'a Program> {
-        if dim >= self.bank.n_actions() {
-            return None;
-        }
-        let first = self.bank.policies[self.index].first_program as usize;
-        self.bank.programs.get(first + dim)
+        self.programs.get(dim)
     }
 
     /// Pre-squash expression values, one per action dimension.
@@ -436,6 +682,32 @@ impl<'a, const P: usize, const N: usize> PolicyRef<'a, P, N> {
     /// range, around 1e36 and up) is [`EvalError::NonFiniteAction`]. On any error `out` is left
     /// untouched, so a caller can hold its last action.
     pub fn act(&self, obs: &[f32], out: &mut [f32]) -> Result<(), EvalError> {
+        #[cfg(not(any(
+            all(target_arch = "arm", target_abi = "eabi"),
+            all(target_arch = "riscv32", not(target_feature = "f"))
+        )))]
+        if let [o] = &mut *out {
+            // `coefs` is empty for a policy without a dense row, and a bank has at least one
+            // observation, so equal lengths other than 0 mean the row is there and fits.
+            if obs.len() == self.dense.coefs.len() {
+                let d = &self.dense;
+                // CartPole and Pendulum get a sum of their exact size, without a loop (each
+                // size costs a few hundred bytes of flash; the double pendulum's 11 loop).
+                match obs.len() {
+                    0 => {}
+                    4 => return act_dense::<4>(d, obs, o),
+                    3 => return act_dense::<3>(d, obs, o),
+                    _ => return act_dense_any(d, obs, o),
+                }
+            }
+        }
+        self.act_general(obs, out)
+    }
+
+    /// `act` on the sparse programs: any policy, on any target. Kept out of line so that the
+    /// dense path's caller does not take on its registers and stack frame.
+    #[inline(never)]
+    fn act_general(&self, obs: &[f32], out: &mut [f32]) -> Result<(), EvalError> {
         self.check(obs, out)?;
         let programs = self.programs();
         // One action dimension (CartPole, Pendulum, the double pendulum): no staging buffer.
@@ -462,11 +734,7 @@ impl<'a, const P: usize, const N: usize> PolicyRef<'a, P, N> {
 
     /// The programs of every action dimension, in order.
     fn programs(&self) -> &'a [Program] {
-        let first = self.bank.policies[self.index].first_program as usize;
-        self.bank
-            .programs
-            .get(first..first + self.bank.n_actions())
-            .unwrap_or(&[])
+        self.programs
     }
 
     fn check(&self, obs: &[f32], out: &[f32]) -> Result<(), EvalError> {
@@ -494,14 +762,92 @@ impl<'a, const P: usize, const N: usize> PolicyRef<'a, P, N> {
 #[inline(always)]
 fn squash(p: &Program, expr: f32) -> f32 {
     let a = tanh_call(expr);
-    let m = p.map;
-    if m.high.to_bits() == 1.0f32.to_bits() && m.low.to_bits() == (-1.0f32).to_bits() {
-        a
-    } else if m.low == -m.high {
-        a * m.high
-    } else {
-        m.apply(a)
+    match MapKind::of(&p.map) {
+        MapKind::Unit => a,
+        MapKind::Symmetric => a * p.map.high,
+        MapKind::General => p.map.apply(a),
     }
+}
+
+/// `act` of a one-dimensional policy with a dense row, for `K` observations: a loop-free sum
+/// (the compiler unrolls the `K` products). The same action and the same errors as the sparse
+/// path ([`Form`] says why).
+#[cfg(not(any(
+    all(target_arch = "arm", target_abi = "eabi"),
+    all(target_arch = "riscv32", not(target_feature = "f"))
+)))]
+#[inline(always)]
+fn act_dense<const K: usize>(
+    d: &DenseView<'_>,
+    obs: &[f32],
+    out: &mut f32,
+) -> Result<(), EvalError> {
+    // Both hold: `act` matched `obs.len()` to `K` and to the row's length.
+    let (Ok(c), Ok(x)) = (<&[f32; K]>::try_from(d.coefs), <&[f32; K]>::try_from(obs)) else {
+        return Err(EvalError::ObservationLength);
+    };
+    let mut acc = 0.0f32;
+    for i in 0..K {
+        acc += c[i] * x[i];
+    }
+    finish_dense(acc, d, obs, out)
+}
+
+/// [`act_dense`] for any other observation size, with a loop; out of line, as it is rarer.
+#[cfg(not(any(
+    all(target_arch = "arm", target_abi = "eabi"),
+    all(target_arch = "riscv32", not(target_feature = "f"))
+)))]
+#[inline(never)]
+fn act_dense_any(d: &DenseView<'_>, obs: &[f32], out: &mut f32) -> Result<(), EvalError> {
+    let mut acc = 0.0f32;
+    for (c, x) in d.coefs.iter().zip(obs) {
+        acc += c * x;
+    }
+    finish_dense(acc, d, obs, out)
+}
+
+/// The rest of a dense `act` after the products: the trailing constants and the bias, the
+/// squash, and the checks. A finite sum gives a finite action in the box (`tanhf` of a finite
+/// value lies in `[-1, 1]`), so only a non-finite sum needs them: a non-finite observation
+/// left it so (every observation was multiplied in), or a finite one overflowed it.
+#[cfg(not(any(
+    all(target_arch = "arm", target_abi = "eabi"),
+    all(target_arch = "riscv32", not(target_feature = "f"))
+)))]
+#[inline(always)]
+fn finish_dense(
+    mut acc: f32,
+    d: &DenseView<'_>,
+    obs: &[f32],
+    out: &mut f32,
+) -> Result<(), EvalError> {
+    // The tail is the bias alone unless constants were folded: no loop for that case.
+    match d.tail {
+        [bias] => acc += bias,
+        tail => {
+            for k in tail {
+                acc += k;
+            }
+        }
+    }
+    if is_non_finite_bits(acc) {
+        if let Some(i) = obs.iter().position(|&v| is_non_finite_bits(v)) {
+            return Err(EvalError::NonFiniteObservation { index: i as u16 });
+        }
+        if is_nan_bits(acc) {
+            return Err(EvalError::NonFiniteAction { dim: 0 });
+        }
+    }
+    // Not `tanh_call`: in this small frame `tanhf` costs no saved registers, and the wrapper's
+    // call would.
+    let a = crate::softfloat::tanh(acc);
+    *out = match d.kind {
+        MapKind::Unit => a,
+        MapKind::Symmetric => a * d.map.high,
+        MapKind::General => d.map.apply(a),
+    };
+    Ok(())
 }
 
 /// `0.0 + v` for a `v` that is not NaN, without the addition: `v`, with `-0.0` made `+0.0`.
@@ -536,7 +882,9 @@ fn tanh_call(x: f32) -> f32 {
 
 #[cfg(test)]
 mod tests {
-    use super::ActionMap;
+    extern crate std;
+    use super::{ActionMap, Context, PolicyBank};
+    use heapless::Vec;
 
     #[test]
     fn bit_tests_and_fast_paths_agree_with_the_float_ops() {
@@ -570,6 +918,128 @@ mod tests {
                     (0.0f32 + x).to_bits(),
                     "{bits:#010x}"
                 );
+            }
+        }
+    }
+
+    /// The dense path of `act` (floats in hardware, one action dimension, an affine program)
+    /// against the sparse path it stands in for: the same bits, the same errors, on affine
+    /// programs with and without folded constants, every map kind, and hostile observations.
+    #[test]
+    #[cfg(not(any(
+        all(target_arch = "arm", target_abi = "eabi"),
+        all(target_arch = "riscv32", not(target_feature = "f"))
+    )))]
+    fn dense_act_is_the_sparse_act_bit_for_bit() {
+        use crate::arch::{Arch, ArchKind};
+        use crate::dense::NetworkParams;
+        use crate::error::EvalError;
+        use alloc_free_rng::Rng;
+        let maps = [
+            ActionMap::UNIT,
+            ActionMap {
+                low: -2.5,
+                high: 2.5,
+            },
+            ActionMap {
+                low: 0.0,
+                high: 3.0,
+            },
+        ];
+        let mut rng = Rng(0x9E37_79B9_7F4A_7C15);
+        let mut dense_policies = 0;
+        for n in [1usize, 2, 3, 4, 5, 8, 11, 17] {
+            let arch = Arch::new(ArchKind::Arranged0, n).unwrap();
+            let out_row: std::vec::Vec<usize> = arch.output_layer().weight_row(0).collect();
+            for (case, map) in (0..12).zip(maps.iter().cycle()) {
+                let mut bank = std::boxed::Box::new(PolicyBank::<4, 512>::new(arch, 1).unwrap());
+                let w: std::vec::Vec<f32> = (0..arch.num_weights()).map(|_| rng.f32(3.0)).collect();
+                let b: std::vec::Vec<f32> = (0..arch.num_biases()).map(|_| rng.f32(1.0)).collect();
+                // Output weights from observations and nodes; the nodes' own inputs only in
+                // some cases, so that their values fold into constants in the others.
+                let mut mask = std::vec![false; arch.num_weights()];
+                // The first `n` inputs of the output unit are the observations.
+                for (k, &i) in out_row.iter().enumerate() {
+                    mask[i] = !rng.u32().is_multiple_of(3) && (k < n || case % 3 != 0);
+                }
+                if case % 4 == 3 {
+                    for m in mask.iter_mut() {
+                        *m |= rng.u32().is_multiple_of(7);
+                    }
+                }
+                let net = NetworkParams {
+                    weights: &w,
+                    mask: &mask,
+                    biases: &b,
+                };
+                let ctx = Context {
+                    id: case,
+                    values: Vec::new(),
+                };
+                bank.push_compiled(&arch, ctx, &[net], &[*map]).unwrap();
+                let policy = bank.policy(0).unwrap();
+                dense_policies += usize::from(!policy.dense.coefs.is_empty());
+                let specials = [
+                    0.0f32,
+                    -0.0,
+                    1e-40,
+                    -1e-40,
+                    3e38,
+                    -3e38,
+                    f32::NAN,
+                    f32::INFINITY,
+                    f32::NEG_INFINITY,
+                ];
+                for trial in 0..400 {
+                    let mut obs: std::vec::Vec<f32> = (0..n).map(|_| rng.f32(4.0)).collect();
+                    if trial % 3 == 0 {
+                        let j = rng.u32() as usize % n;
+                        obs[j] = specials[rng.u32() as usize % specials.len()];
+                    }
+                    if trial % 17 == 0 {
+                        obs.iter_mut().for_each(|x| *x = -0.0);
+                    }
+                    let (mut a, mut g) = ([7.0f32], [7.0f32]);
+                    let ra = policy.act(&obs, &mut a);
+                    let rg = policy.act_general(&obs, &mut g);
+                    assert_eq!(ra, rg, "n {n} case {case} obs {obs:?}");
+                    assert_eq!(
+                        a[0].to_bits(),
+                        g[0].to_bits(),
+                        "n {n} case {case} obs {obs:?}"
+                    );
+                }
+                // Length errors come first, as on the sparse path.
+                let long = std::vec![0.5f32; n + 1];
+                assert_eq!(
+                    policy.act(&long, &mut [0.0]),
+                    Err(EvalError::ObservationLength)
+                );
+                assert_eq!(
+                    policy.act(&long[..n], &mut [0.0, 0.0]),
+                    Err(EvalError::OutputLength)
+                );
+            }
+        }
+        assert!(
+            dense_policies > 40,
+            "only {dense_policies} policies took the dense path"
+        );
+    }
+
+    /// A tiny generator for the test above (csp-core has no `rand`).
+    mod alloc_free_rng {
+        pub struct Rng(pub u64);
+        impl Rng {
+            pub fn u32(&mut self) -> u32 {
+                self.0 = self.0.wrapping_add(0x9E37_79B9_7F4A_7C15);
+                let mut z = self.0;
+                z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+                z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+                ((z ^ (z >> 31)) >> 32) as u32
+            }
+            pub fn f32(&mut self, scale: f32) -> f32 {
+                (self.u32() as f32 / u32::MAX as f32 * 2.0 - 1.0) * scale
             }
         }
     }

@@ -788,8 +788,18 @@ impl<const P: usize, const I: usize> BatchBank<P, I> {
                 probe[l] += a[l] * 0.0;
             }
         }
-        let bad = probe.map(f32::is_nan);
-        let all_good = !bad[..m].iter().any(|&f| f);
+        // Whether any lane is NaN, eight lanes at a time: a sum of `+-0.0` and NaN is NaN exactly
+        // when one of them is, and the lanes past the robots hold `0 * 0` and a finite action.
+        // (A per-lane `is_nan` then a search over the lanes ran byte by byte: a sixth of the
+        // time of an affine policy's block.)
+        let mut any = [0.0f32; 8];
+        for chunk in probe.chunks_exact(8) {
+            for (a, &p) in any.iter_mut().zip(chunk) {
+                *a += p;
+            }
+        }
+        let all_good = !any.iter().any(|v| v.is_nan());
+        let bad = |l: usize| probe[l].is_nan();
         if let (true, Lanes::Index(idx)) = (all_good, lanes) {
             for (d, a) in actions.iter().enumerate().take(self.n_actions) {
                 let col = &mut out[d * n..(d + 1) * n];
@@ -821,7 +831,7 @@ impl<const P: usize, const I: usize> BatchBank<P, I> {
         // action; the actions of a robot with an error are left as they were.
         for l in 0..m {
             let i = lanes.robot(l);
-            status[i] = if !bad[l] {
+            status[i] = if !bad(l) {
                 for (d, a) in actions.iter().enumerate().take(self.n_actions) {
                     out[d * n + i] = a[l];
                 }

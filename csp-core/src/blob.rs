@@ -309,7 +309,9 @@ impl<const P: usize, const N: usize> PolicyBank<P, N> {
         if !rest.is_empty() {
             return Err(BlobError::TrailingBytes);
         }
-        self.validate()
+        self.validate()?;
+        self.build_forms();
+        Ok(())
     }
 
     /// Checks that every record is consistent: indices in range, each term reading only the

@@ -224,6 +224,7 @@ impl<const P: usize, const N: usize> PolicyBank<P, N> {
                 .push(program)
                 .map_err(|_| CapacityError::Pool)?;
         }
+        self.build_forms();
         Ok(index)
     }
 
