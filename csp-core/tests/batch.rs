@@ -439,3 +439,93 @@ fn the_trained_banks_fleet_is_one_padded_shape_and_bit_exact() {
         assert_eq!(out[i].to_bits(), a[0].to_bits(), "robot {i}");
     }
 }
+
+/// Banks of affine policies (no operator nodes; the device's dense form), alone and as a
+/// one-shape fleet (every policy with the same mask): bit for bit and error for error what
+/// `act` gives each robot, with hostile observations in some blocks and not in others.
+#[test]
+fn affine_policies_alone_and_as_a_one_shape_fleet_are_act_bit_for_bit() {
+    let mut rng = SplitMix(77);
+    for (n, a) in [(4, 1), (11, 3), (17, 6)] {
+        let arch = Arch::new(ArchKind::Arranged0, n).unwrap();
+        // The output unit's first `n` inputs are the observations: paths only there.
+        let obs_weights: Vec<usize> = arch.output_layer().weight_row(0).take(n).collect();
+        let masks: Vec<Vec<bool>> = (0..a)
+            .map(|_| {
+                let mut m = vec![false; arch.num_weights()];
+                for &i in &obs_weights {
+                    m[i] = rng.bernoulli(0.7);
+                }
+                m
+            })
+            .collect();
+        let maps: Vec<ActionMap> = (0..a)
+            .map(|d| {
+                if d % 2 == 0 {
+                    ActionMap::UNIT
+                } else {
+                    ActionMap {
+                        low: 0.0,
+                        high: 3.0,
+                    }
+                }
+            })
+            .collect();
+        let mut bank = Box::new(Bank::new(arch, a).unwrap());
+        for p in 0..5u32 {
+            let nets: Vec<_> = masks
+                .iter()
+                .map(|m| {
+                    let mut net = random_net(&arch, &mut rng, 1.0, 2.0);
+                    net.m.copy_from_slice(m);
+                    net
+                })
+                .collect();
+            let params: Vec<_> = nets.iter().map(|n| n.params()).collect();
+            bank.push_compiled(&arch, ctx(20 + p), &params, &maps)
+                .unwrap();
+        }
+        let batch = Batch::new(&*bank).unwrap();
+        assert!(
+            (0..bank.len()).all(|p| batch.shape_of(p) == Some(0)),
+            "one shape, so the fleet takes the one-shape path"
+        );
+        let robots = 4 * LANES + 9;
+        // Hostile values only in the first and last blocks: the others are all good.
+        let mut rows = observations(n, robots, &mut rng);
+        for r in rows.iter_mut().take(3 * LANES).skip(LANES) {
+            r.iter_mut().for_each(|x| *x = x.clamp(-3.0, 3.0) * 0.5);
+        }
+        let obs = soa(&rows);
+        for index in 0..bank.len() {
+            let (want, want_status) = per_robot(&bank, index, &rows, 7.0);
+            let mut out = vec![7.0f32; a * robots];
+            let mut status = vec![Ok(()); robots];
+            batch
+                .act(index, &obs, &mut out, &mut status, Mode::Exact)
+                .unwrap();
+            assert_eq!(status, want_status, "n={n} policy {index}");
+            assert_eq!(batch_result(&out, robots, a), want, "n={n} policy {index}");
+        }
+        let contexts: Vec<u32> = (0..robots).map(|i| 20 + (i * 7 % 5) as u32).collect();
+        let mut out = vec![7.0f32; a * robots];
+        let mut status = vec![Ok(()); robots];
+        let mut scratch = vec![0u32; 2 * robots];
+        batch
+            .act_fleet(
+                &contexts,
+                &obs,
+                &mut out,
+                &mut status,
+                &mut scratch,
+                Mode::Exact,
+            )
+            .unwrap();
+        let got = batch_result(&out, robots, a);
+        for i in 0..robots {
+            let (w, s) = per_robot(&bank, (contexts[i] - 20) as usize, &rows[i..=i], 7.0);
+            assert_eq!(status[i], s[0], "n={n} robot {i}");
+            assert_eq!(got[i], w[0], "n={n} robot {i}");
+        }
+    }
+}
