@@ -160,6 +160,9 @@ fn skeleton(instrs: &[Instr]) -> impl Iterator<Item = (&Instr, &[Instr])> {
     })
 }
 
+/// A block of `Ok` statuses, copied whole into the status of a block without errors.
+static OK_BLOCK: [Result<(), EvalError>; LANES] = [Ok(()); LANES];
+
 /// A [`BatchBank::dense`] entry with no policy.
 const DENSE_NONE: u8 = u8::MAX;
 
@@ -479,10 +482,11 @@ impl<const P: usize, const I: usize> BatchBank<P, I> {
         self.check_shapes(n, obs, out, status)?;
         let entry = *self.entries.get(index).ok_or(EvalError::NoSuchPolicy)?;
         #[cfg(all(feature = "std", target_arch = "x86_64"))]
-        if std::is_x86_feature_detected!("avx2") {
-            // SAFETY: the CPU has AVX2, detected just above; that is the function's only
-            // requirement. Without FMA the arithmetic is the same IEEE operations in the same
-            // order, so exact mode stays bit-identical.
+        if std::is_x86_feature_detected!("avx2") && std::is_x86_feature_detected!("fma") {
+            // SAFETY: the CPU has AVX2 and FMA, detected just above; that is the function's only
+            // requirement. Rust never fuses a multiply and an add by itself, so exact mode is
+            // the same IEEE operations in the same order and stays bit-identical; only fast
+            // mode's explicit `fastmath::fma` becomes one instruction.
             #[allow(unsafe_code)]
             unsafe {
                 self.act_blocks_avx2(&entry, obs, out, status, mode);
@@ -493,9 +497,10 @@ impl<const P: usize, const I: usize> BatchBank<P, I> {
         Ok(())
     }
 
-    /// [`Self::act_blocks`] compiled for AVX2 (eight lanes per instruction instead of four).
+    /// [`Self::act_blocks`] compiled for AVX2 and FMA (eight lanes per instruction instead of
+    /// four, and fast mode's multiply-adds fused).
     #[cfg(all(feature = "std", target_arch = "x86_64"))]
-    #[target_feature(enable = "avx2")]
+    #[target_feature(enable = "avx2,fma")]
     fn act_blocks_avx2(
         &self,
         entry: &Entry,
@@ -523,7 +528,17 @@ impl<const P: usize, const I: usize> BatchBank<P, I> {
         while start < n {
             let m = LANES.min(n - start);
             let lanes = Lanes::Range(start, m);
-            self.run_block(entry, &mut block, obs, n, lanes, None, out, status, mode);
+            self.run_block(
+                entry,
+                &mut block,
+                obs,
+                n,
+                lanes,
+                Numbers::Own,
+                out,
+                status,
+                mode,
+            );
             start += m;
         }
     }
@@ -544,8 +559,8 @@ impl<const P: usize, const I: usize> BatchBank<P, I> {
         self.check_shapes(n, obs, out, status)?;
         let scratch = scratch.get_mut(..2 * n).ok_or(EvalError::OutputLength)?;
         #[cfg(all(feature = "std", target_arch = "x86_64"))]
-        if std::is_x86_feature_detected!("avx2") {
-            // SAFETY: as in `act`: the CPU has AVX2, detected just above.
+        if std::is_x86_feature_detected!("avx2") && std::is_x86_feature_detected!("fma") {
+            // SAFETY: as in `act`: the CPU has AVX2 and FMA, detected just above.
             #[allow(unsafe_code)]
             unsafe {
                 self.fleet_avx2(contexts, obs, out, status, scratch, mode);
@@ -556,9 +571,9 @@ impl<const P: usize, const I: usize> BatchBank<P, I> {
         Ok(())
     }
 
-    /// [`Self::fleet`] compiled for AVX2.
+    /// [`Self::fleet`] compiled for AVX2 and FMA.
     #[cfg(all(feature = "std", target_arch = "x86_64"))]
-    #[target_feature(enable = "avx2")]
+    #[target_feature(enable = "avx2,fma")]
     fn fleet_avx2(
         &self,
         contexts: &[u32],
@@ -585,32 +600,40 @@ impl<const P: usize, const I: usize> BatchBank<P, I> {
     ) {
         let n = contexts.len();
         let (policy_of, order) = scratch.split_at_mut(n);
-        let mut counts = [0u32; P];
-        // The shape every robot's policy has, while they all have one (`u16::MAX`: none yet).
-        let mut shape = Some(u16::MAX);
+        // Per robot its policy, and in `order` (free until the robots are grouped) where its
+        // policy's numbers start; which policies the fleet uses.
+        let mut seen = [false; P];
         let mut unknown = false;
-        // The last context looked up, remembered: fleets often hold runs of the same context.
-        let mut last = (u32::MAX, None);
-        for (p, &c) in policy_of.iter_mut().zip(contexts) {
-            if last.0 != c || last.1.is_none() {
-                last = (c, self.index_of(c));
-            }
-            *p = match last.1 {
+        for ((p, base), &c) in policy_of.iter_mut().zip(order.iter_mut()).zip(contexts) {
+            match self.index_of(c) {
                 Some(k) => {
-                    counts[k] += 1;
-                    let s = self.shape_of.get(k).map_or(u16::MAX - 1, |&(s, _)| s);
-                    shape = shape.filter(|&t| t == u16::MAX || t == s).map(|_| s);
-                    k as u32
+                    seen[k] = true;
+                    *p = k as u32;
+                    *base = self.shape_of.get(k).map_or(0, |&(_, b)| b);
                 }
                 None => {
                     unknown = true;
-                    u32::MAX
+                    *p = u32::MAX;
                 }
-            };
+            }
         }
-        if let Some(s) = shape.filter(|&s| s < u16::MAX - 1) {
-            self.fleet_one_shape(s as usize, policy_of, unknown, obs, out, status, mode);
+        // Whether the policies it uses share one shape.
+        let mut shapes = (0..self.entries.len())
+            .filter(|&k| seen[k])
+            .map(|k| self.shape_of.get(k).map(|&(s, _)| s));
+        if let Some(Some(s)) = shapes.next()
+            && shapes.all(|t| t == Some(s))
+        {
+            self.fleet_one_shape(
+                s as usize, policy_of, order, unknown, obs, out, status, mode,
+            );
             return;
+        }
+        let mut counts = [0u32; P];
+        for &p in policy_of.iter() {
+            if let Some(c) = counts.get_mut(p as usize) {
+                *c += 1;
+            }
         }
         let mut next = [0u32; P];
         let mut offset = 0u32;
@@ -634,7 +657,17 @@ impl<const P: usize, const I: usize> BatchBank<P, I> {
             let robots = &order[begin..begin + count as usize];
             for chunk in robots.chunks(LANES) {
                 let lanes = Lanes::Index(chunk);
-                self.run_block(&entry, &mut block, obs, n, lanes, None, out, status, mode);
+                self.run_block(
+                    &entry,
+                    &mut block,
+                    obs,
+                    n,
+                    lanes,
+                    Numbers::Own,
+                    out,
+                    status,
+                    mode,
+                );
             }
             begin += count as usize;
         }
@@ -649,6 +682,7 @@ impl<const P: usize, const I: usize> BatchBank<P, I> {
         &self,
         shape: usize,
         policy_of: &[u32],
+        base_of: &[u32],
         unknown: bool,
         obs: &[f32],
         out: &mut [f32],
@@ -663,7 +697,6 @@ impl<const P: usize, const I: usize> BatchBank<P, I> {
             len: sh.len,
             ..self.entries[sh.first_policy as usize]
         };
-        let base_of = |p: u32| self.shape_of.get(p as usize).map_or(0, |&(_, b)| b);
         let mut block = Block::new();
         let mut bases = [0u32; LANES];
         let mut known = [0u32; LANES];
@@ -672,9 +705,7 @@ impl<const P: usize, const I: usize> BatchBank<P, I> {
             let m = LANES.min(n - start);
             let robots = &policy_of[start..start + m];
             let lanes = if !unknown || robots.iter().all(|&p| p != u32::MAX) {
-                for (base, &p) in bases.iter_mut().zip(robots) {
-                    *base = base_of(p);
-                }
+                bases[..m].copy_from_slice(&base_of[start..start + m]);
                 Lanes::Range(start, m)
             } else {
                 let mut k = 0;
@@ -683,22 +714,15 @@ impl<const P: usize, const I: usize> BatchBank<P, I> {
                         status[start + i] = Err(EvalError::NoSuchPolicy);
                     } else {
                         known[k] = (start + i) as u32;
-                        bases[k] = base_of(p);
+                        bases[k] = base_of[start + i];
                         k += 1;
                     }
                 }
                 Lanes::Index(&known[..k])
             };
+            let numbers = Numbers::Lanes(&bases);
             self.run_block(
-                &entry,
-                &mut block,
-                obs,
-                n,
-                lanes,
-                Some(&bases),
-                out,
-                status,
-                mode,
+                &entry, &mut block, obs, n, lanes, numbers, out, status, mode,
             );
             start += m;
         }
@@ -716,13 +740,26 @@ impl<const P: usize, const I: usize> BatchBank<P, I> {
         obs: &[f32],
         n: usize,
         lanes: Lanes<'_>,
-        bases: Option<&[u32; LANES]>,
+        numbers: Numbers<'_>,
         out: &mut [f32],
         status: &mut [Result<(), EvalError>],
         mode: Mode,
     ) {
         let m = lanes.len();
+        let view = ObsView {
+            obs,
+            n,
+            n_obs: self.n_obs,
+            start: match lanes {
+                Lanes::Range(start, LANES) => Some(start),
+                _ => None,
+            },
+        };
         for j in 0..self.n_obs {
+            if view.start.is_some() {
+                // A full block of consecutive robots reads the observations where they are.
+                break;
+            }
             let col = &obs[j * n..(j + 1) * n];
             let slot = &mut b.slots[j];
             match lanes {
@@ -740,18 +777,28 @@ impl<const P: usize, const I: usize> BatchBank<P, I> {
                 }
             }
             // Lanes past the robots compute on zeros and are dropped.
-            slot[m..].fill(0.0);
+            if m < LANES {
+                slot[m..].fill(0.0);
+            }
         }
         let range = entry.first as usize..(entry.first + entry.len) as usize;
-        match (mode, bases) {
-            (Mode::Exact, None) => run_instrs::<false>(&self.instrs[range], b),
-            (Mode::Fast, None) => run_instrs::<true>(&self.instrs[range], b),
-            (Mode::Exact, Some(bases)) => {
-                run_instrs_lanes::<false>(&self.shape_instrs[range], &self.shape_coefs, bases, b)
-            }
-            (Mode::Fast, Some(bases)) => {
-                run_instrs_lanes::<true>(&self.shape_instrs[range], &self.shape_coefs, bases, b)
-            }
+        match (mode, numbers) {
+            (Mode::Exact, Numbers::Own) => run_instrs::<false>(&self.instrs[range], &view, b),
+            (Mode::Fast, Numbers::Own) => run_instrs::<true>(&self.instrs[range], &view, b),
+            (Mode::Exact, Numbers::Lanes(bases)) => run_instrs_lanes::<false>(
+                &self.shape_instrs[range],
+                &self.shape_coefs,
+                bases,
+                &view,
+                b,
+            ),
+            (Mode::Fast, Numbers::Lanes(bases)) => run_instrs_lanes::<true>(
+                &self.shape_instrs[range],
+                &self.shape_coefs,
+                bases,
+                &view,
+                b,
+            ),
         }
         let actions = &mut b.actions;
         for ((a, e), map) in actions
@@ -778,7 +825,8 @@ impl<const P: usize, const I: usize> BatchBank<P, I> {
         // NaN, so one sum per lane is NaN exactly when the robot has a non-finite observation
         // or a NaN action.
         let mut probe = [0.0f32; LANES];
-        for slot in &b.slots[..self.n_obs] {
+        for j in 0..self.n_obs {
+            let slot = view.slot(&b.slots, j);
             for l in 0..LANES {
                 probe[l] += slot[l] * 0.0;
             }
@@ -788,17 +836,10 @@ impl<const P: usize, const I: usize> BatchBank<P, I> {
                 probe[l] += a[l] * 0.0;
             }
         }
-        // Whether any lane is NaN, eight lanes at a time: a sum of `+-0.0` and NaN is NaN exactly
-        // when one of them is, and the lanes past the robots hold `0 * 0` and a finite action.
-        // (A per-lane `is_nan` then a search over the lanes ran byte by byte: a sixth of the
-        // time of an affine policy's block.)
-        let mut any = [0.0f32; 8];
-        for chunk in probe.chunks_exact(8) {
-            for (a, &p) in any.iter_mut().zip(chunk) {
-                *a += p;
-            }
-        }
-        let all_good = !any.iter().any(|v| v.is_nan());
+        // Whether any lane is NaN, as one OR over the lanes (it vectorises; a search that stops
+        // at the first ran byte by byte, a sixth of an affine policy's block). The lanes past
+        // the robots hold `0 * 0` and a finite action.
+        let all_good = !probe.iter().fold(false, |bad, p| bad | p.is_nan());
         let bad = |l: usize| probe[l].is_nan();
         if let (true, Lanes::Index(idx)) = (all_good, lanes) {
             for (d, a) in actions.iter().enumerate().take(self.n_actions) {
@@ -822,7 +863,9 @@ impl<const P: usize, const I: usize> BatchBank<P, I> {
             }
             let st = &mut status[start..start + m];
             match <&mut [Result<(), EvalError>; LANES]>::try_from(&mut *st) {
-                Ok(st) => *st = [Ok(()); LANES],
+                // A copy of whole statuses: `[Ok(()); LANES]` compiles to a two-byte store per
+                // robot (only the tag of `Ok` is defined), this to a few vector moves.
+                Ok(st) => *st = OK_BLOCK,
                 Err(_) => st.fill(Ok(())),
             }
             return;
@@ -836,7 +879,9 @@ impl<const P: usize, const I: usize> BatchBank<P, I> {
                     out[d * n + i] = a[l];
                 }
                 Ok(())
-            } else if let Some(j) = (0..self.n_obs).find(|&j| !b.slots[j][l].is_finite()) {
+            } else if let Some(j) =
+                (0..self.n_obs).find(|&j| !view.slot(&b.slots, j)[l].is_finite())
+            {
                 Err(EvalError::NonFiniteObservation { index: j as u16 })
             } else {
                 let d = (0..self.n_actions).find(|&d| actions[d][l].is_nan());
@@ -846,6 +891,15 @@ impl<const P: usize, const I: usize> BatchBank<P, I> {
             };
         }
     }
+}
+
+/// Where a block's numbers (weights, constants, biases) come from.
+#[derive(Clone, Copy)]
+enum Numbers<'a> {
+    /// The policy's own instructions.
+    Own,
+    /// A shape's instructions, lane `l` reading its policy's numbers from `bases[l]` on.
+    Lanes(&'a [u32; LANES]),
 }
 
 /// Which robots a block holds: a run of consecutive robots, or any robots by index.
@@ -885,14 +939,103 @@ fn squash_block<const FAST: bool>(e: &[f32; LANES], a: &mut [f32; LANES]) {
     }
 }
 
+/// Where a block's observations are read: straight from the caller's struct of arrays for a full
+/// block of consecutive robots (no copy), from the block's slots otherwise.
+#[derive(Clone, Copy)]
+struct ObsView<'a> {
+    obs: &'a [f32],
+    n: usize,
+    n_obs: usize,
+    /// The first robot of a full block of consecutive robots.
+    start: Option<usize>,
+}
+
+impl ObsView<'_> {
+    /// Slot `src` of the block: observation `src` of each lane, or an earlier node's values.
+    #[inline(always)]
+    fn slot<'s>(&'s self, slots: &'s [[f32; LANES]; SLOTS], src: usize) -> &'s [f32; LANES] {
+        match self.start {
+            Some(s) if src < self.n_obs => {
+                let at = src * self.n + s;
+                // In range: `act` checked `obs.len() == n_obs * n`, and the block is full.
+                self.obs
+                    .get(at..at + LANES)
+                    .and_then(|c| <&[f32; LANES]>::try_from(c).ok())
+                    .unwrap_or(&slots[src])
+            }
+            _ => &slots[src],
+        }
+    }
+}
+
+/// Lanes of a unit's sum kept in registers at a time (four AVX2 registers).
+const QUARTER: usize = 32;
+const _: () = assert!(LANES.is_multiple_of(QUARTER));
+
 /// Runs a flat program over one block. `FAST` picks the transcendental kernels.
 #[inline(always)]
-fn run_instrs<const FAST: bool>(instrs: &[Instr], b: &mut Block) {
-    for ins in instrs {
+fn run_instrs<const FAST: bool>(instrs: &[Instr], view: &ObsView<'_>, b: &mut Block) {
+    let mut rest = instrs;
+    while let Some((ins, tail)) = rest.split_first() {
+        rest = tail;
         match *ins {
-            Instr::Init(v) => b.acc = [v; LANES],
+            Instr::Init(v) => {
+                // A unit's terms run in one loop per quarter of the block, the sum in a local
+                // of four registers (through `b.acc` every term loaded and stored the whole
+                // sum, and a whole block's sum does not fit the registers).
+                let run = rest
+                    .iter()
+                    .position(|i| !matches!(i, Instr::Term { .. } | Instr::Const(_)))
+                    .unwrap_or(rest.len());
+                let (terms, tail) = rest.split_at(run);
+                rest = tail;
+                // The unit's end, fused: its sum plus the bias goes straight to the argument or
+                // the expression it feeds (one pass over the lanes fewer).
+                let (dst, bias) = match rest.first() {
+                    Some(&Instr::Arg { k, bias }) => (b.args.get_mut(k as usize), bias),
+                    _ => (None, 0.0),
+                };
+                let fused = dst.is_some();
+                let dst = match dst {
+                    Some(d) => d,
+                    None => &mut b.acc,
+                };
+                if fused {
+                    rest = &rest[1..];
+                }
+                for (q, out) in dst.chunks_exact_mut(QUARTER).enumerate() {
+                    let mut acc = [v; QUARTER];
+                    for ins in terms {
+                        match *ins {
+                            Instr::Term { src, coef } => {
+                                let x =
+                                    &view.slot(&b.slots, src as usize)[q * QUARTER..][..QUARTER];
+                                for (a, &x) in acc.iter_mut().zip(x) {
+                                    // Unfused in fast mode too: the sums stay exact mode's,
+                                    // so only the kernels differ (a fused sum moves an
+                                    // argument of a division or an `ifelse` across its edge).
+                                    *a += coef * x;
+                                }
+                            }
+                            Instr::Const(v) => {
+                                for a in acc.iter_mut() {
+                                    *a += v;
+                                }
+                            }
+                            _ => {}
+                        }
+                    }
+                    if fused {
+                        for (o, &a) in out.iter_mut().zip(&acc) {
+                            *o = a + bias;
+                        }
+                    } else {
+                        out.copy_from_slice(&acc);
+                    }
+                }
+            }
             Instr::Term { src, coef } => {
-                let x = &b.slots[src as usize];
+                let x = view.slot(&b.slots, src as usize);
                 for (a, &x) in b.acc.iter_mut().zip(x) {
                     *a += coef * x;
                 }
@@ -932,6 +1075,7 @@ fn run_instrs_lanes<const FAST: bool>(
     instrs: &[Instr],
     coefs: &[f32],
     bases: &[u32; LANES],
+    view: &ObsView<'_>,
     b: &mut Block,
 ) {
     let mut c = [0.0f32; LANES];
@@ -949,7 +1093,7 @@ fn run_instrs_lanes<const FAST: bool>(
         match *ins {
             Instr::Init(_) => b.acc = c,
             Instr::Term { src, .. } => {
-                let x = &b.slots[src as usize];
+                let x = view.slot(&b.slots, src as usize);
                 for l in 0..LANES {
                     b.acc[l] += c[l] * x[l];
                 }

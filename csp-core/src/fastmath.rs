@@ -3,7 +3,8 @@
 //!
 //! Each kernel is straight-line arithmetic, bit manipulation and selects (no calls, no
 //! data-dependent branches on the common path), so a loop over a block of lanes compiles to SIMD
-//! code. They are not bit-identical to `libm`; exact mode uses `libm` per lane instead and is the
+//! code. Polynomials run in fused multiply-adds ([`fma`]): one instruction each in the batch
+//! API's AVX2 + FMA build, and the same bits from `fmaf` anywhere else. They are not bit-identical to `libm`; exact mode uses `libm` per lane instead and is the
 //! only mode the device uses by default.
 //!
 //! Error against `libm`, measured as `|fast - libm| / max(1, |libm|)` (absolute where the result
@@ -16,11 +17,11 @@
 //! | kernel | bound | how |
 //! |---|---:|---|
 //! | [`exp`] | 1e-6 | `2^k * p(r)`, `r = x - k ln 2` in two parts, degree-7 polynomial |
-//! | [`tanh`] | 1e-6 | rational function of degree 13 over 6 (Eigen's form), `+-1` beyond 7.9 |
+//! | [`tanh`] | 1e-6 | rational function of degree 13 over 6 (Eigen's form) in fused multiply-adds ([`fma`]), `+-1` beyond 7.9 |
 //! | [`safe_log`] | 1e-6 | exponent and mantissa, `2 atanh(s)` series of degree 9 |
 //! | [`sin`], [`cos`] | 1e-6 | reduction by `pi/2` in three parts, degree-9 and degree-10 polynomials; `libm` per lane beyond `|x| > 8192` |
 //!
-//! NaN gives NaN and infinities give what `libm` gives (`exp(-inf) = 0`, `tanh(+-inf) = +-1`,
+//! NaN gives NaN, and infinities give what `libm` gives (`exp(-inf) = 0`, `tanh(+-inf) = +-1`,
 //! `sin(inf) = NaN`), so the batch API's finiteness checks see the same errors in both modes.
 
 // Clamps are written out because they must keep NaN and compile to selects; the constants carry
@@ -45,6 +46,21 @@ fn round_magic(v: f32) -> (f32, u32) {
     (t - MAGIC, t.to_bits())
 }
 
+/// `a * b + c` rounded once: the CPU's fused multiply-add where the caller was compiled with it
+/// (the batch API's AVX2 + FMA build), the correctly rounded `fmaf` otherwise. Both give the same
+/// bits, so fast mode's results do not depend on the CPU, only its speed does.
+#[inline(always)]
+pub fn fma(a: f32, b: f32, c: f32) -> f32 {
+    #[cfg(feature = "std")]
+    {
+        a.mul_add(b, c)
+    }
+    #[cfg(not(feature = "std"))]
+    {
+        libm::fmaf(a, b, c)
+    }
+}
+
 /// `2^k` for `-126 <= k <= 127` from its exponent bits.
 #[inline(always)]
 fn pow2i(k: i32) -> f32 {
@@ -67,12 +83,14 @@ pub fn exp(x: f32) -> f32 {
     };
     let (k, bits) = round_magic(c * LOG2E);
     let r = (c - k * LN2_HI) - k * LN2_LO;
-    let p = 1.0
-        + r * (1.0
-            + r * (0.5
-                + r * (1.0 / 6.0
-                    + r * (1.0 / 24.0
-                        + r * (1.0 / 120.0 + r * (1.0 / 720.0 + r * (1.0 / 5040.0)))))));
+    // Horner's scheme in fused multiply-adds, as in every kernel here.
+    let t = fma(r, 1.0 / 5040.0, 1.0 / 720.0);
+    let t = fma(r, t, 1.0 / 120.0);
+    let t = fma(r, t, 1.0 / 24.0);
+    let t = fma(r, t, 1.0 / 6.0);
+    let t = fma(r, t, 0.5);
+    let t = fma(r, t, 1.0);
+    let p = fma(r, t, 1.0);
     // k in [-150, 129]: scale in two halves so that each is a normal power of two and the
     // product over- or underflows as e^x does.
     let ki = (bits as i32).wrapping_sub(0x4B40_0000);
@@ -105,8 +123,14 @@ pub fn tanh(x: f32) -> f32 {
         x
     };
     let x2 = c * c;
-    let p = c * (A1 + x2 * (A3 + x2 * (A5 + x2 * (A7 + x2 * (A9 + x2 * (A11 + x2 * A13))))));
-    let q = B0 + x2 * (B2 + x2 * (B4 + x2 * B6));
+    // Horner's scheme in fused multiply-adds: ten roundings fewer, and half the instructions.
+    let p = fma(x2, A13, A11);
+    let p = fma(x2, p, A9);
+    let p = fma(x2, p, A7);
+    let p = fma(x2, p, A5);
+    let p = fma(x2, p, A3);
+    let p = c * fma(x2, p, A1);
+    let q = fma(x2, fma(x2, fma(x2, B6, B4), B2), B0);
     let r = p / q;
     let t = if x < 0.0 { -x } else { x };
     let one = if x < 0.0 { -1.0 } else { 1.0 };
@@ -134,8 +158,10 @@ pub fn safe_log(x: f32) -> f32 {
     let f = m - 1.0;
     let s = f / (2.0 + f);
     let s2 = s * s;
-    let series =
-        2.0 * s * (1.0 + s2 * (1.0 / 3.0 + s2 * (1.0 / 5.0 + s2 * (1.0 / 7.0 + s2 / 9.0))));
+    let t = fma(s2, 1.0 / 9.0, 1.0 / 7.0);
+    let t = fma(s2, t, 1.0 / 5.0);
+    let t = fma(s2, t, 1.0 / 3.0);
+    let series = 2.0 * s * fma(s2, t, 1.0);
     let r = e * LN2_HI + (series + e * LN2_LO);
     if y == f32::INFINITY || y.is_nan() {
         y
@@ -171,13 +197,15 @@ fn trig_reduced(x: f32, cosine: bool) -> f32 {
     let (k, bits) = round_magic(x * TWO_OVER_PI);
     let r = ((x - k * P1) - k * P2) - k * P3;
     let r2 = r * r;
-    let s = r + r
-        * r2
-        * (-1.0 / 6.0 + r2 * (1.0 / 120.0 + r2 * (-1.0 / 5040.0 + r2 * (1.0 / 362_880.0))));
-    let c = 1.0
-        + r2 * (-0.5
-            + r2 * (1.0 / 24.0
-                + r2 * (-1.0 / 720.0 + r2 * (1.0 / 40_320.0 + r2 * (-1.0 / 3_628_800.0)))));
+    let t = fma(r2, 1.0 / 362_880.0, -1.0 / 5040.0);
+    let t = fma(r2, t, 1.0 / 120.0);
+    let t = fma(r2, t, -1.0 / 6.0);
+    let s = fma(r * r2, t, r);
+    let t = fma(r2, -1.0 / 3_628_800.0, 1.0 / 40_320.0);
+    let t = fma(r2, t, -1.0 / 720.0);
+    let t = fma(r2, t, 1.0 / 24.0);
+    let t = fma(r2, t, -0.5);
+    let c = fma(r2, t, 1.0);
     // Quadrant: sin(x) = [s, c, -s, -c][q], cos(x) = sin(x + pi/2).
     let q = bits.wrapping_add(u32::from(cosine)) & 3;
     let v = if q & 1 == 0 { s } else { c };
@@ -294,10 +322,18 @@ mod tests {
                 assert!(e <= MAX_ERROR, "{name}: error {e:e} at x = {x:e}");
             }
         }
-        // NaN and the infinities give exactly libm's value (NaN for NaN).
+        // NaN gives NaN, and an infinity gives libm's value where that is an infinity, 0 or
+        // +-1 (a finite value, `safe_exp`'s e^4 and e^-10, within the bound), so the batch
+        // API's finiteness checks see the same errors in both modes.
         for x in [f32::NAN, f32::INFINITY, f32::NEG_INFINITY] {
             for (name, fast, exact) in KERNELS {
-                assert_eq!(error(fast(x), exact(x)), 0.0, "{name}({x})");
+                let (f, e) = (fast(x), exact(x));
+                assert_eq!(f.is_nan(), e.is_nan(), "{name}({x})");
+                assert_eq!(f.is_finite(), e.is_finite(), "{name}({x})");
+                if e.is_infinite() || e == 0.0 || e.abs() == 1.0 {
+                    assert_eq!(f.to_bits(), e.to_bits(), "{name}({x})");
+                }
+                assert!(error(f, e) <= MAX_ERROR, "{name}({x})");
             }
         }
     }
