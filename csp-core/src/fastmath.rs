@@ -308,6 +308,43 @@ mod tests {
         worst
     }
 
+    /// [`fma`]'s two forms give the same bits: the CPU's (or std's) fused multiply-add and
+    /// `libm::fmaf`, both rounded once, on random triples and the edges (fast mode's results
+    /// must not depend on which one a build uses).
+    #[test]
+    fn both_forms_of_fma_agree_bit_for_bit() {
+        let mut state = 0x2545_F491_4F6C_DD1Du64;
+        let mut next = || {
+            state ^= state << 13;
+            state ^= state >> 7;
+            state ^= state << 17;
+            f32::from_bits((state >> 32) as u32)
+        };
+        let edges = [
+            0.0f32,
+            -0.0,
+            1.0,
+            -1.0,
+            f32::MIN_POSITIVE,
+            1e-45,
+            f32::MAX,
+            f32::INFINITY,
+            f32::NAN,
+        ];
+        for i in 0..2_000_000 {
+            let (a, b, c) = if i < 729 {
+                (edges[i % 9], edges[i / 9 % 9], edges[i / 81 % 9])
+            } else {
+                (next(), next(), next())
+            };
+            let (x, y) = (a.mul_add(b, c), libm::fmaf(a, b, c));
+            assert!(
+                x.to_bits() == y.to_bits() || (x.is_nan() && y.is_nan()),
+                "fma({a:e}, {b:e}, {c:e}): {x:e} vs {y:e}"
+            );
+        }
+    }
+
     #[test]
     fn fast_mode_error_is_within_the_documented_bounds() {
         let worst = sweep(257);
