@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# Fuzzes policy-bank decoding and evaluation with libFuzzer (cargo fuzz), seeded with the real
+# Fuzzes policy-bank and adapter decoding (and what runs on whatever decodes) with libFuzzer (cargo fuzz), seeded with the real
 # banks the repository holds. Not part of `scripts/test.sh` (it needs nightly Rust); the stable
 # regression test `csp-core/tests/fuzz_regressions.rs` replays every finding on each test run.
 #
@@ -29,10 +29,28 @@ for b in csp-embedded/banks/*.bin fuzz/regressions/blob/* runs/*/bank.bin; do
 done
 cp fuzz/regressions/payload/* fuzz/corpus/payload/ 2>/dev/null || true
 
+# The adapter targets' seeds: every adapter a run folder holds (`csp export RUN --adapter
+# runs/NAME/adapter.bin`), whole and without its frame.
+mkdir -p fuzz/corpus/adapter fuzz/corpus/adapter_payload
+for a in runs/*/adapter.bin fuzz/regressions/adapter/*; do
+  [ -f "$a" ] || continue
+  name=$(tr '/' '_' <<<"$a")
+  cp "$a" "fuzz/corpus/adapter/$name"
+  tail -c +17 "$a" > "fuzz/corpus/adapter_payload/$name.payload"
+done
+cp fuzz/regressions/adapter-payload/* fuzz/corpus/adapter_payload/ 2>/dev/null || true
+
 cd fuzz
 for target in blob payload; do
   echo "== fuzz target $target: $runs executions"
   # -max_len covers the largest committed bank with room to grow.
   cargo +nightly fuzz run "$target" --release "corpus/$target" -- \
     -runs="$runs" -max_len=8192 -print_final_stats=1 -rss_limit_mb=4096
+done
+# An adapter at CartPole's quick sizes is about 350 KB; the fuzzer mostly mutates its header, so
+# a smaller limit keeps each execution short while covering every header field.
+for target in adapter adapter_payload; do
+  echo "== fuzz target $target: $runs executions"
+  cargo +nightly fuzz run "$target" --release "corpus/$target" -- \
+    -runs="$runs" -max_len=65536 -print_final_stats=1 -rss_limit_mb=4096
 done

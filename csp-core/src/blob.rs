@@ -411,6 +411,20 @@ impl<const P: usize, const N: usize> ServingBank<P, N> {
         Ok(())
     }
 
+    /// Builds the next bank in the spare slot: `build` gets the serving bank and the spare one
+    /// and, when it succeeds, the spare becomes the serving bank in one step (an index change).
+    /// On error the serving bank is unchanged (on-device adaptation builds its banks this way).
+    pub fn update_with<E>(
+        &mut self,
+        build: impl FnOnce(&PolicyBank<P, N>, &mut PolicyBank<P, N>) -> Result<(), E>,
+    ) -> Result<(), E> {
+        let [a, b] = &mut self.banks;
+        let (serving, spare) = if self.active == 0 { (&*a, b) } else { (&*b, a) };
+        build(serving, spare)?;
+        self.active = 1 - self.active;
+        Ok(())
+    }
+
     /// The serving bank (empty before the first good update).
     pub fn bank(&self) -> &PolicyBank<P, N> {
         &self.banks[self.active]

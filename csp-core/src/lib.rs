@@ -14,6 +14,8 @@
 //!   compiler's soft float on the Arm cores without an FPU (Cortex-M0, M3);
 //! - [`expr`] and [`cost`]: readable formulas and operation counts;
 //! - [`blob`]: the postcard blob format that carries a bank to the device;
+//! - [`adapter`] and [`adapt`]: the adapter blob (encoder, generator, selector) and adaptation on
+//!   the device, from its own transitions to its own compiled policy;
 //! - `plants` (feature `plants`): plant dynamics shared by host training and the device.
 //!
 //! ```
@@ -45,6 +47,8 @@
 // One unsafe call in all: the batch API's AVX2 entry, after runtime detection (feature `std`).
 #![deny(unsafe_code)]
 
+pub mod adapt;
+pub mod adapter;
 pub mod arch;
 pub mod bank;
 pub mod batch;
