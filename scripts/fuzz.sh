@@ -1,7 +1,9 @@
 #!/usr/bin/env bash
-# Fuzzes policy-bank and adapter decoding (and what runs on whatever decodes) with libFuzzer (cargo fuzz), seeded with the real
-# banks the repository holds. Not part of `scripts/test.sh` (it needs nightly Rust); the stable
-# regression test `csp-core/tests/fuzz_regressions.rs` replays every finding on each test run.
+# Fuzzes policy-bank and adapter decoding (and what runs on whatever decodes) with libFuzzer
+# (cargo fuzz), seeded with the real banks and adapters the repository holds. Not part of
+# `scripts/test.sh` (it needs nightly Rust); the stable regression tests
+# `csp-core/tests/fuzz_regressions.rs` and `csp-core/tests/adapter.rs` replay every finding on
+# each test run.
 #
 #   bash scripts/fuzz.sh [RUNS]      # default 10,000,000 executions
 #
