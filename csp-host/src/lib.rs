@@ -5,6 +5,7 @@
 #![forbid(unsafe_code)]
 
 pub mod adapt;
+pub mod adapter;
 pub mod bank;
 pub mod cli;
 pub mod compare;

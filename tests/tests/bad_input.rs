@@ -61,6 +61,26 @@ fn every_subcommand_rejects_bad_input_by_name_and_changes_nothing() {
             .args(["--episodes", "1", "--out"])
             .arg(&bank),
     );
+    // An adapter and an adapted bank among the protected files: failed `csp adapt` runs must
+    // leave both as they are.
+    let adapter = keep.join("adapter.bin");
+    run_ok(
+        "csp export --adapter",
+        csp()
+            .arg("export")
+            .arg(&csp_run)
+            .arg("--adapter")
+            .arg(&adapter),
+    );
+    let adapted = keep.join("adapted.bin");
+    run_ok(
+        "csp adapt --prior",
+        csp()
+            .arg("adapt")
+            .arg(&adapter)
+            .args(["--prior", "--out"])
+            .arg(&adapted),
+    );
     let generated = keep.join("policy.c");
     run_ok(
         "csp codegen",
@@ -100,6 +120,43 @@ fn every_subcommand_rejects_bad_input_by_name_and_changes_nothing() {
     std::fs::write(bad.join("not-json.json"), "[[0.5], oops").unwrap();
     std::fs::write(bad.join("good-actions.json"), "[[0.5], [-0.5]]").unwrap();
     std::fs::write(bad.join("lunar-actions.json"), "[[0.5, 0.0], [-0.5, 0.9]]").unwrap();
+    let good_adapter = std::fs::read(&adapter).unwrap();
+    let mut flipped_adapter = good_adapter.clone();
+    flipped_adapter[40] ^= 0x10;
+    std::fs::write(bad.join("flipped-adapter.bin"), &flipped_adapter).unwrap();
+    let mut future_adapter = good_adapter.clone();
+    future_adapter[4..6].copy_from_slice(&9u16.to_le_bytes());
+    std::fs::write(bad.join("future-adapter.bin"), &future_adapter).unwrap();
+    let row = |a: &str| {
+        format!(
+            r#"{{"obs": [0, 0, 0.01, 0], "action": {a}, "reward": 1, "next_obs": [0, 0, 0.01, 0]}}"#
+        )
+    };
+    std::fs::write(
+        bad.join("far-action.json"),
+        format!("[{}, {}]", row("[0.5]"), row("[1.5]")),
+    )
+    .unwrap();
+    std::fs::write(
+        bad.join("short-obs.json"),
+        r#"[{"obs": [0, 0], "action": 0, "reward": 1, "next_obs": [0, 0]}]"#,
+    )
+    .unwrap();
+    std::fs::write(
+        bad.join("no-reward.csv"),
+        "obs_0,obs_1,obs_2,obs_3,action_0,next_obs_0,next_obs_1,next_obs_2,next_obs_3
+0,0,0,0,0,0,0,0,0
+",
+    )
+    .unwrap();
+    std::fs::write(
+        bad.join("nan.csv"),
+        "obs_0,obs_1,obs_2,obs_3,action_0,reward,next_obs_0,next_obs_1,next_obs_2,next_obs_3
+0,0,NaN,0,0,1,0,0,0,0
+",
+    )
+    .unwrap();
+    std::fs::write(bad.join("no-transitions.json"), "[]").unwrap();
     let empty_dir = bad.join("empty-dir");
     std::fs::create_dir_all(&empty_dir).unwrap();
 
@@ -165,6 +222,7 @@ fn every_subcommand_rejects_bad_input_by_name_and_changes_nothing() {
 
     let p = |p: &Path| p.display().to_string();
     let (csp_s, pearl_s, bank_s) = (p(&csp_run), p(&pearl_run), p(&bank));
+    let (adapter_s, adapted_s) = (p(&adapter), p(&adapted));
     let (grid_s, future_s, deleted_s) = (p(&grid), p(&future_grid), p(&deleted_grid));
     let grid_out = p(&bad.join("grid-out"));
     let ck_s = p(&csp_run.join("checkpoint.bin"));
@@ -523,6 +581,192 @@ fn every_subcommand_rejects_bad_input_by_name_and_changes_nothing() {
             &["some", "test", "train"],
         ),
         case(&["export", &cut_s, "--out", &bank_s], 1, &["checkpoint"]),
+        case(
+            &["export", &pearl_s, "--adapter", &bad_s("a.bin")],
+            1,
+            &["pearl", "csp"],
+        ),
+        case(&["export", &csp_s], 2, &["--out", "--adapter"]),
+        // adapt: every failure leaves the protected adapted bank as it was.
+        case(
+            &["adapt", &adapter_s, "--out", &adapted_s],
+            2,
+            &["--transitions", "--prior"],
+        ),
+        case(
+            &["adapt", &missing, "--prior", "--out", &adapted_s],
+            1,
+            &["missing.bin"],
+        ),
+        case(
+            &["adapt", &bank_s, "--prior", "--out", &adapted_s],
+            1,
+            &["policy bank, not an adapter"],
+        ),
+        case(
+            &["adapt", &ck_s, "--prior", "--out", &adapted_s],
+            1,
+            &["checkpoint"],
+        ),
+        case(
+            &[
+                "adapt",
+                &bad_s("flipped-adapter.bin"),
+                "--prior",
+                "--out",
+                &adapted_s,
+            ],
+            1,
+            &["checksum"],
+        ),
+        case(
+            &[
+                "adapt",
+                &bad_s("future-adapter.bin"),
+                "--prior",
+                "--out",
+                &adapted_s,
+            ],
+            1,
+            &["version 9"],
+        ),
+        case(
+            &[
+                "adapt",
+                &adapter_s,
+                "--transitions",
+                &missing,
+                "--out",
+                &adapted_s,
+            ],
+            1,
+            &["missing.bin"],
+        ),
+        case(
+            &[
+                "adapt",
+                &adapter_s,
+                "--transitions",
+                &bad_s("not-json.json"),
+                "--out",
+                &adapted_s,
+            ],
+            1,
+            &["not-json.json", "not valid JSON"],
+        ),
+        case(
+            &[
+                "adapt",
+                &adapter_s,
+                "--transitions",
+                &bad_s("far-action.json"),
+                "--out",
+                &adapted_s,
+            ],
+            1,
+            &["transition 1", "outside [-1, 1]"],
+        ),
+        case(
+            &[
+                "adapt",
+                &adapter_s,
+                "--transitions",
+                &bad_s("short-obs.json"),
+                "--out",
+                &adapted_s,
+            ],
+            1,
+            &["transition 0", "\"obs\" has 2 values", "takes 4"],
+        ),
+        case(
+            &[
+                "adapt",
+                &adapter_s,
+                "--transitions",
+                &bad_s("no-reward.csv"),
+                "--out",
+                &adapted_s,
+            ],
+            1,
+            &["no column `reward`"],
+        ),
+        case(
+            &[
+                "adapt",
+                &adapter_s,
+                "--transitions",
+                &bad_s("nan.csv"),
+                "--out",
+                &adapted_s,
+            ],
+            1,
+            &["transition 0", "non-finite"],
+        ),
+        case(
+            &[
+                "adapt",
+                &adapter_s,
+                "--transitions",
+                &bad_s("no-transitions.json"),
+                "--out",
+                &adapted_s,
+            ],
+            1,
+            &["no transitions"],
+        ),
+        case(
+            &[
+                "adapt",
+                &adapter_s,
+                "--transitions",
+                &bad_s("good-actions.json"),
+                "--out",
+                &adapted_s,
+            ],
+            1,
+            &["transition 0", "not an object"],
+        ),
+        case(
+            &[
+                "adapt",
+                &adapter_s,
+                "--prior",
+                "--out",
+                &adapted_s,
+                "--env",
+                "lunarlander-g",
+            ],
+            1,
+            &["4 observation values", "lunarlander-g"],
+        ),
+        case(
+            &[
+                "adapt",
+                &adapter_s,
+                "--prior",
+                "--out",
+                &adapted_s,
+                "--env",
+                cp,
+                "--task-index",
+                "500",
+            ],
+            1,
+            &["not 500"],
+        ),
+        case(
+            &[
+                "adapt",
+                &adapter_s,
+                "--prior",
+                "--out",
+                &adapted_s,
+                "--task-index",
+                "1",
+            ],
+            2,
+            &["--env"],
+        ),
         // show
         case(&["show", &missing], 1, &["missing.bin"]),
         case(&["show", &ck_s], 1, &["not a CSP policy bank"]),

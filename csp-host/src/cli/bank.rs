@@ -14,6 +14,7 @@ Examples:
   csp export runs/csp-s0 --tasks test --out bank.bin
   csp export runs/csp-s0 --mask best-of-8 --compare bernoulli,threshold --out bank.bin
   csp export runs/csp-s0 --out bank.bin --cross results/cross
+  csp export runs/csp-s0 --adapter adapter.bin
 
 For each task the agent collects context as the evaluation protocol does, infers z, and the
 generator and selector give the coefficients and the mask; csp-core compiles them to the live
@@ -21,7 +22,11 @@ paths. Each compiled policy then runs on its own task beside the full agent, and
 both returns. Every task is also run with every other task's exported policy: the `gain` column
 is the own policy's return minus the mean of the others' on that task (the adaptation gain; near
 zero means the context changes nothing that matters). The bank file is written atomically; an
-existing file is only replaced on success.";
+existing file is only replaced on success.
+
+--adapter writes the agent's context encoder, parameter generator and path selector instead (or
+as well, with --out): what a device needs to infer a new task from its own transitions and build
+its own policy (`csp adapt --help`). It runs nothing, so it takes a second.";
 
 /// Which tasks `csp export` takes.
 #[derive(Clone, Copy, Debug, ValueEnum)]
@@ -37,6 +42,7 @@ pub enum TasksArg {
 /// Arguments of `csp export`.
 #[derive(Args)]
 #[command(after_help = EXPORT_EXAMPLES)]
+#[command(group(clap::ArgGroup::new("output").required(true).multiple(true).args(["out", "adapter"])))]
 pub struct ExportArgs {
     /// A CSP run folder (made by `csp train --policy csp`).
     run: PathBuf,
@@ -61,7 +67,11 @@ pub struct ExportArgs {
     seed: u64,
     /// Output bank file.
     #[arg(long, value_name = "FILE")]
-    out: PathBuf,
+    out: Option<PathBuf>,
+    /// Write the adapter (encoder, generator and selector weights, for `csp adapt` and the
+    /// device) to this file.
+    #[arg(long, value_name = "FILE")]
+    adapter: Option<PathBuf>,
     /// Also write the per-task returns as CSV.
     #[arg(long, value_name = "FILE")]
     csv: Option<PathBuf>,
@@ -83,6 +93,24 @@ fn parse_choice(s: &str) -> Result<MaskChoice, String> {
 
 /// Runs `csp export`.
 pub fn export(args: ExportArgs) -> CliResult {
+    if let Some(path) = &args.adapter {
+        let agent = crate::train::CspAgent::load(&crate::train::RunDir::open(&args.run))?;
+        let bytes = crate::adapter::adapter_bytes(&agent.policy, &agent.nets.encoder)?;
+        crate::adapter::write_adapter(path, &bytes)?;
+        let a = csp_core::adapter::Adapter::decode(&bytes)?;
+        outln!(
+            "wrote {} ({} bytes: encoder {:?}, generator {:?} per network, latent {}, {} action dim(s), f32)",
+            path.display(),
+            bytes.len(),
+            a.encoder_hidden(),
+            a.generator_hidden(),
+            a.latent_dim(),
+            a.n_actions()
+        )?;
+    }
+    let Some(out) = args.out.clone() else {
+        return Ok(());
+    };
     let mut choices = vec![parse_choice(&args.mask)?];
     for c in &args.compare {
         let c = parse_choice(c)?;
@@ -103,7 +131,7 @@ pub fn export(args: ExportArgs) -> CliResult {
         args.seed,
         args.cross.is_some(),
     )?;
-    write_bank(&args.out, &bank)?;
+    write_bank(&out, &bank)?;
     let names: Vec<String> = choices.iter().map(MaskChoice::name).collect();
     outln!(
         "{:<6} {:<36} {:>8} {} {:>8}",
@@ -171,7 +199,7 @@ pub fn export(args: ExportArgs) -> CliResult {
     )?;
     outln!(
         "wrote {} ({} policies, mask {}, {} episodes per return)",
-        args.out.display(),
+        out.display(),
         bank.len(),
         names[0],
         report.episodes

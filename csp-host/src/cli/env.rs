@@ -2,6 +2,7 @@
 //! for debugging and for comparison with Gymnasium).
 
 use super::CliResult;
+use crate::adapter::LoggedTransition;
 use crate::envs::{self, EnvSpec, MetaEnv};
 use clap::{Args, Subcommand};
 use std::fmt::Write as _;
@@ -85,6 +86,13 @@ Examples:
   echo '[[0.1, -0.2, 0.3], [0, 0, 0]]' > hop.json     # MuJoCo envs: build with --features mujoco
   csp env rollout --env hopper-params --task '{\"body_mass.torso\": 1.0}' \\
       --state '{\"qpos\": [0, 1.25, 0, 0, 0, 0], \"qvel\": [0, 0, 0, 0, 0, 0]}' --actions hop.json
+  csp env rollout --env cartpole-fl-ood --task-index 45 --bank prior.bin --steps 200 \\
+      --transitions-out log.json
+
+With --bank the actions come from a policy bank's compiled policy (--context picks it, else the
+first) for --steps steps; an episode that ends is followed by a reset (seeded --seed + 1, + 2, ...)
+until the steps are done. --transitions-out logs every step as {\"obs\", \"action\", \"reward\",
+\"next_obs\"} (the action clipped to [-1, 1] as played), the file `csp adapt --transitions` reads.
 
 Output of the first example (one object per action; the f32 observations are written exactly, as
 the f64 numbers they convert to, so Python reads the same values Gymnasium returns):
@@ -120,8 +128,25 @@ pub struct RolloutArgs {
     state: Option<String>,
     /// JSON file with the actions: an array with one entry per step, each an array of A numbers
     /// or, for one-dimensional actions, a plain number. `-` reads standard input.
+    #[arg(
+        long,
+        value_name = "FILE",
+        required_unless_present = "bank",
+        conflicts_with = "bank"
+    )]
+    actions: Option<PathBuf>,
+    /// Act with a policy bank's compiled policy instead of an actions file.
     #[arg(long, value_name = "FILE")]
-    actions: PathBuf,
+    bank: Option<PathBuf>,
+    /// The context id of the bank's policy to act with (default: its first policy).
+    #[arg(long, value_name = "ID", requires = "bank")]
+    context: Option<u32>,
+    /// Steps to play with --bank (default: the env's episode length).
+    #[arg(long, value_name = "N", requires = "bank")]
+    steps: Option<usize>,
+    /// Also write the transitions as JSON (`csp adapt --transitions` reads it).
+    #[arg(long, value_name = "FILE")]
+    transitions_out: Option<PathBuf>,
     /// Stop after the first step that sets `terminated` or `truncated`.
     #[arg(long)]
     stop_on_done: bool,
@@ -253,16 +278,55 @@ fn rollout(args: RolloutArgs) -> CliResult {
         }
         (None, None) => env.set_task_params(&spec.task_from_json(&serde_json::json!({}))?)?,
     }
-    let actions = read_actions(&args.actions, env.action_dim())?;
-    match &args.state {
-        Some(text) => {
-            env.reset_to_state(&parse_json("state", text)?)?;
+    let actions = match &args.actions {
+        Some(path) => Some(read_actions(path, env.action_dim())?),
+        None => None,
+    };
+    let obs = match &args.state {
+        Some(text) => env.reset_to_state(&parse_json("state", text)?)?,
+        None => env.reset(args.seed),
+    };
+    let mut log = Vec::new();
+    let lines = match (&actions, &args.bank) {
+        (Some(actions), _) => play(env.as_mut(), obs, actions, args.stop_on_done, &mut log)?,
+        (None, Some(path)) => {
+            let bank = crate::bank::read_bank(path)?;
+            if (bank.n_obs(), bank.n_actions()) != (spec.obs_dim, spec.action_dim) {
+                return Err(format!(
+                    "{}: its policies read {} observation values and give {} actions, {} has {} and {}",
+                    path.display(),
+                    bank.n_obs(),
+                    bank.n_actions(),
+                    spec.id,
+                    spec.obs_dim,
+                    spec.action_dim
+                )
+                .into());
+            }
+            let policy = match args.context {
+                Some(id) => bank
+                    .select(id)
+                    .map_err(|_| format!("{}: no policy for context {id}", path.display()))?,
+                None => bank
+                    .policy(0)
+                    .ok_or_else(|| format!("{}: the bank holds no policy", path.display()))?,
+            };
+            let steps = args.steps.unwrap_or(spec.max_path_length);
+            play_policy(
+                env.as_mut(),
+                obs,
+                &policy,
+                steps,
+                args.seed,
+                args.stop_on_done,
+                &mut log,
+            )?
         }
-        None => {
-            env.reset(args.seed);
-        }
+        (None, None) => unreachable!("clap requires --actions or --bank"),
+    };
+    if let Some(path) = &args.transitions_out {
+        crate::adapter::write_transitions(path, &log)?;
     }
-    let lines = play(env.as_mut(), &actions, args.stop_on_done)?;
     outln!("[\n{}\n]", lines.join(",\n"))?;
     Ok(())
 }
@@ -304,24 +368,76 @@ fn random(args: RandomArgs) -> CliResult {
     Ok(())
 }
 
-/// Plays `actions` and returns one JSON object (as text) per step.
+/// Plays `actions` from observation `obs` and returns one JSON object (as text) per step; every
+/// transition goes into `log`.
 fn play(
     env: &mut dyn MetaEnv,
+    mut obs: Vec<f32>,
     actions: &[Vec<f32>],
     stop_on_done: bool,
+    log: &mut Vec<LoggedTransition>,
 ) -> Result<Vec<String>, String> {
     let mut lines = Vec::with_capacity(actions.len());
     for (t, a) in actions.iter().enumerate() {
         let step = env.step(a).map_err(|e| format!("step {t}: {e}"))?;
-        let line = serde_json::json!({
-            "obs": step.obs,
-            "reward": step.reward,
-            "terminated": step.terminated,
-            "truncated": step.truncated,
+        lines.push(step_line(&step));
+        log.push(LoggedTransition {
+            obs: std::mem::replace(&mut obs, step.obs.clone()),
+            // As the env plays it (and the trainer stores it): clipped to [-1, 1].
+            action: a.iter().map(|x| x.clamp(-1.0, 1.0)).collect(),
+            reward: step.reward as f32,
+            next_obs: step.obs.clone(),
         });
-        lines.push(line.to_string());
         if stop_on_done && (step.terminated || step.truncated) {
             break;
+        }
+    }
+    Ok(lines)
+}
+
+fn step_line(step: &envs::Step) -> String {
+    serde_json::json!({
+        "obs": step.obs,
+        "reward": step.reward,
+        "terminated": step.terminated,
+        "truncated": step.truncated,
+    })
+    .to_string()
+}
+
+/// Plays a compiled policy for `steps` steps from `obs`, resetting (seeded `seed + k`) after an
+/// episode ends unless `stop_on_done`; every transition goes into `log`.
+fn play_policy(
+    env: &mut dyn MetaEnv,
+    mut obs: Vec<f32>,
+    policy: &csp_core::PolicyRef<'_, 128, 8192>,
+    steps: usize,
+    seed: u64,
+    stop_on_done: bool,
+    log: &mut Vec<LoggedTransition>,
+) -> Result<Vec<String>, String> {
+    let mut lines = Vec::with_capacity(steps);
+    let mut action = vec![0.0f32; env.action_dim()];
+    let mut resets = 0u64;
+    for t in 0..steps {
+        policy
+            .act(&obs, &mut action)
+            .map_err(|e| format!("step {t}: the policy has no action: {e}"))?;
+        let step = env.step(&action).map_err(|e| format!("step {t}: {e}"))?;
+        lines.push(step_line(&step));
+        let done = step.terminated || step.truncated;
+        log.push(LoggedTransition {
+            obs: std::mem::replace(&mut obs, step.obs.clone()),
+            action: action.clone(),
+            reward: step.reward as f32,
+            next_obs: step.obs,
+        });
+        if done {
+            if stop_on_done {
+                break;
+            }
+            resets += 1;
+            obs = env.reset(seed.wrapping_add(resets));
         }
     }
     Ok(lines)

@@ -20,6 +20,7 @@ macro_rules! outln {
     }};
 }
 
+mod adapt;
 mod bank;
 mod env;
 mod grid;
@@ -51,6 +52,9 @@ enum Command {
     Eval(train::EvalArgs),
     /// Export a trained CSP run as a policy bank: one compiled symbolic policy per task.
     Export(bank::ExportArgs),
+    /// Adapt without a simulator: from an adapter (`csp export --adapter`) and logged
+    /// transitions to a policy bank, with the on-device adaptation code of csp-core.
+    Adapt(adapt::AdaptArgs),
     /// Print a policy bank: per context, the formulas, selected paths and operation counts.
     Show(bank::ShowArgs),
     /// Generate no_std Rust or C99 functions that compute a bank's actions.
@@ -79,6 +83,7 @@ pub fn run() -> ExitCode {
         Command::Config(args) => train::config(args),
         Command::Eval(args) => train::eval(args),
         Command::Export(args) => bank::export(args),
+        Command::Adapt(args) => adapt::adapt(args),
         Command::Show(args) => bank::show(args),
         Command::Codegen(args) => bank::codegen_cmd(args),
         Command::Compare(args) => bank::compare(args),

@@ -162,6 +162,15 @@ impl Ensemble {
         cur
     }
 
+    /// Layer `l` of member `m`: its `[in, out]` weights (input-major) and `out` biases.
+    pub fn member_layer(&self, m: usize, l: usize) -> (&[f32], &[f32]) {
+        let (fi, fo) = (self.sizes[l], self.sizes[l + 1]);
+        (
+            &self.weights[l].data()[m * fi * fo..(m + 1) * fi * fo],
+            &self.biases[l].data()[m * fo..(m + 1) * fo],
+        )
+    }
+
     /// Number of members.
     pub fn members(&self) -> usize {
         self.members

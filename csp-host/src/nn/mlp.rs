@@ -119,6 +119,17 @@ impl Mlp {
         &self.sizes
     }
 
+    /// Layer `l`'s `[in, out]` weights (input-major) and `out` biases, as plain values (the
+    /// adapter export writes them in this order).
+    pub fn layer(&self, l: usize) -> (&[f32], &[f32]) {
+        (self.weights[l].data(), self.biases[l].data())
+    }
+
+    /// Whether a ReLU follows the last layer too.
+    pub fn relu_last(&self) -> bool {
+        self.relu_last
+    }
+
     /// Output size.
     pub fn out_dim(&self) -> usize {
         *self.sizes.last().expect("sizes has at least two entries")

@@ -213,6 +213,11 @@ impl ContextEncoder {
         }
     }
 
+    /// The encoder network (`input -> hidden... -> 2 latent`).
+    pub fn mlp(&self) -> &Mlp {
+        &self.mlp
+    }
+
     /// Size of one context row.
     pub fn input_dim(&self) -> usize {
         self.input_dim

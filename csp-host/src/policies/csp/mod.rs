@@ -264,6 +264,12 @@ impl CspPolicy {
         &self.arch
     }
 
+    /// The generator and selector ensembles, one member per action dimension: coefficients
+    /// (`constw`), biases (`constb`) and selection logits (`score`).
+    pub fn generator_nets(&self) -> [&Ensemble; 3] {
+        [&self.constw, &self.constb, &self.score]
+    }
+
     /// Whether the L1 ablation prunes now (from `hard_epoch` on).
     fn l1_pruning(&self) -> bool {
         self.cfg.selector == Selector::L1 && self.iteration >= self.cfg.hard_epoch
