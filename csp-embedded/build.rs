@@ -106,6 +106,30 @@ fn main() {
         target
     );
     fs::write(out.join("config.rs"), config).expect("write config.rs");
+    adapter(&root, &out);
+}
+
+/// With feature `adapter`: embeds `CSP_ADAPTER` (default `banks/adapter-cartpole.bin`) and its
+/// golden file (`CSP_ADAPTER_GOLDEN`, default the adapter's path with `.golden.rs`), both made
+/// by csp-tools' `make-adapter-golden` on the host, for `tests/adapt_on_target.rs`.
+fn adapter(root: &Path, out: &Path) {
+    println!("cargo:rerun-if-env-changed=CSP_ADAPTER");
+    println!("cargo:rerun-if-env-changed=CSP_ADAPTER_GOLDEN");
+    if env::var_os("CARGO_FEATURE_ADAPTER").is_none() {
+        return;
+    }
+    let path = resolve(root, env::var_os("CSP_ADAPTER").map(PathBuf::from))
+        .unwrap_or_else(|| root.join("banks/adapter-cartpole.bin"));
+    let golden = resolve(root, env::var_os("CSP_ADAPTER_GOLDEN").map(PathBuf::from))
+        .unwrap_or_else(|| path.with_extension("golden.rs"));
+    for p in [&path, &golden] {
+        println!("cargo:rerun-if-changed={}", p.display());
+    }
+    let bytes = fs::read(&path).unwrap_or_else(|e| panic!("CSP_ADAPTER {}: {e}", path.display()));
+    fs::write(out.join("adapter.bin"), bytes).expect("write adapter.bin");
+    let text = fs::read_to_string(&golden)
+        .unwrap_or_else(|e| panic!("adapter golden file {}: {e}", golden.display()));
+    fs::write(out.join("adapter_golden.rs"), text).expect("write adapter_golden.rs");
 }
 
 /// A memory layout: a file of `memory/`, its name, and the RAM length of its MEMORY block.

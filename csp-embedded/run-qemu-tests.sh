@@ -41,6 +41,7 @@ cargo fmt --check
 cargo clippy --all-targets -- -D warnings
 cargo clippy --all-targets --features mps2-full -- -D warnings
 cargo clippy --all-targets --features stm32f405 -- -D warnings
+cargo clippy --all-targets --features stm32f405,adapter -- -D warnings
 for t in "${CORES[@]}"; do
   cargo clippy --all-targets --features mps2-full --target "$t" -- -D warnings
 done
@@ -77,6 +78,10 @@ cargo test
 cargo test --release
 echo "== on-target tests on netduinoplus2 (STM32F405 layout)"
 CARGO_TARGET_THUMBV7EM_NONE_EABIHF_RUNNER="$NETDUINO" cargo test --release --features stm32f405
+echo "== adaptation on the device (banks/adapter-cartpole.bin): netduinoplus2 (STM32F405 layout) and"
+echo "   mps2-an386 (its whole memory): prior policy, transitions from the plant, adapt, balance"
+CARGO_TARGET_THUMBV7EM_NONE_EABIHF_RUNNER="$NETDUINO" cargo test --release --features stm32f405,adapter --test adapt_on_target
+cargo test --release --features mps2-full,adapter --test adapt_on_target
 echo "== on-target tests with the hand-made bank (banks/handmade.bin: dense networks, coefficients, must balance)"
 CSP_BANK=banks/handmade.bin cargo test --release
 CSP_BANK=banks/handmade.bin cargo run --release

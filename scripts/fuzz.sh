@@ -23,6 +23,7 @@ command -v cargo-fuzz >/dev/null || cargo install cargo-fuzz --locked
 mkdir -p fuzz/corpus/blob fuzz/corpus/payload
 for b in csp-embedded/banks/*.bin fuzz/regressions/blob/* runs/*/bank.bin; do
   [ -f "$b" ] || continue
+  case "$b" in */adapter-*.bin) continue ;; esac # adapters seed the adapter targets
   # Named by their path: every run's bank is called bank.bin.
   name=$(tr '/' '_' <<<"$b")
   cp "$b" "fuzz/corpus/blob/$name"
@@ -34,7 +35,7 @@ cp fuzz/regressions/payload/* fuzz/corpus/payload/ 2>/dev/null || true
 # The adapter targets' seeds: every adapter a run folder holds (`csp export RUN --adapter
 # runs/NAME/adapter.bin`), whole and without its frame.
 mkdir -p fuzz/corpus/adapter fuzz/corpus/adapter_payload
-for a in runs/*/adapter.bin fuzz/regressions/adapter/*; do
+for a in csp-embedded/banks/adapter-*.bin runs/*/adapter.bin fuzz/regressions/adapter/*; do
   [ -f "$a" ] || continue
   name=$(tr '/' '_' <<<"$a")
   cp "$a" "fuzz/corpus/adapter/$name"

@@ -300,6 +300,19 @@ fn recorded_findings_and_systematic_mutations_pass() {
     }
     check_payload(&good[ADAPTER_FRAME_LEN..]);
     assert_eq!(framed(&good[ADAPTER_FRAME_LEN..]), good);
+    // The committed firmware adapter (a trained CartPole agent): as it is, and every bit of its
+    // frame and fixed header flipped, with the checksum fixed where the payload changed.
+    let real = std::fs::read(root.join("../../csp-embedded/banks/adapter-cartpole.bin")).unwrap();
+    assert!(Adapter::decode(&real).is_ok());
+    check(&real);
+    for i in 0..(ADAPTER_FRAME_LEN + 8) * 8 {
+        let mut b = real.clone();
+        b[i / 8] ^= 1 << (i % 8);
+        if i / 8 >= ADAPTER_FRAME_LEN {
+            fix_crc(&mut b);
+        }
+        check(&b);
+    }
 }
 
 proptest! {

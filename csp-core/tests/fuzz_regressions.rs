@@ -29,6 +29,9 @@ fn real_banks() -> Vec<Vec<u8>> {
         .into_iter()
         .filter(|p| p.extension().is_some_and(|e| e == "bin"))
         .map(|p| std::fs::read(p).unwrap())
+        // Banks only: the folder also holds the adapter fixture (`CSPA`), which
+        // `tests/adapter.rs` covers.
+        .filter(|b| b.starts_with(b"CSPB"))
         .collect();
     assert!(banks.len() >= 2, "the committed firmware banks are missing");
     banks

@@ -176,3 +176,100 @@ fn a_tiny_agent_adapts_from_its_own_transitions() {
     let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
     assert_eq!(v["transitions"], 10);
 }
+
+/// Parses `pub const NAME: &[u8] = &[...];` out of a golden file.
+fn golden_bytes(text: &str, name: &str) -> Vec<u8> {
+    let head = format!("pub const {name}: &[u8] = &[");
+    let start = text
+        .find(&head)
+        .unwrap_or_else(|| panic!("{name} in the golden file"));
+    let rest = &text[start + head.len()..];
+    let body = &rest[..rest.find("];").unwrap()];
+    body.split(',')
+        .map(str::trim)
+        .filter(|s| !s.is_empty())
+        .map(|s| s.parse().unwrap())
+        .collect()
+}
+
+/// The firmware's adaptation fixtures (`csp-embedded/banks/adapter-cartpole.*`) are what
+/// `make-adapter-golden` makes from the committed adapter today, and `csp adapt` on the
+/// committed transitions writes the very bank the device must make.
+#[test]
+fn the_firmware_adaptation_fixtures_are_current_and_csp_adapt_makes_the_devices_bank() {
+    let banks = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../csp-embedded/banks");
+    let adapter = banks.join("adapter-cartpole.bin");
+    let text = std::fs::read_to_string(banks.join("adapter-cartpole.golden.rs")).unwrap();
+    let word = |name: &str| {
+        let line = text
+            .lines()
+            .find(|l| l.starts_with(&format!("pub const {name}:")))
+            .unwrap();
+        let v = line.split('=').nth(1).unwrap().trim().trim_end_matches(';');
+        u32::from_str_radix(v.trim_start_matches("0x"), 16).unwrap()
+    };
+    let (force, length) = (
+        f32::from_bits(word("FORCE_BITS")),
+        f32::from_bits(word("LENGTH_BITS")),
+    );
+    let n: usize = text
+        .lines()
+        .find(|l| l.starts_with("pub const TRANSITIONS:"))
+        .and_then(|l| l.split('=').nth(1))
+        .map(|v| v.trim().trim_end_matches(';').parse().unwrap())
+        .unwrap();
+    let bytes = std::fs::read(&adapter).unwrap();
+    let g = csp_tools::make_adapter_golden::golden(&bytes, force, length, n).unwrap();
+    assert_eq!(
+        g.source, text,
+        "remake the fixtures: cargo run -p csp-tools --bin make-adapter-golden -- \
+         csp-embedded/banks/adapter-cartpole.bin --force {force} --length {length} --transitions {n}"
+    );
+    let transitions = banks.join("adapter-cartpole.transitions.json");
+    assert_eq!(
+        std::fs::read_to_string(&transitions).unwrap(),
+        g.transitions_json
+    );
+    let d = scratch("adapt-fixtures");
+    let out = d.join("adapted.bin");
+    run_ok(
+        "csp adapt (firmware fixtures)",
+        csp()
+            .arg("adapt")
+            .arg(&adapter)
+            .arg("--transitions")
+            .arg(&transitions)
+            .args([
+                "--context-id",
+                "1",
+                "--context-values",
+                &format!("{force},{length}"),
+                "--min-transitions",
+                &n.to_string(),
+                "--out",
+            ])
+            .arg(&out),
+    );
+    assert_eq!(
+        std::fs::read(&out).unwrap(),
+        golden_bytes(&text, "ADAPTED_BLOB")
+    );
+    let prior = d.join("prior.bin");
+    run_ok(
+        "csp adapt --prior (firmware fixtures)",
+        csp()
+            .arg("adapt")
+            .arg(&adapter)
+            .args([
+                "--prior",
+                "--context-values",
+                &format!("{force},{length}"),
+                "--out",
+            ])
+            .arg(&prior),
+    );
+    assert_eq!(
+        std::fs::read(&prior).unwrap(),
+        golden_bytes(&text, "PRIOR_BLOB")
+    );
+}
