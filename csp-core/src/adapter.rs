@@ -21,15 +21,17 @@
 //! | 1 | observation size n |
 //! | 2 | action dimensions A |
 //! | 3 | latent size L |
-//! | 4 | weight format (0: f32; no other is defined yet) |
+//! | 4 | weight format ([`WeightFormat`]: 0 f32, 1 int8) |
 //! | 5 | flags: bit 0 set when context rows hold the next observation (`[s, a, r, s']`) |
 //! | 6 | encoder hidden layers E |
 //! | 7 | generator hidden layers G |
 //! | 8.. | E `u16` encoder hidden widths, G `u16` generator hidden widths |
 //! | .. | A action maps, each `f32` low and `f32` high |
 //!
-//! and then the weights, as `f32`, each dense layer as its `[in, out]` weight matrix (row-major)
-//! followed by its `out` biases: the encoder `C -> hidden... -> 2L` (C = 2n + A + 1 with the next
+//! and then the weights, each dense layer as its `[in, out]` weight matrix (row-major) followed by
+//! its `out` biases. In f32 every value is an `f32`. In int8 a layer is its `f32` scale `s`, then
+//! its weights as `i8` values `q` (the weight is `q as f32 * s`, with `s = max|w| / 127` and `q`
+//! the weight over `s` rounded to the nearest integer), then its biases as `f32`. The layers: the encoder `C -> hidden... -> 2L` (C = 2n + A + 1 with the next
 //! observation, n + A + 1 without); then per action dimension the three generator networks of
 //! that dimension, each `L -> hidden... -> out`: coefficients (out = W), biases (out = B) and
 //! selection logits (out = W). Hidden layers use ReLU.
@@ -57,6 +59,43 @@ pub const MAX_HIDDEN_LAYERS: usize = 4;
 pub const MAX_CONTEXT: usize = 2 * MAX_INPUTS + MAX_ACTIONS + 1;
 /// The weight-format byte of f32 weights.
 pub const FORMAT_F32: u8 = 0;
+
+/// How the weights of an adapter are stored.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum WeightFormat {
+    /// Every weight and bias an `f32` (format byte 0).
+    F32,
+    /// Weights as `i8` with one `f32` scale per layer, biases as `f32` (format byte 1): about a
+    /// quarter of the f32 size.
+    Int8,
+}
+
+impl WeightFormat {
+    /// The format byte.
+    pub const fn byte(self) -> u8 {
+        match self {
+            WeightFormat::F32 => FORMAT_F32,
+            WeightFormat::Int8 => 1,
+        }
+    }
+
+    /// The format of a format byte.
+    pub const fn from_byte(b: u8) -> Option<Self> {
+        match b {
+            0 => Some(WeightFormat::F32),
+            1 => Some(WeightFormat::Int8),
+            _ => None,
+        }
+    }
+
+    /// Bytes of one dense layer `fi -> fo`.
+    const fn layer_bytes(self, fi: usize, fo: usize) -> usize {
+        match self {
+            WeightFormat::F32 => 4 * (fi * fo + fo),
+            WeightFormat::Int8 => 4 + fi * fo + 4 * fo,
+        }
+    }
+}
 
 const FLAG_NEXT_OBS: u8 = 1;
 const FIXED_HEADER: usize = 8;
@@ -133,6 +172,8 @@ pub struct AdapterSpec<'a> {
     pub latent_dim: usize,
     /// Whether context rows hold the next observation.
     pub use_next_obs: bool,
+    /// How the weights are stored.
+    pub format: WeightFormat,
     /// Hidden widths of the encoder.
     pub encoder_hidden: &'a [usize],
     /// Hidden widths of each generator network.
@@ -185,11 +226,11 @@ impl Sizes {
         &self.v[..self.len as usize]
     }
 
-    /// Number of f32 values of all layers (weights and biases).
-    fn floats(&self) -> usize {
+    /// Bytes of all layers in `format`.
+    fn bytes(&self, format: WeightFormat) -> usize {
         self.as_slice()
             .windows(2)
-            .map(|w| (w[0] as usize + 1) * w[1] as usize)
+            .map(|w| format.layer_bytes(w[0] as usize, w[1] as usize))
             .sum()
     }
 }
@@ -201,6 +242,7 @@ pub struct Adapter<'a> {
     n_actions: u8,
     latent: u8,
     use_next_obs: bool,
+    format: WeightFormat,
     encoder_sizes: Sizes,
     constw_sizes: Sizes,
     constb_sizes: Sizes,
@@ -286,7 +328,8 @@ impl<'a> Adapter<'a> {
         if n_actions == 0 || n_actions > MAX_ACTIONS || latent == 0 || latent > MAX_LATENT {
             return Err(AdapterError::InvalidHeader);
         }
-        if h[4] != FORMAT_F32 || h[5] & !FLAG_NEXT_OBS != 0 {
+        let format = WeightFormat::from_byte(h[4]).ok_or(AdapterError::InvalidHeader)?;
+        if h[5] & !FLAG_NEXT_OBS != 0 {
             return Err(AdapterError::InvalidHeader);
         }
         let use_next_obs = h[5] & FLAG_NEXT_OBS != 0;
@@ -317,22 +360,39 @@ impl<'a> Adapter<'a> {
         );
         let constw_sizes = Sizes::new(latent, &gen_h[..g], arch.num_weights());
         let constb_sizes = Sizes::new(latent, &gen_h[..g], arch.num_biases());
-        let member = 2 * constw_sizes.floats() + constb_sizes.floats();
-        let floats = encoder_sizes.floats() + n_actions * member;
-        // At most a few million values: the sizes are bounded above, so no overflow.
+        let f = format;
+        let member = 2 * constw_sizes.bytes(f) + constb_sizes.bytes(f);
+        let total = encoder_sizes.bytes(f) + n_actions * member;
+        // At most a few tens of MB: the sizes are bounded above, so no overflow.
         let weights = &payload[header_len..];
-        if weights.len() != 4 * floats {
+        if weights.len() != total {
             return Err(AdapterError::Length);
         }
-        if weights.chunks_exact(4).any(|c| !f32_at(c).is_finite()) {
+        let (encoder, members) = weights.split_at(encoder_sizes.bytes(f));
+        let finite = |bytes: &[u8], sizes: &Sizes| match f {
+            WeightFormat::F32 => bytes.chunks_exact(4).all(|c| f32_at(c).is_finite()),
+            WeightFormat::Int8 => all_layers(bytes, sizes, |scale, _, biases| {
+                scale.is_finite()
+                    && scale >= 0.0
+                    && biases.chunks_exact(4).all(|c| f32_at(c).is_finite())
+            }),
+        };
+        if !finite(encoder, &encoder_sizes) {
             return Err(AdapterError::NonFinite);
         }
-        let (encoder, members) = weights.split_at(4 * encoder_sizes.floats());
+        for m in members.chunks_exact(member.max(1)) {
+            let (w, rest) = m.split_at(constw_sizes.bytes(f));
+            let (b, s) = rest.split_at(constb_sizes.bytes(f));
+            if !(finite(w, &constw_sizes) && finite(b, &constb_sizes) && finite(s, &constw_sizes)) {
+                return Err(AdapterError::NonFinite);
+            }
+        }
         Ok(Self {
             arch,
             n_actions: n_actions as u8,
             latent: latent as u8,
             use_next_obs,
+            format,
             encoder_sizes,
             constw_sizes,
             constb_sizes,
@@ -365,6 +425,11 @@ impl<'a> Adapter<'a> {
     /// Whether context rows hold the next observation.
     pub fn use_next_obs(&self) -> bool {
         self.use_next_obs
+    }
+
+    /// How the weights are stored.
+    pub fn format(&self) -> WeightFormat {
+        self.format
     }
 
     /// Size of one context row.
@@ -407,6 +472,7 @@ impl<'a> Adapter<'a> {
         mlp_forward(
             self.encoder,
             &self.encoder_sizes,
+            self.format,
             row,
             &mut out[..2 * l],
             true,
@@ -423,10 +489,8 @@ impl<'a> Adapter<'a> {
     /// Runs generator network `net` (0: coefficients, 1: biases, 2: selection logits) of action
     /// dimension `dim` on latent `z` into `out` (W, B and W values). False on wrong sizes.
     pub fn generator(&self, dim: usize, net: usize, z: &[f32], out: &mut [f32]) -> bool {
-        let (w, b) = (
-            4 * self.constw_sizes.floats(),
-            4 * self.constb_sizes.floats(),
-        );
+        let f = self.format;
+        let (w, b) = (self.constw_sizes.bytes(f), self.constb_sizes.bytes(f));
         let member = 2 * w + b;
         let (offset, sizes) = match net {
             0 => (0, &self.constw_sizes),
@@ -442,11 +506,11 @@ impl<'a> Adapter<'a> {
             return false;
         }
         let start = dim * member + offset;
-        let Some(bytes) = self.members.get(start..start + 4 * sizes.floats()) else {
+        let Some(bytes) = self.members.get(start..start + sizes.bytes(f)) else {
             return false;
         };
         // The host's generator forward (the ensembles' row forward) skips nothing.
-        mlp_forward(bytes, sizes, z, out, false);
+        mlp_forward(bytes, sizes, f, z, out, false);
         true
     }
 }
@@ -467,17 +531,28 @@ pub fn softplus(x: f32) -> f32 {
 /// An MLP with ReLU between layers, weights read from `bytes` (validated sizes): each layer
 /// starts every output at its bias and adds `x_i * w_io` input by input, as the host's plain
 /// forward does (so the sums run in the same order). `out` gets the last layer.
-fn mlp_forward(bytes: &[u8], sizes: &Sizes, input: &[f32], out: &mut [f32], skip_zero: bool) {
+fn mlp_forward(
+    bytes: &[u8],
+    sizes: &Sizes,
+    format: WeightFormat,
+    input: &[f32],
+    out: &mut [f32],
+    skip_zero: bool,
+) {
     let s = sizes.as_slice();
     let layers = s.len() - 1;
     let mut bufs = [[0.0f32; MAX_HIDDEN]; 2];
     let mut pos = 0usize;
     for l in 0..layers {
         let (fi, fo) = (s[l] as usize, s[l + 1] as usize);
-        let w_len = 4 * fi * fo;
-        let w = bytes.get(pos..pos + w_len).unwrap_or(&[]);
-        let b = bytes.get(pos + w_len..pos + w_len + 4 * fo).unwrap_or(&[]);
-        pos += w_len + 4 * fo;
+        let (scale, w_start, w_len) = match format {
+            WeightFormat::F32 => (1.0, pos, 4 * fi * fo),
+            WeightFormat::Int8 => (f32_at(bytes.get(pos..).unwrap_or(&[])), pos + 4, fi * fo),
+        };
+        let w = bytes.get(w_start..w_start + w_len).unwrap_or(&[]);
+        let b_start = w_start + w_len;
+        let b = bytes.get(b_start..b_start + 4 * fo).unwrap_or(&[]);
+        pos = b_start + 4 * fo;
         let [a, c] = &mut bufs;
         let (cur, next): (&[f32], &mut [f32]) = if l == 0 {
             (input, if layers == 1 { &mut *out } else { &mut a[..fo] })
@@ -493,18 +568,48 @@ fn mlp_forward(bytes: &[u8], sizes: &Sizes, input: &[f32], out: &mut [f32], skip
         for (o, bv) in next.iter_mut().zip(b.chunks_exact(4)) {
             *o = f32_at(bv);
         }
-        for (&xi, row) in cur.iter().zip(w.chunks_exact(4 * fo)) {
-            if skip_zero && xi == 0.0 {
-                continue;
+        match format {
+            WeightFormat::F32 => {
+                for (&xi, row) in cur.iter().zip(w.chunks_exact(4 * fo)) {
+                    if skip_zero && xi == 0.0 {
+                        continue;
+                    }
+                    for (o, wv) in next.iter_mut().zip(row.chunks_exact(4)) {
+                        *o += xi * f32_at(wv);
+                    }
+                }
             }
-            for (o, wv) in next.iter_mut().zip(row.chunks_exact(4)) {
-                *o += xi * f32_at(wv);
+            WeightFormat::Int8 => {
+                for (&xi, row) in cur.iter().zip(w.chunks_exact(fo)) {
+                    if skip_zero && xi == 0.0 {
+                        continue;
+                    }
+                    for (o, q) in next.iter_mut().zip(row) {
+                        *o += xi * (f32::from(*q as i8) * scale);
+                    }
+                }
             }
         }
         if l + 1 < layers {
             next.iter_mut().for_each(|v| *v = v.max(0.0));
         }
     }
+}
+
+/// Whether `ok(scale, weights, biases)` holds for every int8 layer of `bytes` (validated length).
+fn all_layers(bytes: &[u8], sizes: &Sizes, ok: impl Fn(f32, &[u8], &[u8]) -> bool) -> bool {
+    let mut pos = 0usize;
+    sizes.as_slice().windows(2).all(|w| {
+        let (fi, fo) = (w[0] as usize, w[1] as usize);
+        let len = WeightFormat::Int8.layer_bytes(fi, fo);
+        let layer = bytes.get(pos..pos + len);
+        pos += len;
+        layer.is_some_and(|l| {
+            let (s, rest) = l.split_at(4);
+            let (weights, biases) = rest.split_at(fi * fo);
+            ok(f32_at(s), weights, biases)
+        })
+    })
 }
 
 struct Writer<'b> {
@@ -533,7 +638,12 @@ impl Writer<'_> {
         Ok(())
     }
 
-    fn layers(&mut self, sizes: &Sizes, layers: &[LayerParams<'_>]) -> Result<(), AdapterError> {
+    fn layers(
+        &mut self,
+        sizes: &Sizes,
+        format: WeightFormat,
+        layers: &[LayerParams<'_>],
+    ) -> Result<(), AdapterError> {
         let s = sizes.as_slice();
         if layers.len() + 1 != s.len() {
             return Err(AdapterError::Shape);
@@ -543,7 +653,26 @@ impl Writer<'_> {
             if p.weights.len() != fi * fo || p.biases.len() != fo {
                 return Err(AdapterError::Shape);
             }
-            self.floats(p.weights)?;
+            match format {
+                WeightFormat::F32 => self.floats(p.weights)?,
+                WeightFormat::Int8 => {
+                    if p.weights.iter().any(|w| !w.is_finite()) {
+                        return Err(AdapterError::NonFinite);
+                    }
+                    let max = p.weights.iter().fold(0.0f32, |m, w| m.max(w.abs()));
+                    let scale = max / 127.0;
+                    self.floats(&[scale])?;
+                    for w in p.weights {
+                        // Symmetric rounding to the nearest step; |w| <= max keeps it in range.
+                        let q = if scale > 0.0 {
+                            libm::roundf(w / scale).clamp(-127.0, 127.0) as i8
+                        } else {
+                            0
+                        };
+                        self.bytes(&[q as u8])?;
+                    }
+                }
+            }
             self.floats(p.biases)?;
         }
         Ok(())
@@ -584,8 +713,9 @@ pub fn encoded_len(spec: &AdapterSpec<'_>) -> Result<usize, AdapterError> {
     let header = FIXED_HEADER
         + 2 * (spec.encoder_hidden.len() + spec.generator_hidden.len())
         + 8 * spec.n_actions;
-    let floats = enc.floats() + spec.n_actions * (2 * w.floats() + b.floats());
-    Ok(ADAPTER_FRAME_LEN + header + 4 * floats)
+    let f = spec.format;
+    let weights = enc.bytes(f) + spec.n_actions * (2 * w.bytes(f) + b.bytes(f));
+    Ok(ADAPTER_FRAME_LEN + header + weights)
 }
 
 /// Encodes an adapter into `buf` (at least [`encoded_len`] bytes), returning the bytes written.
@@ -614,7 +744,7 @@ pub fn encode(
         spec.arch.n_inputs() as u8,
         spec.n_actions as u8,
         spec.latent_dim as u8,
-        FORMAT_F32,
+        spec.format.byte(),
         flags,
         spec.encoder_hidden.len() as u8,
         spec.generator_hidden.len() as u8,
@@ -628,11 +758,12 @@ pub fn encode(
         }
         wr.floats(&[m.low, m.high])?;
     }
-    wr.layers(&enc, encoder)?;
+    let f = spec.format;
+    wr.layers(&enc, f, encoder)?;
     for m in members {
-        wr.layers(&w, m.constw)?;
-        wr.layers(&b, m.constb)?;
-        wr.layers(&w, m.score)?;
+        wr.layers(&w, f, m.constw)?;
+        wr.layers(&b, f, m.constb)?;
+        wr.layers(&w, f, m.score)?;
     }
     let len = wr.pos;
     let crc = crc32(&payload[..len]);

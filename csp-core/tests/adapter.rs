@@ -5,8 +5,11 @@
 
 mod common;
 
-use common::adapter_check::{FuzzWorkspace, check, check_payload, framed, tiny_adapter};
+use common::adapter_check::{
+    FuzzWorkspace, check, check_payload, framed, tiny_adapter, tiny_adapter_in,
+};
 use csp_core::adapt::{AdaptError, Keep, Posterior, Transition, adapt_into};
+use csp_core::adapter::WeightFormat;
 use csp_core::adapter::{ADAPTER_FRAME_LEN, Adapter, AdapterError};
 use csp_core::bank::{Context, PolicyBank};
 use csp_core::blob::{ServingBank, crc32};
@@ -73,7 +76,8 @@ fn every_bad_frame_and_header_is_its_error() {
     assert_eq!(edit(&|b| b[p + 1] = 0, true), E::InvalidHeader, "no inputs");
     assert_eq!(edit(&|b| b[p + 2] = 9, true), E::InvalidHeader, "actions");
     assert_eq!(edit(&|b| b[p + 3] = 17, true), E::InvalidHeader, "latent");
-    assert_eq!(edit(&|b| b[p + 4] = 1, true), E::InvalidHeader, "format");
+    assert_eq!(edit(&|b| b[p + 4] = 2, true), E::InvalidHeader, "format");
+    assert_eq!(edit(&|b| b[p + 4] = 1, true), E::Length, "int8 sizes");
     assert_eq!(edit(&|b| b[p + 5] = 2, true), E::InvalidHeader, "flags");
     assert_eq!(edit(&|b| b[p + 6] = 5, true), E::InvalidHeader, "layers");
     assert_eq!(edit(&|b| b[p + 8] = 0, true), E::InvalidHeader, "width 0");
@@ -263,6 +267,57 @@ fn the_serving_bank_swaps_at_once_and_keeps_serving_on_error() {
     assert_eq!(serving.bank().policy(0).unwrap().context().id, 2);
 }
 
+#[test]
+fn int8_weights_are_a_quarter_and_adapt_close_to_f32() {
+    let (f, q) = (
+        tiny_adapter_in(7, 4, 2, WeightFormat::F32),
+        tiny_adapter_in(7, 4, 2, WeightFormat::Int8),
+    );
+    let (af, aq) = (Adapter::decode(&f).unwrap(), Adapter::decode(&q).unwrap());
+    assert_eq!(aq.format(), WeightFormat::Int8);
+    // Biases stay f32, so this tiny adapter (hidden widths 3 and 4) saves less than a real one
+    // (a quarter at CartPole's quick sizes).
+    assert!(
+        aq.weight_bytes() * 2 < af.weight_bytes(),
+        "int8 is less than half of f32"
+    );
+    let obs = [0.1f32, -0.2, 0.03, 0.4];
+    let t = Transition {
+        obs: &obs,
+        action: &[0.5, -0.25],
+        reward: 1.0,
+        next_obs: &obs,
+    };
+    let (mut pf, mut pq) = (Posterior::for_adapter(&af), Posterior::for_adapter(&aq));
+    for _ in 0..5 {
+        af.observe(&mut pf, &t).unwrap();
+        aq.observe(&mut pq, &t).unwrap();
+    }
+    let (mut zf, mut zq) = ([0.0f32; 2], [0.0f32; 2]);
+    pf.mean(&mut zf);
+    pq.mean(&mut zq);
+    for (a, b) in zf.iter().zip(&zq) {
+        assert!((a - b).abs() < 0.05 * a.abs().max(1.0), "z {a} vs {b}");
+    }
+    let (mut wf, mut wq) = (
+        Box::new(FuzzWorkspace::new()),
+        Box::new(FuzzWorkspace::new()),
+    );
+    wf.generate(&af, &zf).unwrap();
+    wq.generate(&aq, &zf).unwrap();
+    let max = wf.weights().iter().fold(0.0f32, |m, w| m.max(w.abs()));
+    for (a, b) in wf.weights().iter().zip(wq.weights()) {
+        assert!((a - b).abs() <= 0.05 * max, "{a} vs {b}");
+    }
+    check(&q);
+    for i in 0..(ADAPTER_FRAME_LEN + 24) * 8 {
+        let mut b = q.clone();
+        b[i / 8] ^= 1 << (i % 8);
+        fix_crc(&mut b);
+        check(&b);
+    }
+}
+
 fn files_in(dir: &Path) -> Vec<std::path::PathBuf> {
     let mut v: Vec<_> = std::fs::read_dir(dir)
         .map(|d| d.filter_map(|e| e.ok()).map(|e| e.path()).collect())
@@ -329,7 +384,11 @@ proptest! {
         edits in proptest::collection::vec((any::<usize>(), any::<u8>()), 1..6),
         cut in any::<usize>(),
     ) {
-        let mut b = tiny_adapter(6, 2, 2);
+        let mut b = if cut % 2 == 0 {
+            tiny_adapter(6, 2, 2)
+        } else {
+            tiny_adapter_in(6, 2, 2, WeightFormat::Int8)
+        };
         for (i, v) in edits {
             let n = b.len();
             b[i % n] = v;

@@ -13,7 +13,8 @@ use crate::pearl::encoder::{Belief, ContextEncoder};
 use crate::policies::csp::{CspPolicy, Generated, MaskMode, Selector};
 use csp_core::adapt::{AdaptError, Posterior, Transition, Workspace, adapt_into};
 use csp_core::adapter::{
-    Adapter, AdapterError, AdapterSpec, LayerParams, MemberParams, encode, encoded_len,
+    Adapter, AdapterError, AdapterSpec, LayerParams, MemberParams, WeightFormat, encode,
+    encoded_len,
 };
 use csp_core::bank::{ActionMap, Context, MAX_CONTEXT_VALUES};
 use std::path::Path;
@@ -64,10 +65,12 @@ pub enum AdapterFileError {
 }
 
 /// The adapter blob of a trained CSP policy and its encoder, with unit action maps (every env
-/// takes `[-1, 1]^A` and maps it onto its own box itself, as for exported banks).
+/// takes `[-1, 1]^A` and maps it onto its own box itself, as for exported banks), its weights
+/// stored in `format`.
 pub fn adapter_bytes(
     policy: &CspPolicy,
     encoder: &ContextEncoder,
+    format: WeightFormat,
 ) -> Result<Vec<u8>, AdapterFileError> {
     if policy.config().selector != Selector::Path {
         return Err(AdapterFileError::Unsupported(
@@ -105,6 +108,7 @@ pub fn adapter_bytes(
         n_actions: a,
         latent_dim: encoder.latent_dim(),
         use_next_obs,
+        format,
         encoder_hidden: &enc_sizes[1..enc_sizes.len() - 1],
         generator_hidden: &gen_sizes[1..gen_sizes.len() - 1],
         maps: &maps,

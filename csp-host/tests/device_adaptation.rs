@@ -2,7 +2,7 @@
 //! on-device adaptation agree on the same transitions: z, coefficients, biases, selection
 //! probabilities and the mask; and the adapter blob round-trips what it was given.
 
-use csp_core::adapter::Adapter;
+use csp_core::adapter::{Adapter, WeightFormat};
 use csp_host::adapter::{
     LoggedTransition, adapt_transitions, adapter_bytes, parse_json, trainer_reference,
 };
@@ -79,7 +79,7 @@ fn trainer_and_device_adaptation_agree() {
         (3, 6, 3, true, 1),
     ] {
         let (policy, encoder) = agent(seed, obs, act, next_obs);
-        let bytes = adapter_bytes(&policy, &encoder).unwrap();
+        let bytes = adapter_bytes(&policy, &encoder, WeightFormat::F32).unwrap();
         let adapter = Adapter::decode(&bytes).unwrap();
         assert_eq!(adapter.use_next_obs(), next_obs);
         let ts = transitions(seed, rows, obs, act);
@@ -154,7 +154,7 @@ fn trainer_and_device_adaptation_agree() {
 #[test]
 fn the_prior_policy_and_bad_transitions() {
     let (policy, encoder) = agent(4, 4, 1, true);
-    let bytes = adapter_bytes(&policy, &encoder).unwrap();
+    let bytes = adapter_bytes(&policy, &encoder, WeightFormat::F32).unwrap();
     let prior = adapt_transitions(&bytes, &[], 0, 0, &[]).unwrap();
     assert_eq!(prior.z, vec![0.0; 5]);
     assert_eq!(prior.variance, vec![1.0; 5]);

@@ -10,7 +10,7 @@
 use csp_core::adapt::{AdaptError, Keep, Posterior, Transition, Workspace};
 use csp_core::adapter::{
     ADAPTER_FRAME_LEN, ADAPTER_MAGIC, ADAPTER_VERSION, Adapter, AdapterSpec, LayerParams,
-    MemberParams, encode, encoded_len,
+    MemberParams, WeightFormat, encode, encoded_len,
 };
 use csp_core::arch::{Arch, ArchKind};
 use csp_core::bank::{ActionMap, Context, PolicyBank};
@@ -45,8 +45,13 @@ impl Values {
 }
 
 /// A small random adapter: arch 0 on `n_obs` inputs, `n_actions` dimensions, latent 2, one
-/// hidden layer of 4 (encoder) and 3 (generator).
+/// hidden layer of 4 (encoder) and 3 (generator), f32 weights.
 pub fn tiny_adapter(seed: u64, n_obs: usize, n_actions: usize) -> Vec<u8> {
+    tiny_adapter_in(seed, n_obs, n_actions, WeightFormat::F32)
+}
+
+/// [`tiny_adapter`] with weights stored in `format`.
+pub fn tiny_adapter_in(seed: u64, n_obs: usize, n_actions: usize, format: WeightFormat) -> Vec<u8> {
     let arch = Arch::new(ArchKind::Arranged0, n_obs).unwrap();
     let maps = vec![ActionMap::UNIT; n_actions];
     let (enc_h, gen_h) = ([4usize], [3usize]);
@@ -55,6 +60,7 @@ pub fn tiny_adapter(seed: u64, n_obs: usize, n_actions: usize) -> Vec<u8> {
         n_actions,
         latent_dim: 2,
         use_next_obs: true,
+        format,
         encoder_hidden: &enc_h,
         generator_hidden: &gen_h,
         maps: &maps,

@@ -39,6 +39,15 @@ pub enum TasksArg {
     All,
 }
 
+/// How `csp export --adapter` stores the weights.
+#[derive(Clone, Copy, Debug, ValueEnum)]
+pub enum AdapterFormat {
+    /// f32 weights.
+    F32,
+    /// int8 weights with one f32 scale per layer.
+    Int8,
+}
+
 /// Arguments of `csp export`.
 #[derive(Args)]
 #[command(after_help = EXPORT_EXAMPLES)]
@@ -72,6 +81,10 @@ pub struct ExportArgs {
     /// device) to this file.
     #[arg(long, value_name = "FILE")]
     adapter: Option<PathBuf>,
+    /// How the adapter stores its weights: `f32`, or `int8` (one f32 scale per layer, about a
+    /// quarter of the size; biases stay f32).
+    #[arg(long, value_enum, default_value = "f32", requires = "adapter")]
+    adapter_format: AdapterFormat,
     /// Also write the per-task returns as CSV.
     #[arg(long, value_name = "FILE")]
     csv: Option<PathBuf>,
@@ -95,17 +108,22 @@ fn parse_choice(s: &str) -> Result<MaskChoice, String> {
 pub fn export(args: ExportArgs) -> CliResult {
     if let Some(path) = &args.adapter {
         let agent = crate::train::CspAgent::load(&crate::train::RunDir::open(&args.run))?;
-        let bytes = crate::adapter::adapter_bytes(&agent.policy, &agent.nets.encoder)?;
+        let format = match args.adapter_format {
+            AdapterFormat::F32 => csp_core::adapter::WeightFormat::F32,
+            AdapterFormat::Int8 => csp_core::adapter::WeightFormat::Int8,
+        };
+        let bytes = crate::adapter::adapter_bytes(&agent.policy, &agent.nets.encoder, format)?;
         crate::adapter::write_adapter(path, &bytes)?;
         let a = csp_core::adapter::Adapter::decode(&bytes)?;
         outln!(
-            "wrote {} ({} bytes: encoder {:?}, generator {:?} per network, latent {}, {} action dim(s), f32)",
+            "wrote {} ({} bytes: encoder {:?}, generator {:?} per network, latent {}, {} action dim(s), {:?})",
             path.display(),
             bytes.len(),
             a.encoder_hidden(),
             a.generator_hidden(),
             a.latent_dim(),
-            a.n_actions()
+            a.n_actions(),
+            a.format()
         )?;
     }
     let Some(out) = args.out.clone() else {
