@@ -240,21 +240,7 @@ impl<const P: usize, const N: usize> PolicyBank<P, N> {
                 arch,
                 n_actions: n_actions as u8,
             },
-            policies: Vec::new(),
-            programs: Vec::new(),
-            nodes: Vec::new(),
-            units: Vec::new(),
-            terms: Vec::new(),
-            #[cfg(not(any(
-                all(target_arch = "arm", target_abi = "eabi"),
-                all(target_arch = "riscv32", not(target_feature = "f"))
-            )))]
-            forms: Vec::new(),
-            #[cfg(not(any(
-                all(target_arch = "arm", target_abi = "eabi"),
-                all(target_arch = "riscv32", not(target_feature = "f"))
-            )))]
-            dense: Vec::new(),
+            ..Self::empty()
         })
     }
 

@@ -29,7 +29,21 @@ fn random_bank(
 ) -> Box<Bank> {
     let arch = Arch::new(kind, n).unwrap();
     let mut bank = Box::new(Bank::new(arch, a).unwrap());
-    let maps: Vec<ActionMap> = (0..a)
+    let maps = alternating_maps(a);
+    for p in 0..policies {
+        let nets: Vec<_> = (0..a)
+            .map(|_| random_net(&arch, rng, density, 2.0))
+            .collect();
+        let params: Vec<_> = nets.iter().map(|n| n.params()).collect();
+        bank.push_compiled(&arch, ctx(100 + p as u32 * 3), &params, &maps)
+            .unwrap();
+    }
+    bank
+}
+
+/// The action boxes of `a` dimensions: [-1, 1] and [0, 3] alternating.
+fn alternating_maps(a: usize) -> Vec<ActionMap> {
+    (0..a)
         .map(|d| {
             if d % 2 == 0 {
                 ActionMap::UNIT
@@ -40,16 +54,7 @@ fn random_bank(
                 }
             }
         })
-        .collect();
-    for p in 0..policies {
-        let nets: Vec<_> = (0..a)
-            .map(|_| random_net(&arch, rng, density, 2.0))
-            .collect();
-        let params: Vec<_> = nets.iter().map(|n| n.params()).collect();
-        bank.push_compiled(&arch, ctx(100 + p as u32 * 3), &params, &maps)
-            .unwrap();
-    }
-    bank
+        .collect()
 }
 
 /// Observations of `robots` robots (row `i` is robot `i`): ordinary values with, every few
@@ -459,18 +464,7 @@ fn affine_policies_alone_and_as_a_one_shape_fleet_are_act_bit_for_bit() {
                 m
             })
             .collect();
-        let maps: Vec<ActionMap> = (0..a)
-            .map(|d| {
-                if d % 2 == 0 {
-                    ActionMap::UNIT
-                } else {
-                    ActionMap {
-                        low: 0.0,
-                        high: 3.0,
-                    }
-                }
-            })
-            .collect();
+        let maps = alternating_maps(a);
         let mut bank = Box::new(Bank::new(arch, a).unwrap());
         for p in 0..5u32 {
             let nets: Vec<_> = masks
