@@ -102,25 +102,46 @@ pub struct BatchBank<const P: usize, const I: usize> {
     /// Context id to policy position by table when the ids lie within 256 of each other (an
     /// exported bank numbers its tasks consecutively): `DENSE_NONE` where no policy has the id.
     dense: Option<(u32, [u8; 256])>,
+    /// With `dense`: context id (less its lowest) to the policy's slot in its shape, and
+    /// `DENSE_NONE` where no policy has the id, up to 256 itself: a fleet's lookup per robot
+    /// with one clamp and one load.
+    dense_slot: [u8; 257],
     /// Shapes: policies whose instructions are the same but for their numbers and the number of
     /// folded constants between them, with the same action maps, share one instruction list
     /// (`shape_instrs`, constants padded to the most any of them has). A fleet whose robots'
-    /// policies all have one shape runs in robot order, each lane reading its own policy's numbers
-    /// (`shape_coefs` from `coef_base`), with no grouping at all. The padding adds `-0.0`, which
-    /// leaves every sum bit for bit as it was.
+    /// policies all have one shape runs in robot order, each lane looking up its own policy's
+    /// numbers in the shape's table (`shape_coefs`), with no grouping at all. The padding adds
+    /// `-0.0`, which leaves every sum bit for bit as it was.
     shapes: Vec<Shape, P>,
-    /// Per policy: its shape and where its numbers start in `shape_coefs`.
+    /// Per policy: its shape and its slot (column) in the shape's number table.
     shape_of: Vec<(u16, u32), P>,
     shape_instrs: Vec<Instr, I>,
     shape_coefs: Vec<f32, I>,
 }
 
-/// One shape of a [`BatchBank`]: its first policy and its padded instruction list.
+/// One shape of a [`BatchBank`]: its first policy, its padded instruction list and its number
+/// table.
 #[derive(Clone, Copy, Debug, PartialEq)]
 struct Shape {
     first_policy: u16,
     first: u32,
     len: u32,
+    /// Where its table starts in `shape_coefs`: one row per instruction, `stride` numbers per
+    /// row, the number of the member in slot `s` at column `s`. Rows of 8 or 16 (the members
+    /// padded with zeros) are one or two vector registers, so that a lane's number is a
+    /// register permute by its slot rather than a load.
+    table: u32,
+    stride: u32,
+}
+
+/// The row length of a shape with `members` policies: 8 or 16 where a row fits one or two AVX2
+/// registers, else `members`.
+fn table_stride(members: usize) -> usize {
+    match members {
+        0..=8 => 8,
+        9..=16 => 16,
+        m => m,
+    }
 }
 
 /// The number an instruction carries (weight, constant or bias; 0 for a node).
@@ -200,6 +221,7 @@ impl<const P: usize, const I: usize> BatchBank<P, I> {
             entries: Vec::new(),
             instrs: Vec::new(),
             dense: None,
+            dense_slot: [DENSE_NONE; 257],
             shapes: Vec::new(),
             shape_of: Vec::new(),
             shape_instrs: Vec::new(),
@@ -266,6 +288,14 @@ impl<const P: usize, const I: usize> BatchBank<P, I> {
             b.shape_instrs.clear();
             b.shape_coefs.clear();
         }
+        if let Some((_, table)) = &b.dense {
+            for (slot, &k) in b.dense_slot.iter_mut().zip(table) {
+                if let Some(&(_, s)) = b.shape_of.get(usize::from(k)) {
+                    // Below 255: a dense bank has fewer policies.
+                    *slot = s as u8;
+                }
+            }
+        }
         Ok(b)
     }
 
@@ -313,6 +343,8 @@ impl<const P: usize, const I: usize> BatchBank<P, I> {
                 first_policy: q as u16,
                 first,
                 len,
+                table: 0,
+                stride: 0,
             };
             self.shapes
                 .push(shape)
@@ -321,21 +353,33 @@ impl<const P: usize, const I: usize> BatchBank<P, I> {
                 .push((id, index))
                 .map_err(|_| CapacityError::Policies)?;
         }
+        // Each shape's table, zeros where no member writes.
+        for (index, shape) in self.shapes.iter_mut().enumerate() {
+            let members = index_of_id
+                .iter()
+                .find(|&&(_, k)| k as usize == index)
+                .map_or(0, |&(id, _)| shape_ids.iter().filter(|&&s| s == id).count());
+            shape.table = self.shape_coefs.len() as u32;
+            shape.stride = table_stride(members) as u32;
+            for _ in 0..shape.len * shape.stride {
+                self.shape_coefs.push(0.0).map_err(|_| full)?;
+            }
+        }
         for (q, &id) in shape_ids.iter().enumerate() {
             let index = index_of_id
                 .iter()
                 .find(|(i, _)| *i == id)
                 .map(|&(_, k)| k)
                 .ok_or(full)?;
+            let slot = shape_ids[..q].iter().filter(|&&s| s == id).count();
             let shape = self.shapes[index as usize];
             let layout =
                 &self.shape_instrs[shape.first as usize..(shape.first + shape.len) as usize];
-            let base = self.shape_coefs.len() as u32;
             // Walk the layout and the policy's own list together: its constants first, then the
             // padding's -0.0.
             let mut mine = skeleton(own(q));
             let mut pending: &[Instr] = &[];
-            for ins in layout {
+            for (j, ins) in layout.iter().enumerate() {
                 let v = match ins {
                     Instr::Const(_) => match pending.split_first() {
                         Some((c, rest)) => {
@@ -350,10 +394,11 @@ impl<const P: usize, const I: usize> BatchBank<P, I> {
                         number(head)
                     }
                 };
-                self.shape_coefs.push(v).map_err(|_| full)?;
+                let at = (shape.table + j as u32 * shape.stride) as usize + slot;
+                *self.shape_coefs.get_mut(at).ok_or(full)? = v;
             }
             self.shape_of
-                .push((index, base))
+                .push((index, slot as u32))
                 .map_err(|_| CapacityError::Policies)?;
         }
         Ok(())
@@ -567,7 +612,7 @@ impl<const P: usize, const I: usize> BatchBank<P, I> {
             }
             return Ok(());
         }
-        self.fleet(contexts, obs, out, status, scratch, mode);
+        self.fleet(contexts, obs, out, status, scratch, mode, false);
         Ok(())
     }
 
@@ -583,11 +628,14 @@ impl<const P: usize, const I: usize> BatchBank<P, I> {
         scratch: &mut [u32],
         mode: Mode,
     ) {
-        self.fleet(contexts, obs, out, status, scratch, mode);
+        self.fleet(contexts, obs, out, status, scratch, mode, true);
     }
 
-    /// Groups the robots by policy (a counting sort through `scratch`: the policy of each robot,
-    /// then the robots in policy order) and runs each group in blocks.
+    /// Runs a fleet: in robot order when every policy it uses has one shape (each lane looks up
+    /// its own policy's numbers), else grouped by policy (a counting sort through `scratch`: the
+    /// policy of each robot, then the robots in policy order) and each group run in blocks.
+    /// `simd`: the caller runs with AVX2, so the lookups may use it.
+    #[allow(clippy::too_many_arguments)]
     #[inline(always)]
     fn fleet(
         &self,
@@ -597,25 +645,27 @@ impl<const P: usize, const I: usize> BatchBank<P, I> {
         status: &mut [Result<(), EvalError>],
         scratch: &mut [u32],
         mode: Mode,
+        simd: bool,
     ) {
+        // A bank of one shape needs no look at the fleet first.
+        if let [_] = self.shapes.as_slice()
+            && self.shape_of.len() == self.entries.len()
+        {
+            self.fleet_one_shape(0, contexts, obs, out, status, mode, simd);
+            return;
+        }
         let n = contexts.len();
         let (policy_of, order) = scratch.split_at_mut(n);
-        // Per robot its policy, and in `order` (free until the robots are grouped) where its
-        // policy's numbers start; which policies the fleet uses.
+        // Per robot its policy; which policies the fleet uses.
         let mut seen = [false; P];
-        let mut unknown = false;
-        for ((p, base), &c) in policy_of.iter_mut().zip(order.iter_mut()).zip(contexts) {
-            match self.index_of(c) {
+        for (p, &c) in policy_of.iter_mut().zip(contexts) {
+            *p = match self.index_of(c) {
                 Some(k) => {
                     seen[k] = true;
-                    *p = k as u32;
-                    *base = self.shape_of.get(k).map_or(0, |&(_, b)| b);
+                    k as u32
                 }
-                None => {
-                    unknown = true;
-                    *p = u32::MAX;
-                }
-            }
+                None => u32::MAX,
+            };
         }
         // Whether the policies it uses share one shape.
         let mut shapes = (0..self.entries.len())
@@ -624,9 +674,7 @@ impl<const P: usize, const I: usize> BatchBank<P, I> {
         if let Some(Some(s)) = shapes.next()
             && shapes.all(|t| t == Some(s))
         {
-            self.fleet_one_shape(
-                s as usize, policy_of, order, unknown, obs, out, status, mode,
-            );
+            self.fleet_one_shape(s as usize, contexts, obs, out, status, mode, simd);
             return;
         }
         let mut counts = [0u32; P];
@@ -673,23 +721,22 @@ impl<const P: usize, const I: usize> BatchBank<P, I> {
         }
     }
 
-    /// A fleet whose robots' policies all have shape `shape`: blocks of consecutive robots, each
-    /// lane reading the numbers of its own policy (robots of unknown contexts are left out of
-    /// their block and get `NoSuchPolicy`).
+    /// A fleet whose robots' policies (those of known contexts) all have shape `shape`: blocks of
+    /// consecutive robots, each lane looking up the numbers of its own policy by its slot in the
+    /// shape (robots of unknown contexts are left out of their block and get `NoSuchPolicy`).
     #[allow(clippy::too_many_arguments)]
     #[inline(always)]
     fn fleet_one_shape(
         &self,
         shape: usize,
-        policy_of: &[u32],
-        base_of: &[u32],
-        unknown: bool,
+        contexts: &[u32],
         obs: &[f32],
         out: &mut [f32],
         status: &mut [Result<(), EvalError>],
         mode: Mode,
+        simd: bool,
     ) {
-        let n = policy_of.len();
+        let n = contexts.len();
         let sh = self.shapes[shape];
         // The shape's padded instructions, with the first policy's action maps (shared).
         let entry = Entry {
@@ -697,30 +744,61 @@ impl<const P: usize, const I: usize> BatchBank<P, I> {
             len: sh.len,
             ..self.entries[sh.first_policy as usize]
         };
+        let rows = sh.table as usize..(sh.table + sh.len * sh.stride) as usize;
+        let table = &self.shape_coefs[rows];
+        let stride = sh.stride as usize;
+        // Context to slot: the dense table's policy, then its slot (`u32::MAX`: no policy).
+        let slot_of = |c: u32| match self.index_of(c) {
+            Some(k) => self.shape_of.get(k).map_or(u32::MAX, |&(_, s)| s),
+            None => u32::MAX,
+        };
         let mut block = Block::new();
-        let mut bases = [0u32; LANES];
+        let mut slots = [0u32; LANES];
         let mut known = [0u32; LANES];
         let mut start = 0;
         while start < n {
             let m = LANES.min(n - start);
-            let robots = &policy_of[start..start + m];
-            let lanes = if !unknown || robots.iter().all(|&p| p != u32::MAX) {
-                bases[..m].copy_from_slice(&base_of[start..start + m]);
+            let mut missing = false;
+            let robots = &contexts[start..start + m];
+            if let Some((lo, _)) = self.dense {
+                for (s, &c) in slots.iter_mut().zip(robots) {
+                    let at = (c.wrapping_sub(lo) as usize).min(256);
+                    let v = self.dense_slot[at];
+                    let none = v == DENSE_NONE;
+                    *s = if none { u32::MAX } else { u32::from(v) };
+                    missing |= none;
+                }
+            } else {
+                for (s, &c) in slots.iter_mut().zip(robots) {
+                    *s = slot_of(c);
+                    missing |= *s == u32::MAX;
+                }
+            }
+            let lanes = if !missing {
+                // Lanes past the robots look up slot 0 and are dropped.
+                slots[m..].fill(0);
                 Lanes::Range(start, m)
             } else {
                 let mut k = 0;
-                for (i, &p) in robots.iter().enumerate() {
-                    if p == u32::MAX {
-                        status[start + i] = Err(EvalError::NoSuchPolicy);
+                for i in start..start + m {
+                    let s = slots[i - start];
+                    if s == u32::MAX {
+                        status[i] = Err(EvalError::NoSuchPolicy);
                     } else {
-                        known[k] = (start + i) as u32;
-                        bases[k] = base_of[start + i];
+                        known[k] = i as u32;
+                        slots[k] = s;
                         k += 1;
                     }
                 }
+                slots[k..].fill(0);
                 Lanes::Index(&known[..k])
             };
-            let numbers = Numbers::Lanes(&bases);
+            let numbers = Numbers::Lanes(LaneNumbers {
+                table,
+                stride,
+                slots: &slots,
+                simd,
+            });
             self.run_block(
                 &entry, &mut block, obs, n, lanes, numbers, out, status, mode,
             );
@@ -785,20 +863,12 @@ impl<const P: usize, const I: usize> BatchBank<P, I> {
         match (mode, numbers) {
             (Mode::Exact, Numbers::Own) => run_instrs::<false>(&self.instrs[range], &view, b),
             (Mode::Fast, Numbers::Own) => run_instrs::<true>(&self.instrs[range], &view, b),
-            (Mode::Exact, Numbers::Lanes(bases)) => run_instrs_lanes::<false>(
-                &self.shape_instrs[range],
-                &self.shape_coefs,
-                bases,
-                &view,
-                b,
-            ),
-            (Mode::Fast, Numbers::Lanes(bases)) => run_instrs_lanes::<true>(
-                &self.shape_instrs[range],
-                &self.shape_coefs,
-                bases,
-                &view,
-                b,
-            ),
+            (Mode::Exact, Numbers::Lanes(numbers)) => {
+                run_instrs_lanes::<false>(&self.shape_instrs[range], &numbers, &view, b)
+            }
+            (Mode::Fast, Numbers::Lanes(numbers)) => {
+                run_instrs_lanes::<true>(&self.shape_instrs[range], &numbers, &view, b)
+            }
         }
         let actions = &mut b.actions;
         for ((a, e), map) in actions
@@ -898,8 +968,21 @@ impl<const P: usize, const I: usize> BatchBank<P, I> {
 enum Numbers<'a> {
     /// The policy's own instructions.
     Own,
-    /// A shape's instructions, lane `l` reading its policy's numbers from `bases[l]` on.
-    Lanes(&'a [u32; LANES]),
+    /// A shape's instructions, each lane looking up its policy's numbers.
+    Lanes(LaneNumbers<'a>),
+}
+
+/// A shape's number table and each lane's slot in it.
+#[derive(Clone, Copy)]
+struct LaneNumbers<'a> {
+    /// One row of `stride` numbers per instruction of the shape.
+    table: &'a [f32],
+    stride: usize,
+    /// Per lane, its policy's column (below `stride`; lanes without a robot hold 0).
+    slots: &'a [u32; LANES],
+    /// Whether the CPU has AVX2 (the lookups permute registers).
+    #[cfg_attr(not(all(feature = "std", target_arch = "x86_64")), allow(dead_code))]
+    simd: bool,
 }
 
 /// Which robots a block holds: a run of consecutive robots, or any robots by index.
@@ -1066,61 +1149,150 @@ fn run_instrs<const FAST: bool>(instrs: &[Instr], view: &ObsView<'_>, b: &mut Bl
     }
 }
 
-/// [`run_instrs`] where lane `l` reads the numbers of the instructions that start at
-/// `bases[l]` in `coefs` (a policy of the same shape as `instrs`).
-// Lane loops over several arrays read clearest by index.
-#[allow(clippy::needless_range_loop)]
+/// [`run_instrs`] over a shape's instructions, each lane with its own policy's numbers.
 #[inline(always)]
 fn run_instrs_lanes<const FAST: bool>(
     instrs: &[Instr],
-    coefs: &[f32],
-    bases: &[u32; LANES],
+    numbers: &LaneNumbers<'_>,
     view: &ObsView<'_>,
     b: &mut Block,
 ) {
-    let mut c = [0.0f32; LANES];
-    let Some(last) = coefs.len().checked_sub(1) else {
+    #[cfg(all(feature = "std", target_arch = "x86_64"))]
+    if numbers.simd && matches!(numbers.stride, 8 | 16) {
+        run_lanes::<FAST, true>(instrs, numbers, view, b);
         return;
-    };
-    for (j, ins) in instrs.iter().enumerate() {
-        if !matches!(ins, Instr::Node { .. }) {
-            // Every base + j is in range (the layout was built so); the `min` lets the compiler
-            // see that too and emit a vector gather without bounds checks.
-            for (c, &base) in c.iter_mut().zip(bases) {
-                *c = coefs[(base as usize + j).min(last)];
-            }
-        }
+    }
+    run_lanes::<FAST, false>(instrs, numbers, view, b);
+}
+
+/// The numbers of row `j` for the lanes of quarter `q`: lane `l` gets `row[slots[l]]`.
+/// `SIMD`: by register permutes (the caller checked AVX2 and a stride of 8 or 16).
+#[inline(always)]
+fn lookup<const SIMD: bool>(numbers: &LaneNumbers<'_>, j: usize, q: usize) -> [f32; QUARTER] {
+    let stride = numbers.stride;
+    let row = &numbers.table[j * stride..(j + 1) * stride];
+    let slots: &[u32; QUARTER] = numbers.slots[q * QUARTER..][..QUARTER]
+        .try_into()
+        .unwrap_or(&[0; QUARTER]);
+    #[cfg(all(feature = "std", target_arch = "x86_64"))]
+    if SIMD {
+        // SAFETY: `SIMD` is set only on the AVX2 path, after runtime detection.
+        #[allow(unsafe_code)]
+        return unsafe { simd::lookup(row, slots) };
+    }
+    let last = stride - 1;
+    let mut c = [0.0; QUARTER];
+    for (c, &s) in c.iter_mut().zip(slots) {
+        *c = row[(s as usize).min(last)];
+    }
+    c
+}
+
+/// [`run_instrs_lanes`] with the lookup picked: a unit's sum in registers a quarter of the block
+/// at a time, as in [`run_instrs`], every number looked up per lane.
+#[inline(always)]
+fn run_lanes<const FAST: bool, const SIMD: bool>(
+    instrs: &[Instr],
+    numbers: &LaneNumbers<'_>,
+    view: &ObsView<'_>,
+    b: &mut Block,
+) {
+    let mut j = 0;
+    while let Some(ins) = instrs.get(j) {
         match *ins {
-            Instr::Init(_) => b.acc = c,
-            Instr::Term { src, .. } => {
-                let x = view.slot(&b.slots, src as usize);
-                for l in 0..LANES {
-                    b.acc[l] += c[l] * x[l];
+            Instr::Init(_) => {
+                let terms = instrs[j + 1..]
+                    .iter()
+                    .take_while(|i| matches!(i, Instr::Term { .. } | Instr::Const(_)))
+                    .count();
+                let end = j + 1 + terms;
+                // The unit's end: the argument or the expression its sum plus bias feeds.
+                let dst = match instrs.get(end) {
+                    Some(&Instr::Arg { k, .. }) => b.args.get_mut(k as usize),
+                    Some(&Instr::Out { dim, .. }) => b.exprs.get_mut(dim as usize),
+                    _ => None,
+                };
+                let Some(dst) = dst else {
+                    // Not a layout `new` makes; nothing to write the sum to.
+                    j = end;
+                    continue;
+                };
+                for (q, out) in dst.chunks_exact_mut(QUARTER).enumerate() {
+                    let mut acc = lookup::<SIMD>(numbers, j, q);
+                    for (t, ins) in instrs[j + 1..end].iter().enumerate() {
+                        let c = lookup::<SIMD>(numbers, j + 1 + t, q);
+                        match *ins {
+                            Instr::Term { src, .. } => {
+                                let x =
+                                    &view.slot(&b.slots, src as usize)[q * QUARTER..][..QUARTER];
+                                for ((a, &x), &c) in acc.iter_mut().zip(x).zip(&c) {
+                                    *a += c * x;
+                                }
+                            }
+                            _ => {
+                                for (a, &c) in acc.iter_mut().zip(&c) {
+                                    *a += c;
+                                }
+                            }
+                        }
+                    }
+                    let bias = lookup::<SIMD>(numbers, end, q);
+                    for ((o, &a), &c) in out.iter_mut().zip(&acc).zip(&bias) {
+                        *o = a + c;
+                    }
                 }
-            }
-            Instr::Const(_) => {
-                for l in 0..LANES {
-                    b.acc[l] += c[l];
-                }
-            }
-            Instr::Arg { k, .. } => {
-                let arg = &mut b.args[k as usize];
-                for l in 0..LANES {
-                    arg[l] = b.acc[l] + c[l];
-                }
-            }
-            Instr::Out { dim, .. } => {
-                let e = &mut b.exprs[dim as usize];
-                for l in 0..LANES {
-                    e[l] = b.acc[l] + c[l];
-                }
+                j = end + 1;
             }
             Instr::Node { op, dst } => {
                 let [a0, a1, a2] = &b.args;
                 let y = &mut b.slots[dst as usize];
                 apply_block::<FAST>(op, a0, a1, a2, y);
+                j += 1;
             }
+            // Every term, constant and unit end follows its unit's `Init`.
+            _ => j += 1,
         }
+    }
+}
+
+/// The AVX2 lookup: a row of 8 or 16 numbers in one or two registers, permuted by the slots.
+#[cfg(all(feature = "std", target_arch = "x86_64"))]
+mod simd {
+    use super::QUARTER;
+    use core::arch::x86_64::{
+        __m256, _mm256_blendv_ps, _mm256_castsi256_ps, _mm256_loadu_ps, _mm256_loadu_si256,
+        _mm256_permutevar8x32_ps, _mm256_slli_epi32, _mm256_storeu_ps,
+    };
+
+    /// `row[slots[l]]` for each lane; `row` has 8 or 16 numbers and every slot is below that.
+    #[target_feature(enable = "avx2")]
+    #[inline]
+    // Loads and stores through pointers into slices of the right length: the only unsafe of the
+    // lookup. A portable lookup is a scalar load per lane, slower than the arithmetic it feeds.
+    #[allow(unsafe_code)]
+    pub(super) fn lookup(row: &[f32], slots: &[u32; QUARTER]) -> [f32; QUARTER] {
+        let mut c = [0.0f32; QUARTER];
+        let lo: &[f32; 8] = row[..8].try_into().unwrap_or(&[0.0; 8]);
+        // SAFETY: `lo` holds 8 floats.
+        let lo: __m256 = unsafe { _mm256_loadu_ps(lo.as_ptr()) };
+        let hi: Option<__m256> = row.get(8..16).map(|h| {
+            // SAFETY: `h` holds 8 floats.
+            unsafe { _mm256_loadu_ps(h.as_ptr()) }
+        });
+        for (c, s) in c.chunks_exact_mut(8).zip(slots.chunks_exact(8)) {
+            // SAFETY: `s` holds 8 u32 (32 bytes); the load is unaligned.
+            let idx = unsafe { _mm256_loadu_si256(s.as_ptr().cast()) };
+            // Lanes take the slot's low three bits; slot bit 3 picks the second register.
+            let mut v = _mm256_permutevar8x32_ps(lo, idx);
+            if let Some(hi) = hi {
+                let upper = _mm256_permutevar8x32_ps(hi, idx);
+                let pick = _mm256_castsi256_ps(_mm256_slli_epi32::<28>(idx));
+                v = _mm256_blendv_ps(v, upper, pick);
+            }
+            // SAFETY: `c` holds 8 floats.
+            unsafe { _mm256_storeu_ps(c.as_mut_ptr(), v) };
+        }
+        c
     }
 }
 
@@ -1266,7 +1438,95 @@ pub fn exact_tanh(x: f32) -> f32 {
 
 #[cfg(test)]
 mod tests {
-    use super::exact_tanh;
+    use super::{BatchBank, Mode, exact_tanh};
+    use crate::EvalError;
+    use crate::arch::{Arch, ArchKind};
+    use crate::bank::{ActionMap, Context, PolicyBank};
+    use crate::dense::NetworkParams;
+
+    /// A bank of `count` CartPole-form policies `tanh(c1*theta + c2*theta_dot + b)` with ids
+    /// `first + k * spacing`: the same mask, so one shape.
+    fn affine_bank(count: u32, first: u32, spacing: u32) -> PolicyBank<32, 512> {
+        let arch = Arch::new(ArchKind::Arranged0, 4).unwrap();
+        let (nw, nb) = (arch.num_weights(), arch.num_biases());
+        let out = arch.weight_offset(6);
+        let mut bank = PolicyBank::new(arch, 1).unwrap();
+        for k in 0..count {
+            let (mut w, mut m, mut b) = (vec![0.0f32; nw], vec![false; nw], vec![0.0f32; nb]);
+            (w[out + 2], m[out + 2]) = (1.0 + 0.37 * k as f32, true);
+            (w[out + 3], m[out + 3]) = (0.5 - 0.11 * k as f32, true);
+            b[nb - 1] = 0.01 * k as f32;
+            let net = NetworkParams {
+                weights: &w,
+                mask: &m,
+                biases: &b,
+            };
+            let ctx = Context {
+                id: first + k * spacing,
+                values: heapless::Vec::new(),
+            };
+            bank.push_compiled(&arch, ctx, &[net], &[ActionMap::UNIT])
+                .unwrap();
+        }
+        bank
+    }
+
+    #[test]
+    fn both_lookups_of_a_one_shape_fleet_are_act_bit_for_bit() {
+        // 6, 12 and 20 members: rows of 8 and 16 (the AVX2 permutes) and of 20 (the portable
+        // lookup only); dense ids and ids too far apart for the dense table; an unknown
+        // context every 29th robot.
+        for (count, spacing) in [(6, 1), (12, 1), (20, 1), (12, 1000)] {
+            let bank = affine_bank(count, 40, spacing);
+            let batch = BatchBank::<32, 4096>::new(&bank).unwrap();
+            assert!((0..count as usize).all(|p| batch.shape_of(p) == Some(0)));
+            let robots = 3 * super::LANES + 11;
+            let obs: Vec<f32> = (0..4 * robots)
+                .map(|i| ((i * 7919) % 1000) as f32 / 250.0 - 2.0)
+                .collect();
+            let contexts: Vec<u32> = (0..robots as u32)
+                .map(|i| {
+                    if i % 29 == 3 {
+                        7
+                    } else {
+                        40 + (i % count) * spacing
+                    }
+                })
+                .collect();
+            for simd in [false, true] {
+                #[cfg(all(feature = "std", target_arch = "x86_64"))]
+                if simd && !std::is_x86_feature_detected!("avx2") {
+                    continue;
+                }
+                #[cfg(not(all(feature = "std", target_arch = "x86_64")))]
+                if simd {
+                    continue;
+                }
+                let mut out = vec![7.0f32; robots];
+                let mut status = vec![Ok(()); robots];
+                let mut scratch = vec![0u32; 2 * robots];
+                batch.fleet(
+                    &contexts,
+                    &obs,
+                    &mut out,
+                    &mut status,
+                    &mut scratch,
+                    Mode::Exact,
+                    simd,
+                );
+                for (i, &c) in contexts.iter().enumerate() {
+                    let row: Vec<f32> = (0..4).map(|j| obs[j * robots + i]).collect();
+                    let mut a = [7.0f32];
+                    let r = bank.select(c).and_then(|p| p.act(&row, &mut a));
+                    assert_eq!(status[i], r, "robot {i}, {count} policies, simd {simd}");
+                    assert_eq!(out[i].to_bits(), a[0].to_bits(), "robot {i}, simd {simd}");
+                    if c == 7 {
+                        assert_eq!(status[i], Err(EvalError::NoSuchPolicy));
+                    }
+                }
+            }
+        }
+    }
 
     fn same(a: f32, b: f32) -> bool {
         a.to_bits() == b.to_bits() || (a.is_nan() && b.is_nan())

@@ -240,9 +240,14 @@ pub fn sin_block<const L: usize>(x: &[f32; L], y: &mut [f32; L]) {
     for (y, &x) in y.iter_mut().zip(x) {
         *y = trig_reduced(x, false);
     }
-    for (y, &x) in y.iter_mut().zip(x) {
-        if !(x.abs() <= TRIG_REDUCTION_LIMIT) {
-            *y = libm::sinf(x);
+    // One OR over the lanes first (it vectorises; the fix-up loop alone ran lane by lane).
+    if x.iter()
+        .fold(false, |far, &x| far | !(x.abs() <= TRIG_REDUCTION_LIMIT))
+    {
+        for (y, &x) in y.iter_mut().zip(x) {
+            if !(x.abs() <= TRIG_REDUCTION_LIMIT) {
+                *y = libm::sinf(x);
+            }
         }
     }
 }
@@ -253,9 +258,14 @@ pub fn cos_block<const L: usize>(x: &[f32; L], y: &mut [f32; L]) {
     for (y, &x) in y.iter_mut().zip(x) {
         *y = trig_reduced(x, true);
     }
-    for (y, &x) in y.iter_mut().zip(x) {
-        if !(x.abs() <= TRIG_REDUCTION_LIMIT) {
-            *y = libm::cosf(x);
+    // One OR over the lanes first (it vectorises; the fix-up loop alone ran lane by lane).
+    if x.iter()
+        .fold(false, |far, &x| far | !(x.abs() <= TRIG_REDUCTION_LIMIT))
+    {
+        for (y, &x) in y.iter_mut().zip(x) {
+            if !(x.abs() <= TRIG_REDUCTION_LIMIT) {
+                *y = libm::cosf(x);
+            }
         }
     }
 }

@@ -44,7 +44,8 @@
 //! assert_eq!(action[0], libm::tanhf((0.0 + 2.5 * 0.1f32 + 0.5 * 0.2f32) + 0.01));
 //! ```
 #![cfg_attr(not(any(test, feature = "std")), no_std)]
-// One unsafe call in all: the batch API's AVX2 entry, after runtime detection (feature `std`).
+// Unsafe only in the batch API (feature `std`, x86-64): its AVX2 entries after runtime detection,
+// and the AVX2 number lookup's vector loads and stores.
 #![deny(unsafe_code)]
 
 pub mod adapt;
