@@ -1,6 +1,7 @@
 //! The batch API on the committed banks and on random Hopper- and Walker2d-sized banks (3 and 6
-//! action dims, about 30 paths each), 5000 robots: one context in exact and fast mode, and a
-//! fleet spread over every context of the bank (fast mode), against `act` robot by robot.
+//! action dims, about 30 paths each), 5000 robots: one context in exact and fast mode, a fleet
+//! spread over every context of the bank (fast mode), the same fleet already sorted by context,
+//! and `act` robot by robot.
 //!
 //! Run: `cargo bench -p csp-core --bench batch`.
 
@@ -129,6 +130,36 @@ fn bench_decoded(c: &mut Criterion, name: &str, bank: &Bank) {
                 &mut scratch,
                 Mode::Fast,
             )
+        })
+    });
+    // The same fleet with its robots already sorted by context: each context's robots (every
+    // `len`-th) in a struct of arrays of their own, one `act` per context. The cost of the
+    // policies themselves, to hold the mixed fleet's time against (the policies differ in size,
+    // so policy 0 alone is not that baseline unless they share one shape).
+    let k = ids.len();
+    let groups: Vec<(usize, Vec<f32>)> = (0..k)
+        .map(|p| {
+            let members: Vec<usize> = (p..ROBOTS).step_by(k).collect();
+            let sorted = (0..n)
+                .flat_map(|j| members.iter().map(move |&i| (j, i)))
+                .map(|(j, i)| obs[j * ROBOTS + i])
+                .collect();
+            (members.len(), sorted)
+        })
+        .collect();
+    g.bench_function("sorted_fast", |b| {
+        b.iter(|| {
+            for (p, (m, sorted)) in groups.iter().enumerate() {
+                batch
+                    .act(
+                        p,
+                        black_box(sorted),
+                        &mut out[..a * m],
+                        &mut status[..*m],
+                        Mode::Fast,
+                    )
+                    .expect("shapes are right");
+            }
         })
     });
     let p = bank.policy(0).expect("a policy");

@@ -24,6 +24,7 @@
 //! `NonFiniteAction { dim }`. That robot's status holds the error and its actions are left as
 //! they were; the other robots are unaffected.
 
+use crate::arch::MAX_INPUTS;
 use crate::bank::{ActionMap, CONST_SRC, MAX_ACTIONS, PolicyBank};
 use crate::error::{CapacityError, EvalError};
 use crate::fastmath;
@@ -48,8 +49,13 @@ pub enum Mode {
 /// One instruction of a flat program. A unit is `Init`, then its terms, then `Arg` or `Out`.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub enum Instr {
-    /// Starts a unit's sum at `init`.
-    Init(f32),
+    /// Starts a unit's sum at `init`; its `terms` terms and constants follow.
+    Init {
+        /// The sum's start.
+        init: f32,
+        /// How many `Term` and `Const` instructions follow before the unit's end.
+        terms: u16,
+    },
     /// Adds `coef * slot[src]`.
     Term {
         /// Value slot: an observation, or an earlier node's output.
@@ -147,7 +153,7 @@ fn table_stride(members: usize) -> usize {
 /// The number an instruction carries (weight, constant or bias; 0 for a node).
 fn number(ins: &Instr) -> f32 {
     match *ins {
-        Instr::Init(v) | Instr::Const(v) => v,
+        Instr::Init { init: v, .. } | Instr::Const(v) => v,
         Instr::Term { coef, .. } => coef,
         Instr::Arg { bias, .. } | Instr::Out { bias, .. } => bias,
         Instr::Node { .. } => 0.0,
@@ -157,7 +163,7 @@ fn number(ins: &Instr) -> f32 {
 /// Whether two instructions are the same but for their numbers.
 fn same_kind(x: &Instr, y: &Instr) -> bool {
     match (*x, *y) {
-        (Instr::Init(_), Instr::Init(_)) | (Instr::Const(_), Instr::Const(_)) => true,
+        (Instr::Init { .. }, Instr::Init { .. }) | (Instr::Const(_), Instr::Const(_)) => true,
         (Instr::Term { src: s, .. }, Instr::Term { src: t, .. }) => s == t,
         (Instr::Arg { k: i, .. }, Instr::Arg { k: j, .. }) => i == j,
         (Instr::Out { dim: i, .. }, Instr::Out { dim: j, .. }) => i == j,
@@ -338,6 +344,17 @@ impl<const P: usize, const I: usize> BatchBank<P, I> {
                 }
             }
             let len = self.shape_instrs.len() as u32 - first;
+            // Each unit's count of terms, the padding's constants included.
+            let layout = &mut self.shape_instrs[first as usize..];
+            for i in 0..layout.len() {
+                let run = layout[i + 1..]
+                    .iter()
+                    .take_while(|x| matches!(x, Instr::Term { .. } | Instr::Const(_)))
+                    .count();
+                if let Instr::Init { terms, .. } = &mut layout[i] {
+                    *terms = u16::try_from(run).map_err(|_| full)?;
+                }
+            }
             let index = self.shapes.len() as u16;
             let shape = Shape {
                 first_policy: q as u16,
@@ -426,7 +443,10 @@ impl<const P: usize, const I: usize> BatchBank<P, I> {
         bank: &PolicyBank<BP, BN>,
         unit: &crate::bank::Unit,
     ) -> Result<(), CapacityError> {
-        self.push(Instr::Init(unit.init))?;
+        self.push(Instr::Init {
+            init: unit.init,
+            terms: unit.n_terms,
+        })?;
         let s = unit.first_term as usize;
         let terms = bank
             .terms()
@@ -583,6 +603,7 @@ impl<const P: usize, const I: usize> BatchBank<P, I> {
                 out,
                 status,
                 mode,
+                false,
             );
             start += m;
         }
@@ -715,6 +736,7 @@ impl<const P: usize, const I: usize> BatchBank<P, I> {
                     out,
                     status,
                     mode,
+                    simd,
                 );
             }
             begin += count as usize;
@@ -800,7 +822,7 @@ impl<const P: usize, const I: usize> BatchBank<P, I> {
                 simd,
             });
             self.run_block(
-                &entry, &mut block, obs, n, lanes, numbers, out, status, mode,
+                &entry, &mut block, obs, n, lanes, numbers, out, status, mode, simd,
             );
             start += m;
         }
@@ -822,20 +844,35 @@ impl<const P: usize, const I: usize> BatchBank<P, I> {
         out: &mut [f32],
         status: &mut [Result<(), EvalError>],
         mode: Mode,
+        simd: bool,
     ) {
         let m = lanes.len();
+        // A full block of consecutive robots reads the observations where they are: one
+        // reference per observation, resolved here once rather than at every term.
+        let mut cols: [&[f32; LANES]; MAX_INPUTS] = [&ZERO_LANES; MAX_INPUTS];
+        let mut in_place = 0;
+        if let Lanes::Range(start, LANES) = lanes {
+            for (j, col) in cols.iter_mut().enumerate().take(self.n_obs) {
+                let at = j * n + start;
+                // In range: `act` checked `obs.len() == n_obs * n`, and the block is full.
+                if let Some(c) = obs
+                    .get(at..at + LANES)
+                    .and_then(|c| <&[f32; LANES]>::try_from(c).ok())
+                {
+                    *col = c;
+                    in_place += 1;
+                }
+            }
+        }
         let view = ObsView {
-            obs,
-            n,
-            n_obs: self.n_obs,
-            start: match lanes {
-                Lanes::Range(start, LANES) => Some(start),
-                _ => None,
+            cols: if in_place == self.n_obs {
+                &cols[..in_place]
+            } else {
+                &[]
             },
         };
         for j in 0..self.n_obs {
-            if view.start.is_some() {
-                // A full block of consecutive robots reads the observations where they are.
+            if !view.cols.is_empty() {
                 break;
             }
             let col = &obs[j * n..(j + 1) * n];
@@ -848,11 +885,7 @@ impl<const P: usize, const I: usize> BatchBank<P, I> {
                     }
                 }
                 Lanes::Range(start, _) => slot[..m].copy_from_slice(&col[start..start + m]),
-                Lanes::Index(idx) => {
-                    for (v, &i) in slot.iter_mut().zip(idx) {
-                        *v = col[i as usize];
-                    }
-                }
+                Lanes::Index(idx) => gather(col, idx, slot, simd),
             }
             // Lanes past the robots compute on zeros and are dropped.
             if m < LANES {
@@ -1026,30 +1059,24 @@ fn squash_block<const FAST: bool>(e: &[f32; LANES], a: &mut [f32; LANES]) {
 /// block of consecutive robots (no copy), from the block's slots otherwise.
 #[derive(Clone, Copy)]
 struct ObsView<'a> {
-    obs: &'a [f32],
-    n: usize,
-    n_obs: usize,
-    /// The first robot of a full block of consecutive robots.
-    start: Option<usize>,
+    /// Per observation, its lanes in the caller's slice; empty when they were copied to the
+    /// slots.
+    cols: &'a [&'a [f32; LANES]],
 }
 
 impl ObsView<'_> {
     /// Slot `src` of the block: observation `src` of each lane, or an earlier node's values.
     #[inline(always)]
     fn slot<'s>(&'s self, slots: &'s [[f32; LANES]; SLOTS], src: usize) -> &'s [f32; LANES] {
-        match self.start {
-            Some(s) if src < self.n_obs => {
-                let at = src * self.n + s;
-                // In range: `act` checked `obs.len() == n_obs * n`, and the block is full.
-                self.obs
-                    .get(at..at + LANES)
-                    .and_then(|c| <&[f32; LANES]>::try_from(c).ok())
-                    .unwrap_or(&slots[src])
-            }
-            _ => &slots[src],
+        match self.cols.get(src) {
+            Some(col) => col,
+            None => &slots[src],
         }
     }
 }
+
+/// The lanes of a [`ObsView`] column not yet pointed at an observation.
+static ZERO_LANES: [f32; LANES] = [0.0; LANES];
 
 /// Lanes of a unit's sum kept in registers at a time (four AVX2 registers).
 const QUARTER: usize = 32;
@@ -1062,15 +1089,11 @@ fn run_instrs<const FAST: bool>(instrs: &[Instr], view: &ObsView<'_>, b: &mut Bl
     while let Some((ins, tail)) = rest.split_first() {
         rest = tail;
         match *ins {
-            Instr::Init(v) => {
+            Instr::Init { init: v, terms } => {
                 // A unit's terms run in one loop per quarter of the block, the sum in a local
                 // of four registers (through `b.acc` every term loaded and stored the whole
                 // sum, and a whole block's sum does not fit the registers).
-                let run = rest
-                    .iter()
-                    .position(|i| !matches!(i, Instr::Term { .. } | Instr::Const(_)))
-                    .unwrap_or(rest.len());
-                let (terms, tail) = rest.split_at(run);
+                let (terms, tail) = rest.split_at((terms as usize).min(rest.len()));
                 rest = tail;
                 // The unit's end, fused: its sum plus the bias goes straight to the argument or
                 // the expression it feeds (one pass over the lanes fewer).
@@ -1200,12 +1223,8 @@ fn run_lanes<const FAST: bool, const SIMD: bool>(
     let mut j = 0;
     while let Some(ins) = instrs.get(j) {
         match *ins {
-            Instr::Init(_) => {
-                let terms = instrs[j + 1..]
-                    .iter()
-                    .take_while(|i| matches!(i, Instr::Term { .. } | Instr::Const(_)))
-                    .count();
-                let end = j + 1 + terms;
+            Instr::Init { terms, .. } => {
+                let end = (j + 1 + terms as usize).min(instrs.len());
                 // The unit's end: the argument or the expression its sum plus bias feeds.
                 let dst = match instrs.get(end) {
                     Some(&Instr::Arg { k, .. }) => b.args.get_mut(k as usize),
@@ -1255,14 +1274,69 @@ fn run_lanes<const FAST: bool, const SIMD: bool>(
     }
 }
 
+/// `slot[l] = col[idx[l]]` for the block's lanes (by AVX2 gathers where `simd`: the CPU has it).
+#[inline(always)]
+fn gather(col: &[f32], idx: &[u32], slot: &mut [f32; LANES], simd: bool) {
+    #[cfg(all(feature = "std", target_arch = "x86_64"))]
+    if simd {
+        // SAFETY: `simd` is set only on the AVX2 path, after runtime detection.
+        #[allow(unsafe_code)]
+        unsafe {
+            simd::gather(col, idx, slot)
+        };
+        return;
+    }
+    #[cfg(not(all(feature = "std", target_arch = "x86_64")))]
+    let _ = simd;
+    for (v, &i) in slot.iter_mut().zip(idx) {
+        *v = col[i as usize];
+    }
+}
+
 /// The AVX2 lookup: a row of 8 or 16 numbers in one or two registers, permuted by the slots.
 #[cfg(all(feature = "std", target_arch = "x86_64"))]
 mod simd {
+    use super::LANES;
     use super::QUARTER;
     use core::arch::x86_64::{
-        __m256, _mm256_blendv_ps, _mm256_castsi256_ps, _mm256_loadu_ps, _mm256_loadu_si256,
-        _mm256_permutevar8x32_ps, _mm256_slli_epi32, _mm256_storeu_ps,
+        __m256, _mm256_blendv_ps, _mm256_castsi256_ps, _mm256_i32gather_ps, _mm256_loadu_ps,
+        _mm256_loadu_si256, _mm256_permutevar8x32_ps, _mm256_slli_epi32, _mm256_storeu_ps,
     };
+
+    /// `slot[l] = col[idx[l]]`, eight lanes per gather instruction (a scalar load per lane was
+    /// a third of a grouped fleet's time).
+    #[target_feature(enable = "avx2")]
+    #[inline]
+    #[allow(unsafe_code)]
+    pub(super) fn gather(col: &[f32], idx: &[u32], slot: &mut [f32; LANES]) {
+        // The gathers read `col` at the indices: every one is checked against its length here
+        // (one vectorised max), so they stay inside it.
+        let top = idx.iter().fold(0u32, |m, &i| m.max(i)) as usize;
+        if top >= col.len() || col.len() > i32::MAX as usize {
+            for (v, &i) in slot.iter_mut().zip(idx) {
+                *v = col[i as usize];
+            }
+            return;
+        }
+        for (v, i) in slot.chunks_exact_mut(8).zip(idx.chunks(8)) {
+            match <&[u32; 8]>::try_from(i) {
+                Ok(i) => {
+                    // SAFETY: `i` holds 8 u32; each is below `col.len()` (checked above), so
+                    // every gathered element lies in `col`; `v` holds 8 floats.
+                    unsafe {
+                        let at = _mm256_loadu_si256(i.as_ptr().cast());
+                        let g = _mm256_i32gather_ps::<4>(col.as_ptr(), at);
+                        _mm256_storeu_ps(v.as_mut_ptr(), g);
+                    }
+                }
+                Err(_) => {
+                    for (v, &i) in v.iter_mut().zip(i) {
+                        *v = col[i as usize];
+                    }
+                }
+            }
+        }
+    }
 
     /// `row[slots[l]]` for each lane; `row` has 8 or 16 numbers and every slot is below that.
     #[target_feature(enable = "avx2")]
