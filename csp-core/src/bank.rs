@@ -149,10 +149,7 @@ pub struct BankHeader {
 /// row that also multiplies the observations a program does not read costs less than the
 /// sparse term loop's lookups. Where floats are soft every multiply is a library call, so the
 /// sparse loop stays.
-#[cfg(not(any(
-    all(target_arch = "arm", target_abi = "eabi"),
-    all(target_arch = "riscv32", not(target_feature = "f"))
-)))]
+#[cfg(csp_hard_float)]
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub(crate) struct Form {
     /// Start of the program's dense row in the bank's `dense` pool, or [`NO_DENSE`].
@@ -168,10 +165,7 @@ pub(crate) struct Form {
 
 /// [`Form::at`] of a program that has no dense row (it has operator nodes, its sum does not
 /// start from `+0.0`, its terms are out of slot order, or the pool was full).
-#[cfg(not(any(
-    all(target_arch = "arm", target_abi = "eabi"),
-    all(target_arch = "riscv32", not(target_feature = "f"))
-)))]
+#[cfg(csp_hard_float)]
 const NO_DENSE: u16 = u16::MAX;
 
 /// The three ways a program's action map is applied (see [`squash`]).
@@ -209,16 +203,10 @@ pub struct PolicyBank<const P: usize, const N: usize> {
     pub(crate) units: Vec<Unit, N>,
     pub(crate) terms: Vec<Term, N>,
     /// One [`Form`] per program, worked out when the program enters the bank.
-    #[cfg(not(any(
-        all(target_arch = "arm", target_abi = "eabi"),
-        all(target_arch = "riscv32", not(target_feature = "f"))
-    )))]
+    #[cfg(csp_hard_float)]
     pub(crate) forms: Vec<Form, N>,
     /// The dense rows of the forms that have one.
-    #[cfg(not(any(
-        all(target_arch = "arm", target_abi = "eabi"),
-        all(target_arch = "riscv32", not(target_feature = "f"))
-    )))]
+    #[cfg(csp_hard_float)]
     pub(crate) dense: Vec<f32, N>,
 }
 
@@ -312,15 +300,9 @@ impl<const P: usize, const N: usize> PolicyBank<P, N> {
             nodes: Vec::new(),
             units: Vec::new(),
             terms: Vec::new(),
-            #[cfg(not(any(
-                all(target_arch = "arm", target_abi = "eabi"),
-                all(target_arch = "riscv32", not(target_feature = "f"))
-            )))]
+            #[cfg(csp_hard_float)]
             forms: Vec::new(),
-            #[cfg(not(any(
-                all(target_arch = "arm", target_abi = "eabi"),
-                all(target_arch = "riscv32", not(target_feature = "f"))
-            )))]
+            #[cfg(csp_hard_float)]
             dense: Vec::new(),
         }
     }
@@ -340,10 +322,7 @@ impl<const P: usize, const N: usize> PolicyBank<P, N> {
             index,
             // Validated at build and decode time: every policy's programs are in the pool.
             programs: self.programs.get(range.clone()).unwrap_or(&[]),
-            #[cfg(not(any(
-                all(target_arch = "arm", target_abi = "eabi"),
-                all(target_arch = "riscv32", not(target_feature = "f"))
-            )))]
+            #[cfg(csp_hard_float)]
             dense: self.dense_view(first),
         }
     }
@@ -369,10 +348,7 @@ impl<const P: usize, const N: usize> PolicyBank<P, N> {
         self.nodes.clear();
         self.units.clear();
         self.terms.clear();
-        #[cfg(not(any(
-            all(target_arch = "arm", target_abi = "eabi"),
-            all(target_arch = "riscv32", not(target_feature = "f"))
-        )))]
+        #[cfg(csp_hard_float)]
         {
             self.forms.clear();
             self.dense.clear();
@@ -400,10 +376,7 @@ impl<const P: usize, const N: usize> PolicyBank<P, N> {
 
     /// The dense row of the policy whose first program is `first`, if it has one action
     /// dimension and its program has a row.
-    #[cfg(not(any(
-        all(target_arch = "arm", target_abi = "eabi"),
-        all(target_arch = "riscv32", not(target_feature = "f"))
-    )))]
+    #[cfg(csp_hard_float)]
     fn dense_view(&self, first: usize) -> DenseView<'_> {
         let none = DenseView {
             coefs: &[],
@@ -434,10 +407,7 @@ impl<const P: usize, const N: usize> PolicyBank<P, N> {
     /// Works out the [`Form`] of every program that has none yet (those just pushed or decoded).
     /// Never fails: a program whose dense row does not fit the pool runs the general path.
     pub(crate) fn build_forms(&mut self) {
-        #[cfg(not(any(
-            all(target_arch = "arm", target_abi = "eabi"),
-            all(target_arch = "riscv32", not(target_feature = "f"))
-        )))]
+        #[cfg(csp_hard_float)]
         while self.forms.len() < self.programs.len() {
             let p = self.programs[self.forms.len()];
             let form = self.form_of(&p);
@@ -455,10 +425,7 @@ impl<const P: usize, const N: usize> PolicyBank<P, N> {
     /// starts at `+0.0` never becomes `-0.0` under round-to-nearest, and adding `+-0.0` to any
     /// other value leaves it unchanged. A non-finite observation makes the dense sum non-finite
     /// (`0 * inf` is NaN), which is how `act` knows to run its observation check.
-    #[cfg(not(any(
-        all(target_arch = "arm", target_abi = "eabi"),
-        all(target_arch = "riscv32", not(target_feature = "f"))
-    )))]
+    #[cfg(csp_hard_float)]
     fn form_of(&mut self, p: &Program) -> Form {
         let mut form = Form {
             at: NO_DENSE,
@@ -608,20 +575,14 @@ pub struct PolicyRef<'a, const P: usize, const N: usize> {
     /// The policy's programs, one per action dimension.
     programs: &'a [Program],
     /// The dense row of a one-dimensional policy that has one, resolved when the view is made.
-    #[cfg(not(any(
-        all(target_arch = "arm", target_abi = "eabi"),
-        all(target_arch = "riscv32", not(target_feature = "f"))
-    )))]
+    #[cfg(csp_hard_float)]
     dense: DenseView<'a>,
 }
 
 /// A one-dimensional policy's dense row, split as `act` reads it: the coefficients of every
 /// observation (empty when the policy has no dense row), then the trailing constants and the
 /// bias; and the action map, classified.
-#[cfg(not(any(
-    all(target_arch = "arm", target_abi = "eabi"),
-    all(target_arch = "riscv32", not(target_feature = "f"))
-)))]
+#[cfg(csp_hard_float)]
 #[derive(Clone, Copy, Debug)]
 struct DenseView<'a> {
     coefs: &'a [f32],
@@ -668,10 +629,7 @@ impl<'a, const P: usize, const N: usize> PolicyRef<'a, P, N> {
     /// range, around 1e36 and up) is [`EvalError::NonFiniteAction`]. On any error `out` is left
     /// untouched, so a caller can hold its last action.
     pub fn act(&self, obs: &[f32], out: &mut [f32]) -> Result<(), EvalError> {
-        #[cfg(not(any(
-            all(target_arch = "arm", target_abi = "eabi"),
-            all(target_arch = "riscv32", not(target_feature = "f"))
-        )))]
+        #[cfg(csp_hard_float)]
         if let [o] = &mut *out {
             // `coefs` is empty for a policy without a dense row, and a bank has at least one
             // observation, so equal lengths other than 0 mean the row is there and fits.
@@ -758,10 +716,7 @@ fn squash(p: &Program, expr: f32) -> f32 {
 /// `act` of a one-dimensional policy with a dense row, for `K` observations: a loop-free sum
 /// (the compiler unrolls the `K` products). The same action and the same errors as the sparse
 /// path ([`Form`] says why).
-#[cfg(not(any(
-    all(target_arch = "arm", target_abi = "eabi"),
-    all(target_arch = "riscv32", not(target_feature = "f"))
-)))]
+#[cfg(csp_hard_float)]
 #[inline(always)]
 fn act_dense<const K: usize>(
     d: &DenseView<'_>,
@@ -780,10 +735,7 @@ fn act_dense<const K: usize>(
 }
 
 /// [`act_dense`] for any other observation size, with a loop; out of line, as it is rarer.
-#[cfg(not(any(
-    all(target_arch = "arm", target_abi = "eabi"),
-    all(target_arch = "riscv32", not(target_feature = "f"))
-)))]
+#[cfg(csp_hard_float)]
 #[inline(never)]
 fn act_dense_any(d: &DenseView<'_>, obs: &[f32], out: &mut f32) -> Result<(), EvalError> {
     let mut acc = 0.0f32;
@@ -797,10 +749,7 @@ fn act_dense_any(d: &DenseView<'_>, obs: &[f32], out: &mut f32) -> Result<(), Ev
 /// squash, and the checks. A finite sum gives a finite action in the box (`tanhf` of a finite
 /// value lies in `[-1, 1]`), so only a non-finite sum needs them: a non-finite observation
 /// left it so (every observation was multiplied in), or a finite one overflowed it.
-#[cfg(not(any(
-    all(target_arch = "arm", target_abi = "eabi"),
-    all(target_arch = "riscv32", not(target_feature = "f"))
-)))]
+#[cfg(csp_hard_float)]
 #[inline(always)]
 fn finish_dense(
     mut acc: f32,
@@ -912,10 +861,7 @@ mod tests {
     /// against the sparse path it stands in for: the same bits, the same errors, on affine
     /// programs with and without folded constants, every map kind, and hostile observations.
     #[test]
-    #[cfg(not(any(
-        all(target_arch = "arm", target_abi = "eabi"),
-        all(target_arch = "riscv32", not(target_feature = "f"))
-    )))]
+    #[cfg(csp_hard_float)]
     fn dense_act_is_the_sparse_act_bit_for_bit() {
         use crate::arch::{Arch, ArchKind};
         use crate::dense::NetworkParams;
