@@ -924,26 +924,27 @@ impl<const P: usize, const I: usize> BatchBank<P, I> {
                 }
             }
         }
-        // The checks of `act`, lane-parallel: `v * 0` is NaN exactly when `v` is infinite or
-        // NaN, so one sum per lane is NaN exactly when the robot has a non-finite observation
-        // or a NaN action.
+        // The checks of `act`, lane-parallel, as one sum per lane of the observations and
+        // actions: a non-finite observation or a NaN action makes it non-finite. So can finite
+        // values near `f32::MAX` (an overflow), so a lane whose sum is not finite is looked at
+        // robot by robot below, and only a real non-finite value is an error.
         let mut probe = [0.0f32; LANES];
         for j in 0..self.n_obs {
             let slot = view.slot(&b.slots, j);
             for l in 0..LANES {
-                probe[l] += slot[l] * 0.0;
+                probe[l] += slot[l];
             }
         }
         for a in &actions[..self.n_actions] {
             for l in 0..LANES {
-                probe[l] += a[l] * 0.0;
+                probe[l] += a[l];
             }
         }
-        // Whether any lane is NaN, as one OR over the lanes (it vectorises; a search that stops
-        // at the first ran byte by byte, a sixth of an affine policy's block). The lanes past
-        // the robots hold `0 * 0` and a finite action.
-        let all_good = !probe.iter().fold(false, |bad, p| bad | p.is_nan());
-        let bad = |l: usize| probe[l].is_nan();
+        // Whether any lane is not finite, as one OR over the lanes (it vectorises; a search
+        // that stops at the first ran byte by byte, a sixth of an affine policy's block). The
+        // lanes past the robots hold zeros and a finite action.
+        let all_good = !probe.iter().fold(false, |bad, p| bad | !p.is_finite());
+        let bad = |l: usize| !probe[l].is_finite();
         if let (true, Lanes::Index(idx)) = (all_good, lanes) {
             for (d, a) in actions.iter().enumerate().take(self.n_actions) {
                 let col = &mut out[d * n..(d + 1) * n];
@@ -977,20 +978,25 @@ impl<const P: usize, const I: usize> BatchBank<P, I> {
         // action; the actions of a robot with an error are left as they were.
         for l in 0..m {
             let i = lanes.robot(l);
-            status[i] = if !bad(l) {
-                for (d, a) in actions.iter().enumerate().take(self.n_actions) {
-                    out[d * n + i] = a[l];
-                }
-                Ok(())
+            let error = if !bad(l) {
+                None
             } else if let Some(j) =
                 (0..self.n_obs).find(|&j| !view.slot(&b.slots, j)[l].is_finite())
             {
-                Err(EvalError::NonFiniteObservation { index: j as u16 })
+                Some(EvalError::NonFiniteObservation { index: j as u16 })
             } else {
-                let d = (0..self.n_actions).find(|&d| actions[d][l].is_nan());
-                Err(EvalError::NonFiniteAction {
-                    dim: d.unwrap_or(0) as u16,
-                })
+                (0..self.n_actions)
+                    .find(|&d| actions[d][l].is_nan())
+                    .map(|d| EvalError::NonFiniteAction { dim: d as u16 })
+            };
+            status[i] = match error {
+                None => {
+                    for (d, a) in actions.iter().enumerate().take(self.n_actions) {
+                        out[d * n + i] = a[l];
+                    }
+                    Ok(())
+                }
+                Some(e) => Err(e),
             };
         }
     }
@@ -1543,6 +1549,42 @@ mod tests {
                 .unwrap();
         }
         bank
+    }
+
+    #[test]
+    fn huge_finite_observations_are_not_errors() {
+        // Observations near f32::MAX whose sum overflows: the lane-parallel check sees a
+        // non-finite sum, and the robot-by-robot look finds nothing non-finite, as `act` does.
+        let bank = affine_bank(3, 40, 1);
+        let batch = BatchBank::<32, 4096>::new(&bank).unwrap();
+        let robots = super::LANES + 5;
+        let mut obs = vec![0.1f32; 4 * robots];
+        for i in (0..robots).step_by(3) {
+            (obs[i], obs[robots + i]) = (3e38, 3e38);
+        }
+        obs[2 * robots + 7] = f32::INFINITY;
+        for mode in [Mode::Exact, Mode::Fast] {
+            let mut out = vec![7.0f32; robots];
+            let mut status = vec![Ok(()); robots];
+            batch.act(1, &obs, &mut out, &mut status, mode).unwrap();
+            let policy = bank.policy(1).unwrap();
+            for i in 0..robots {
+                let row: Vec<f32> = (0..4).map(|j| obs[j * robots + i]).collect();
+                let mut a = [7.0f32];
+                let r = policy.act(&row, &mut a);
+                assert_eq!(status[i], r, "robot {i} {mode:?}");
+                if i % 3 == 0 && i != 7 {
+                    assert_eq!(
+                        r,
+                        Ok(()),
+                        "robot {i}: a huge finite observation is no error"
+                    );
+                }
+                if mode == Mode::Exact {
+                    assert_eq!(out[i].to_bits(), a[0].to_bits(), "robot {i}");
+                }
+            }
+        }
     }
 
     #[test]
