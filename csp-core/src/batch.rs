@@ -217,7 +217,9 @@ impl Block {
 
 impl<const P: usize, const I: usize> BatchBank<P, I> {
     /// Decodes every program of `bank` into instructions (the bank was validated when it was
-    /// built or decoded, so every slot index is in range).
+    /// built or decoded, so every slot index is in range). Each program is expanded on its own,
+    /// so a bank whose programs share pool entries can need more than its pools hold:
+    /// `CapacityError::Pool` when they do not fit in `I`, `CapacityError::Policies` past `P`.
     pub fn new<const BP: usize, const BN: usize>(
         bank: &PolicyBank<BP, BN>,
     ) -> Result<Self, CapacityError> {

@@ -67,7 +67,8 @@ pub struct BatchMs {
 
 /// The batch API's capacity on the host: every program of any bank the host exports (a
 /// `HostBank`'s pools of 8192 give at most 8192 terms, two instructions per unit and one per
-/// node: 32,768 instructions).
+/// node: 32,768 instructions). A bank made elsewhere whose programs share pool entries can need
+/// more; `csp bench` then reports the capacity error.
 pub type HostBatch = BatchBank<128, { 1 << 15 }>;
 
 /// Bytes `csp bench` holds for `robots` robots of an env with `n` observations and `a` actions:

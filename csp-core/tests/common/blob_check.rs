@@ -19,8 +19,39 @@ use std::fmt::Write as _;
 /// decoder's deeper checks get exercised.
 pub type FuzzBank = PolicyBank<16, 1024>;
 
-/// The batch form of a [`FuzzBank`]: room for every instruction its pools can make.
-pub type FuzzBatch = BatchBank<16, 4096>;
+/// Instructions the fuzzed batch form holds.
+pub const FUZZ_BATCH_INSTRS: usize = 4096;
+
+/// The batch form of a [`FuzzBank`]: room for every instruction of a bank whose programs do not
+/// share pool entries. Programs may share them (the decoder accepts overlapping ranges), and then
+/// the batch form can need more: [`batch_instructions`] says how many.
+pub type FuzzBatch = BatchBank<16, FUZZ_BATCH_INSTRS>;
+
+/// The instructions `BatchBank::new` makes for `bank`, counted from the bank itself: per program,
+/// each node's argument units (`Init`, the terms, `Arg`) and the node, then the output unit
+/// (`Init`, the terms, `Out`).
+pub fn batch_instructions(bank: &FuzzBank) -> usize {
+    let unit = |u: usize| 2 + bank.units()[u].n_terms as usize;
+    bank.iter()
+        .map(|p| {
+            (0..bank.n_actions())
+                .map(|d| {
+                    let prog = p.program(d).expect("program of each dimension");
+                    let first = prog.first_node as usize;
+                    let nodes = &bank.nodes()[first..first + prog.n_nodes as usize];
+                    let args: usize = nodes
+                        .iter()
+                        .map(|n| {
+                            let at = n.first_unit as usize;
+                            1 + (at..at + n.op.arity()).map(unit).sum::<usize>()
+                        })
+                        .sum();
+                    args + unit(prog.output_unit as usize)
+                })
+                .sum::<usize>()
+        })
+        .sum()
+}
 
 /// Observation values derived from the input bytes, plus hostile ones.
 fn observations(data: &[u8], n: usize) -> Vec<Vec<f32>> {
@@ -135,7 +166,28 @@ pub fn check(data: &[u8]) {
 /// The batch API against `act`, robot by robot: each policy over all the observations, and the
 /// fleet with robot `i` in the context of policy `i mod len` plus one unknown context.
 fn check_batch(bank: &FuzzBank, data: &[u8]) {
-    let batch = Box::new(FuzzBatch::new(bank).expect("a fuzz bank fits its batch capacity"));
+    // A bank whose programs share pool entries can need more instructions than the batch form
+    // holds: then, and only then, building it is a capacity error.
+    let needed = batch_instructions(bank);
+    let batch = match FuzzBatch::new(bank) {
+        Ok(batch) => {
+            assert!(needed <= FUZZ_BATCH_INSTRS, "{needed} instructions fit?");
+            assert_eq!(batch.instructions_used(), needed, "instruction count");
+            Box::new(batch)
+        }
+        Err(e) => {
+            assert_eq!(
+                e,
+                csp_core::CapacityError::Pool,
+                "batch form of a valid bank"
+            );
+            assert!(
+                needed > FUZZ_BATCH_INSTRS,
+                "{needed} instructions did not fit"
+            );
+            return;
+        }
+    };
     let rows = observations(data, bank.n_obs());
     let (robots, n, a) = (rows.len(), bank.n_obs(), bank.n_actions());
     let mut obs = vec![0.0f32; robots * n];
