@@ -24,6 +24,10 @@ use csp_host::policies::{PolicySizes, TrainPolicy as _};
 use csp_host::sac::{Sac, SacConfig, StepBatch, ValueNets};
 use std::time::Duration;
 
+// The allocator the `csp` binary runs with (csp-host/src/main.rs).
+#[global_allocator]
+static ALLOCATOR: mimalloc::MiMalloc = mimalloc::MiMalloc;
+
 /// The step's sizes: meta-batch, RL rows and context rows per task, and the hidden sizes of
 /// the critics, the encoder and PEARL's policy.
 struct StepSizes {

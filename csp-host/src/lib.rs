@@ -2,7 +2,9 @@
 //!
 //! The data's way reads straight through the modules: [`envs`] -> replay buffers and context
 //! encoder -> policies -> training and evaluation.
-#![forbid(unsafe_code)]
+// One unsafe block in the crate: the matrix-product call of the critics' kernel
+// (nn/ensemble/rows.rs), whose bounds it checks first.
+#![deny(unsafe_code)]
 
 pub mod adapt;
 pub mod adapter;

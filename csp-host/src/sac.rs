@@ -4,19 +4,20 @@
 //! encoder posterior -> critic target -> critic + KL loss -> Q and encoder Adam steps -> soft
 //! target update -> policy loss through the updated, frozen critics -> policy Adam step.
 //!
-//! The two critics are a two-member [`Ensemble`] on a shared input, one batched product per
-//! layer; the policy loss
-//! takes gradients only with respect to the action input of the frozen critics (their weights
-//! enter as constants), and the critic target runs without autodiff.
+//! The two critics are a two-member [`Ensemble`] on a shared input, run outside burn's graph by
+//! a hand-written kernel ([`Ensemble::forward_rows`], one critic per thread) whose gradients
+//! reach the encoder and the policy through surrogate terms (docs/design.md section 9.4); the
+//! policy loss takes gradients only with respect to the action input of the frozen critics, and
+//! the critic target runs without autodiff.
 
 use crate::config::{ConfigError, check};
 use crate::nn::rng::Rng;
 use crate::nn::{
     Adam, AdamConfig, AdamState, Device, Ensemble, MlpInit, NamedValues, NnError, Parameters,
-    Tensor, soft_update, tensor1, tensor2, to_scalar,
+    RowsTape, Tensor, soft_update, tensor2, to_scalar, to_vec,
 };
 use crate::pearl::buffer::Batch;
-use crate::pearl::encoder::{ContextEncoder, EncoderConfig};
+use crate::pearl::encoder::{ContextEncoder, EncoderConfig, Posterior};
 use crate::policies::{PolicySizes, TrainPolicy};
 
 /// Section `[sac]`: the critics and the SAC losses (the authors' values by default).
@@ -226,15 +227,6 @@ impl ValueNets {
     }
 }
 
-/// `min(Q1, Q2)` of twin-critic outputs `[2, N, 1]`, as `[N, 1]`.
-fn twin_min(q: Tensor<3>) -> Tensor<2> {
-    let [_, n, _] = q.dims();
-    q.clone()
-        .narrow(0, 0, 1)
-        .min_pair(q.narrow(0, 1, 1))
-        .reshape([n, 1])
-}
-
 /// SAC's learner: the loss settings and the three optimisers (what only training needs).
 #[derive(Clone, Debug)]
 pub struct Sac {
@@ -294,33 +286,86 @@ impl Sac {
         self.policy_opt.load_state(s.policy_opt.clone())
     }
 
-    /// `z: [T, L]` repeated to one row per transition: `[T * B, L]`.
-    fn per_row(z: Tensor<2>, rows: usize) -> Tensor<2> {
-        let [t, l] = z.dims();
-        let z3: Tensor<3> = z.reshape([t, 1, l]).expand([t, rows, l]);
-        z3.reshape([t * rows, l])
+    /// Steps 4-5: the critic loss `2 mean((Q - y)^2)` over both critics on the rows `x` (z not
+    /// detached: it trains the encoder through `z`'s `latent` columns, which follow the first
+    /// `z_col` of each row, `rows_per_task` rows per task) plus the weighted KL of `post`; the
+    /// critic and encoder Adam steps and the soft target update. Returns the loss and the KL.
+    fn update_critics(
+        &mut self,
+        nets: &mut ValueNets,
+        x: Vec<f32>,
+        y: &[f32],
+        (z, post): (&Tensor<2>, Option<Posterior>),
+        (z_col, rows_per_task): (usize, usize),
+        device: &Device,
+    ) -> (f32, f32) {
+        let rows = y.len();
+        let [tasks, latent] = z.dims();
+        let tape = nets.qf.forward_rows(x, rows, true);
+        let (q_loss, d_q) = critic_loss(&member_outputs(&tape), y);
+        let q_grads = nets.qf.backward_rows(&tape, &d_q, true);
+        drop(tape);
+        let kl = post.map_or(0.0, |p| {
+            // dL/dz of each task: the z columns of the critics' input gradient, summed over the
+            // task's rows.
+            let cols = z_col + latent;
+            let mut d_z = vec![0.0f32; tasks * latent];
+            for (r, row) in q_grads.input.chunks_exact(cols).enumerate() {
+                let task = r / rows_per_task.max(1);
+                d_z[task * latent..(task + 1) * latent]
+                    .iter_mut()
+                    .zip(&row[z_col..])
+                    .for_each(|(d, &g)| *d += g);
+            }
+            let kl = p.kl_to_prior();
+            let surrogate = (z.clone() * tensor2(d_z, tasks, latent, device)).sum()
+                + kl.clone().mul_scalar(self.kl_lambda);
+            let grads = surrogate.backward();
+            self.enc_opt.step(nets.encoder.params_mut(), &grads, None);
+            to_scalar(kl)
+        });
+        let q_param_grads = q_grads.params.unwrap_or_default();
+        self.q_opt.step_with(
+            nets.qf.params_mut(),
+            q_param_grads.into_iter().map(Some).collect(),
+            None,
+        );
+        soft_update(&mut nets.qf_target, &nets.qf, self.cfg.soft_target_tau);
+        (q_loss, kl)
     }
 
     /// The critic target `y = s r + (1 - d) gamma [min Q_targ(s', a', z) - alpha log pi(a'|s')]`
-    /// on the inner device, `[T * B, 1]`, where `next_x = [s', a', z]` row by row. Exposed for
-    /// tests.
+    /// row by row, where `next_x = [s', a', z]` holds one row per transition. Exposed for tests.
     pub fn critic_target(
         &self,
         qf_target: &Ensemble,
-        rewards: Tensor<2>,
-        terminals: Tensor<2>,
-        next_x: Tensor<2>,
-        next_log_pi: Tensor<2>,
-    ) -> Tensor<2> {
+        rewards: &[f32],
+        terminals: &[f32],
+        next_x: Vec<f32>,
+        next_log_pi: &[f32],
+    ) -> Vec<f32> {
         let c = &self.cfg;
-        let v = twin_min(qf_target.forward_shared(next_x, true)) - next_log_pi.mul_scalar(c.alpha);
-        rewards.mul_scalar(c.reward_scale)
-            + terminals.neg().add_scalar(1.0) * v.mul_scalar(c.discount)
+        let rows = rewards.len();
+        let q = qf_target.forward_rows(next_x, rows, false);
+        (0..rows)
+            .map(|r| {
+                // The first of equals, and a NaN in the first critic stays (as in `min_q`).
+                let q_min = (1..q.members())
+                    .map(|m| q.output(m)[r])
+                    .fold(q.output(0)[r], |a, b| if b < a { b } else { a });
+                let v = q_min - next_log_pi[r] * c.alpha;
+                rewards[r] * c.reward_scale + (1.0 - terminals[r]) * (v * c.discount)
+            })
+            .collect()
     }
 
     /// One meta-training gradient step on `batch`, in the authors' order: posterior, critic
     /// target, critic + KL loss, critic and encoder steps, soft target update, policy loss
     /// through the updated critics, policy step.
+    ///
+    /// The critics run outside burn's graph ([`Ensemble::forward_rows`]): their loss gradient
+    /// reaches the encoder as the gradient of `sum(z * dL/dz)`, and the policy loss's reaches
+    /// the policy as that of `sum(a * dL/da)`, whose gradients are the chain rule's exactly.
     pub fn step(
         &mut self,
         policy: &mut dyn TrainPolicy,
@@ -339,8 +384,8 @@ impl Sac {
         // 1. Posterior and reparameterised z for every task; the context-free control holds z at
         // the prior mean, so the encoder neither runs nor learns.
         let context_free = nets.encoder.is_context_free();
+        let l = nets.encoder.latent_dim();
         let (z, post) = if context_free {
-            let l = nets.encoder.latent_dim();
             (tensor2(vec![0.0; t * l], t, l, device), None)
         } else {
             let ctx = ContextEncoder::context_tensor(
@@ -353,84 +398,74 @@ impl Sac {
             let post = nets.encoder.posterior(ctx);
             (post.rsample(rng), Some(post))
         };
-        let z_const = z.clone().inner();
+        let z_values = to_vec(z.clone().detach());
 
         // 2-3. Critic target without gradients.
         let next_obs = tensor2(rl.next_obs.clone(), rows, n, &inner);
         let (next_a, next_lp) =
-            policy.forward_target(next_obs.clone().reshape([t, b, n]), z_const.clone(), rng);
-        let next_x = Tensor::cat(
-            vec![
-                next_obs,
-                next_a.reshape([rows, a]),
-                Self::per_row(z_const, b),
-            ],
-            1,
-        );
+            policy.forward_target(next_obs.reshape([t, b, n]), z.clone().inner(), rng);
+        let next_x = critic_rows((&rl.next_obs, n), (&to_vec(next_a), a), (&z_values, l), b);
         let y = self.critic_target(
             &nets.qf_target,
-            tensor2(rl.rewards.clone(), rows, 1, &inner),
-            tensor2(rl.terminals.clone(), rows, 1, &inner),
+            &rl.rewards,
+            &rl.terminals,
             next_x,
-            next_lp.reshape([rows, 1]),
+            &to_vec(next_lp),
         );
-        let y: Tensor<3> = y.autodiff().reshape([1, rows, 1]);
 
-        // 4-5. Critic loss (z not detached: it trains the encoder) plus the weighted KL.
+        // 4-5 and the first half of 6, side by side: the critic and encoder update, and the
+        // policy's forward on [s, z] (z detached, so its graph shares nothing with the
+        // encoder's, and the forward reads neither the critics nor their optimiser).
+        let x = critic_rows((&rl.obs, n), (&rl.actions, a), (&z_values, l), b);
         let obs = tensor2(rl.obs.clone(), rows, n, device);
-        let act = tensor2(rl.actions.clone(), rows, a, device);
-        let x = Tensor::cat(vec![obs.clone(), act, Self::per_row(z.clone(), b)], 1);
-        let q = nets.qf.forward_shared(x, false);
-        let q_loss = (q - y).powi_scalar(2).mean().mul_scalar(2.0);
-        let kl = post.map_or_else(|| tensor1(vec![0.0], device), |p| p.kl_to_prior());
-        let total = q_loss.clone() + kl.clone().mul_scalar(self.kl_lambda);
-        let grads = total.backward();
-        self.q_opt.step(nets.qf.params_mut(), &grads, None);
-        if !context_free {
-            self.enc_opt.step(nets.encoder.params_mut(), &grads, None);
-        }
-        drop(grads);
-        soft_update(&mut nets.qf_target, &nets.qf, self.cfg.soft_target_tau);
-
-        // 6. Policy loss through the updated critics, frozen (gradients reach the action only).
-        let z_det = z.detach();
-        let out = policy.forward_train(obs.clone().reshape([t, b, n]), z_det.clone(), rng);
-        let s = out.samples;
-        let obs_rep = if s == 1 { obs } else { obs.repeat_dim(0, s) };
-        let z_rows = Self::per_row(z_det, b);
-        let z_rep = if s == 1 {
-            z_rows
-        } else {
-            z_rows.repeat_dim(0, s)
-        };
-        let act_pi: Tensor<2> = out.action.reshape([s * rows, a]);
-        let q_pi_min = twin_min(
-            nets.qf
-                .forward_shared(Tensor::cat(vec![obs_rep, act_pi, z_rep], 1), true),
+        let z_det = z.clone().detach();
+        let ((q_loss, kl), out) = rayon::join(
+            || self.update_critics(nets, x, &y, (&z, post), (n + a, b), device),
+            || policy.forward_train(obs.reshape([t, b, n]), z_det, rng),
         );
-        let log_pi: Tensor<2> = out.log_prob.reshape([s * rows, 1]);
-        let mut loss = (log_pi.clone().mul_scalar(self.cfg.alpha) - q_pi_min.clone()).mean();
+
+        // 6. Policy loss `mean(alpha log pi - min Q)` through the updated critics, frozen
+        // (gradients reach the action only).
+        let s = out.samples;
+        let pi_rows = s * rows;
+        let act_pi: Tensor<2> = out.action.reshape([pi_rows, a]);
+        let x_pi = critic_rows(
+            (&rl.obs, n),
+            (&to_vec(act_pi.clone()), a),
+            (&z_values, l),
+            b,
+        );
+        let tape = nets.qf.forward_rows(x_pi, pi_rows, true);
+        let (q_pi, d_q) = min_q(&member_outputs(&tape));
+        let d_x = nets.qf.backward_rows(&tape, &d_q, false).input;
+        drop(tape);
+        let cols = n + a + l;
+        let d_act: Vec<f32> = d_x
+            .chunks_exact(cols)
+            .flat_map(|row| row[n..n + a].iter().copied())
+            .collect();
+        let log_pi = out.log_prob.reshape([pi_rows, 1]).mean();
+        let mut loss = log_pi.clone().mul_scalar(self.cfg.alpha)
+            + (act_pi * tensor2(d_act, pi_rows, a, device)).sum();
         debug_assert_eq!(
             policy.loss_terms().len(),
             out.extra_losses.len(),
             "loss_terms names each term"
         );
+        let log_pi = to_scalar(log_pi);
+        let mut policy_loss = log_pi * self.cfg.alpha - q_pi;
         let mut extra = Vec::with_capacity(out.extra_losses.len());
         for e in out.extra_losses {
-            extra.push(to_scalar(e.clone()));
+            let v = to_scalar(e.clone());
+            policy_loss += v;
+            extra.push(v);
             loss = loss + e;
         }
         let grads = loss.backward();
         let clip = policy.grad_clip();
         self.policy_opt.step(policy.params_mut(), &grads, clip);
 
-        let values = [
-            to_scalar(q_loss),
-            to_scalar(kl),
-            to_scalar(loss),
-            to_scalar(log_pi.mean()),
-            to_scalar(q_pi_min.mean()),
-        ];
+        let values = [q_loss, kl, policy_loss, log_pi, q_pi];
         let terms = step_terms(policy)
             .into_iter()
             .zip(values.into_iter().chain(extra))
@@ -439,11 +474,75 @@ impl Sac {
     }
 }
 
+/// The critics' input rows `[s, a, z]`: one row per action row (`samples x T x B`, sample-major),
+/// each with its transition's observation (`obs`: `T x B` rows of `obs_dim`) and its task's
+/// latent (`z`: `T` rows of `latent`, `rows_per_task` transitions each).
+fn critic_rows(
+    (obs, obs_dim): (&[f32], usize),
+    (actions, action_dim): (&[f32], usize),
+    (z, latent): (&[f32], usize),
+    rows_per_task: usize,
+) -> Vec<f32> {
+    let rows = (obs.len() / obs_dim.max(1)).max(1);
+    let mut x =
+        Vec::with_capacity(actions.len() / action_dim.max(1) * (obs_dim + action_dim + latent));
+    for (i, act) in actions.chunks_exact(action_dim.max(1)).enumerate() {
+        let r = i % rows;
+        let task = r / rows_per_task.max(1);
+        x.extend_from_slice(&obs[r * obs_dim..(r + 1) * obs_dim]);
+        x.extend_from_slice(act);
+        x.extend_from_slice(&z[task * latent..(task + 1) * latent]);
+    }
+    x
+}
+
+/// Every member's output of a one-output ensemble's forward.
+fn member_outputs(tape: &RowsTape) -> Vec<&[f32]> {
+    (0..tape.members()).map(|m| tape.output(m)).collect()
+}
+
+/// The critic loss `2 mean((Q_m - y)^2)` over every member `m` and row, and its gradient with
+/// respect to each member's output (`[M, rows]`, member-major).
+fn critic_loss(q: &[&[f32]], y: &[f32]) -> (f32, Vec<f32>) {
+    let scale = 2.0 / (q.len() * y.len()).max(1) as f32;
+    let mut d_q = Vec::with_capacity(q.len() * y.len());
+    let mut squares = 0.0f64;
+    for member in q {
+        for (q, y) in member.iter().zip(y) {
+            let e = q - y;
+            squares += f64::from(e * e);
+            d_q.push(2.0 * scale * e);
+        }
+    }
+    ((squares * f64::from(scale)) as f32, d_q)
+}
+
+/// `mean(min_m Q_m)` over the rows, and the gradient of `-mean(min_m Q_m)` with respect to each
+/// member's output (`[M, rows]`): `-1 / rows` on the smallest member of each row (the first of
+/// equals; a NaN in member 0 stays the minimum).
+fn min_q(q: &[&[f32]]) -> (f32, Vec<f32>) {
+    let rows = q.first().map_or(0, |m| m.len());
+    let mut d_q = vec![0.0f32; q.len() * rows];
+    let per_row = -1.0 / rows.max(1) as f32;
+    let mut sum = 0.0f64;
+    for r in 0..rows {
+        let mut best = (0, q[0][r]);
+        for (m, member) in q.iter().enumerate().skip(1) {
+            if member[r] < best.1 {
+                best = (m, member[r]);
+            }
+        }
+        sum += f64::from(best.1);
+        d_q[best.0 * rows + r] = per_row;
+    }
+    ((sum / rows.max(1) as f64) as f32, d_q)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
     use crate::nn::rng::seeded;
-    use crate::nn::{infer_device, to_vec, train_device};
+    use crate::nn::train_device;
     use crate::policies::pearl_mlp::{PearlMlpConfig, PearlMlpPolicy};
 
     fn tiny() -> (Sac, ValueNets, PearlMlpPolicy) {
@@ -475,24 +574,20 @@ mod tests {
     #[test]
     fn critic_target_formula() {
         let (sac, nets, _) = tiny();
-        let dev = infer_device();
-        let next_obs = tensor2(vec![0.1, 0.2, -0.3, 0.4], 2, 2, &dev);
-        let next_a = tensor2(vec![0.5, -0.5], 2, 1, &dev);
-        let lp = tensor2(vec![-1.0, 0.5], 2, 1, &dev);
-        let z = tensor2(vec![0.0, 1.0, 1.0, 0.0], 2, 2, &dev);
-        let x = Tensor::cat(vec![next_obs, next_a, z], 1);
-        let y = to_vec(sac.critic_target(
+        // Rows [s', a', z].
+        let x = vec![0.1, 0.2, 0.5, 0.0, 1.0, -0.3, 0.4, -0.5, 1.0, 0.0];
+        let y = sac.critic_target(
             &nets.qf_target,
-            tensor2(vec![1.0, 2.0], 2, 1, &dev),
-            tensor2(vec![0.0, 1.0], 2, 1, &dev),
+            &[1.0, 2.0],
+            &[0.0, 1.0],
             x.clone(),
-            lp,
-        ));
+            &[-1.0, 0.5],
+        );
         // By hand: min over the two target critics, row by row.
-        let q = to_vec(nets.qf_target.forward_shared(x, true));
-        let qmin0 = q[0].min(q[2]);
+        let q0 = nets.qf_target.forward_row(0, &x[..5])[0];
+        let q1 = nets.qf_target.forward_row(1, &x[..5])[0];
         let log_pi0 = -1.0;
-        let expect0 = 5.0 * 1.0 + 0.99 * (qmin0 - 0.2 * log_pi0);
+        let expect0 = 5.0 * 1.0 + 0.99 * (q0.min(q1) - 0.2 * log_pi0);
         assert!((y[0] - expect0).abs() < 1e-5, "{} vs {expect0}", y[0]);
         // Terminal row: only the scaled reward.
         assert!((y[1] - 10.0).abs() < 1e-6);
@@ -592,16 +687,245 @@ mod tests {
 #[cfg(test)]
 mod layout_tests {
     use super::*;
-    use crate::nn::{tensor2, to_vec, train_device};
+    use crate::nn::rng::{normals, seeded};
+    use crate::nn::{tensor3, train_device};
+
+    /// The two hand-written losses and their gradients against burn's autodiff of the same
+    /// formulas on random critic outputs.
+    #[test]
+    fn the_critic_and_policy_losses_match_burns_autodiff() {
+        let dev = train_device();
+        let rows = 37;
+        let mut rng = seeded(4, 0);
+        let q = normals(&mut rng, 2 * rows);
+        let y = normals(&mut rng, rows);
+        let members: Vec<&[f32]> = q.chunks(rows).collect();
+        let close = |a: f32, b: f32| (a - b).abs() <= 1e-5 * (1.0 + a.abs().max(b.abs()));
+
+        let qt = tensor3(q.clone(), [2, rows, 1], &dev).require_grad();
+        let yt = tensor3(y.clone(), [1, rows, 1], &dev);
+        let loss = (qt.clone() - yt).powi_scalar(2).mean().mul_scalar(2.0);
+        let want = to_scalar(loss.clone());
+        let want_grad = to_vec(qt.grad(&loss.backward()).expect("gradient"));
+        let (got, grad) = critic_loss(&members, &y);
+        assert!(close(got, want), "critic loss {got} vs {want}");
+        for (i, (a, b)) in grad.iter().zip(&want_grad).enumerate() {
+            assert!(close(*a, *b), "critic loss gradient {i}: {a} vs {b}");
+        }
+
+        let qt = tensor3(q.clone(), [2, rows, 1], &dev).require_grad();
+        let min = qt
+            .clone()
+            .narrow(0, 0, 1)
+            .min_pair(qt.clone().narrow(0, 1, 1));
+        let loss = min.mean().neg();
+        let want = -to_scalar(loss.clone());
+        let want_grad = to_vec(qt.grad(&loss.backward()).expect("gradient"));
+        let (got, grad) = min_q(&members);
+        assert!(close(got, want), "mean min Q {got} vs {want}");
+        for (i, (a, b)) in grad.iter().zip(&want_grad).enumerate() {
+            assert!(close(*a, *b), "min Q gradient {i}: {a} vs {b}");
+        }
+    }
 
     #[test]
-    fn per_row_repeats_each_task_latent_in_task_major_order() {
-        let dev = train_device();
-        let z = tensor2(vec![1.0, 2.0, 3.0, 4.0, 5.0, 6.0], 3, 2, &dev);
-        let r = to_vec(Sac::per_row(z, 2));
-        assert_eq!(
-            r,
-            vec![1.0, 2.0, 1.0, 2.0, 3.0, 4.0, 3.0, 4.0, 5.0, 6.0, 5.0, 6.0]
+    fn critic_rows_pair_each_action_row_with_its_observation_and_task_latent() {
+        // 2 tasks x 2 rows, obs 1-d, actions 1-d, 2 samples, latent 2-d.
+        let obs = [10.0, 11.0, 12.0, 13.0];
+        let act = [0.0, 1.0, 2.0, 3.0, 4.0, 5.0, 6.0, 7.0];
+        let z = [0.5, 0.6, 0.7, 0.8];
+        let x = critic_rows((&obs, 1), (&act, 1), (&z, 2), 2);
+        #[rustfmt::skip]
+        let want = vec![
+            10.0, 0.0, 0.5, 0.6,  11.0, 1.0, 0.5, 0.6,  12.0, 2.0, 0.7, 0.8,  13.0, 3.0, 0.7, 0.8,
+            10.0, 4.0, 0.5, 0.6,  11.0, 5.0, 0.5, 0.6,  12.0, 6.0, 0.7, 0.8,  13.0, 7.0, 0.7, 0.8,
+        ];
+        assert_eq!(x, want);
+    }
+}
+
+/// The step against the same step written as one burn graph, the critics included (what the
+/// step was before the critics got their own kernel): the same parameters after a step.
+#[cfg(test)]
+mod graph_reference {
+    use super::*;
+    use crate::nn::rng::seeded;
+    use crate::nn::train_device;
+    use crate::policies::csp::CspConfig;
+    use crate::policies::pearl_mlp::PearlMlpConfig;
+
+    fn twin_min(q: Tensor<3>) -> Tensor<2> {
+        let [_, n, _] = q.dims();
+        q.clone()
+            .narrow(0, 0, 1)
+            .min_pair(q.narrow(0, 1, 1))
+            .reshape([n, 1])
+    }
+
+    fn per_row(z: Tensor<2>, rows: usize) -> Tensor<2> {
+        let [t, l] = z.dims();
+        let z3: Tensor<3> = z.reshape([t, 1, l]).expand([t, rows, l]);
+        z3.reshape([t * rows, l])
+    }
+
+    /// The step with the critics in burn's graph; returns (q_loss, kl, policy loss).
+    fn graph_step(
+        sac: &mut Sac,
+        policy: &mut dyn TrainPolicy,
+        nets: &mut ValueNets,
+        batch: &StepBatch,
+        rng: &mut Rng,
+        device: &Device,
+    ) -> [f32; 3] {
+        let (t, b) = (batch.tasks, batch.rows);
+        let rl = &batch.rl;
+        let rows = t * b;
+        let n = rl.obs.len() / rows;
+        let a = rl.actions.len() / rows;
+        let inner = device.clone().inner();
+        let ctx = ContextEncoder::context_tensor(
+            batch.context.clone(),
+            t,
+            batch.context_rows,
+            nets.encoder.input_dim(),
+            device,
         );
+        let post = nets.encoder.posterior(ctx);
+        let z = post.rsample(rng);
+        let z_const = z.clone().inner();
+        let next_obs = tensor2(rl.next_obs.clone(), rows, n, &inner);
+        let (next_a, next_lp) =
+            policy.forward_target(next_obs.clone().reshape([t, b, n]), z_const.clone(), rng);
+        let next_x = Tensor::cat(
+            vec![next_obs, next_a.reshape([rows, a]), per_row(z_const, b)],
+            1,
+        );
+        let c = sac.cfg.clone();
+        let v = twin_min(nets.qf_target.forward_shared(next_x, true))
+            - next_lp.reshape([rows, 1]).mul_scalar(c.alpha);
+        let y = tensor2(rl.rewards.clone(), rows, 1, &inner).mul_scalar(c.reward_scale)
+            + tensor2(rl.terminals.clone(), rows, 1, &inner)
+                .neg()
+                .add_scalar(1.0)
+                * v.mul_scalar(c.discount);
+        let y: Tensor<3> = y.autodiff().reshape([1, rows, 1]);
+        let obs = tensor2(rl.obs.clone(), rows, n, device);
+        let act = tensor2(rl.actions.clone(), rows, a, device);
+        let x = Tensor::cat(vec![obs.clone(), act, per_row(z.clone(), b)], 1);
+        let q = nets.qf.forward_shared(x, false);
+        let q_loss = (q - y).powi_scalar(2).mean().mul_scalar(2.0);
+        let kl = post.kl_to_prior();
+        let grads = (q_loss.clone() + kl.clone().mul_scalar(sac.kl_lambda)).backward();
+        sac.q_opt.step(nets.qf.params_mut(), &grads, None);
+        sac.enc_opt.step(nets.encoder.params_mut(), &grads, None);
+        soft_update(&mut nets.qf_target, &nets.qf, c.soft_target_tau);
+        let z_det = z.detach();
+        let out = policy.forward_train(obs.clone().reshape([t, b, n]), z_det.clone(), rng);
+        let s = out.samples;
+        let obs_rep = obs.repeat_dim(0, s);
+        let z_rep = per_row(z_det, b).repeat_dim(0, s);
+        let act_pi: Tensor<2> = out.action.reshape([s * rows, a]);
+        let q_pi_min = twin_min(
+            nets.qf
+                .forward_shared(Tensor::cat(vec![obs_rep, act_pi, z_rep], 1), true),
+        );
+        let log_pi: Tensor<2> = out.log_prob.reshape([s * rows, 1]);
+        let mut loss = (log_pi.mul_scalar(c.alpha) - q_pi_min).mean();
+        for e in out.extra_losses {
+            loss = loss + e;
+        }
+        let grads = loss.backward();
+        let clip = policy.grad_clip();
+        sac.policy_opt.step(policy.params_mut(), &grads, clip);
+        [to_scalar(q_loss), to_scalar(kl), to_scalar(loss)]
+    }
+
+    fn close(a: f32, b: f32, tol: f32) -> bool {
+        (a - b).abs() <= tol * (1.0 + a.abs().max(b.abs()))
+    }
+
+    fn check<P: TrainPolicy + Clone>(
+        what: &str,
+        policy: P,
+        sizes: PolicySizes,
+        hidden: Vec<usize>,
+    ) {
+        let dev = train_device();
+        let mut rng = seeded(3, 0);
+        let sac_cfg = SacConfig {
+            q_hidden: hidden.clone(),
+            ..Default::default()
+        };
+        let enc_cfg = EncoderConfig {
+            hidden,
+            ..Default::default()
+        };
+        let nets = ValueNets::new(sizes, &sac_cfg, &enc_cfg, &mut rng, &dev);
+        let sac = Sac::new(&sac_cfg, &enc_cfg, &nets, &policy);
+        let batch = StepBatch::synthetic(3, 5, 4, sizes.obs_dim, sizes.action_dim, 11);
+        let (mut s1, mut n1, mut p1) = (sac.clone(), nets.clone(), policy.clone());
+        let (mut s2, mut n2, mut p2) = (sac, nets, policy);
+        // Three steps each, so the second and third start from moved parameters and moments.
+        for step in 0..3 {
+            let own = s1.step(&mut p1, &mut n1, &batch, &mut seeded(20, step), &dev);
+            let graph = graph_step(
+                &mut s2,
+                &mut p2,
+                &mut n2,
+                &batch,
+                &mut seeded(20, step),
+                &dev,
+            );
+            for (name, g) in ["q_loss", "kl", "policy_loss"].iter().zip(graph) {
+                let v = own.get(name).unwrap();
+                assert!(
+                    close(v, g, 1e-4),
+                    "{what} step {step} {name}: {v} vs graph {g}"
+                );
+            }
+        }
+        let pairs = [
+            ("critics", n1.qf.snapshot(), n2.qf.snapshot()),
+            ("targets", n1.qf_target.snapshot(), n2.qf_target.snapshot()),
+            ("encoder", n1.encoder.snapshot(), n2.encoder.snapshot()),
+            ("policy", p1.snapshot(), p2.snapshot()),
+        ];
+        for (part, own, graph) in pairs {
+            for (o, g) in own.iter().zip(&graph) {
+                for (i, (a, b)) in o.values.iter().zip(&g.values).enumerate() {
+                    assert!(
+                        close(*a, *b, 1e-4),
+                        "{what} {part} {} [{i}]: {a} vs graph {b}",
+                        o.name
+                    );
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn the_step_matches_the_all_graph_step_with_pearls_policy() {
+        let sizes = PolicySizes {
+            obs_dim: 3,
+            action_dim: 2,
+            latent_dim: 2,
+        };
+        let cfg = PearlMlpConfig {
+            hidden: vec![16, 16],
+            ..Default::default()
+        };
+        let policy = cfg.init(sizes, &mut seeded(1, 0), &train_device());
+        check("PEARL", policy, sizes, vec![16, 16]);
+    }
+
+    #[test]
+    fn the_step_matches_the_all_graph_step_with_csps_two_samples() {
+        let sizes = PolicySizes {
+            obs_dim: 3,
+            action_dim: 2,
+            latent_dim: 2,
+        };
+        let policy = CspConfig::default().init(sizes, &mut seeded(1, 0), &train_device());
+        check("CSP", policy, sizes, vec![16, 16]);
     }
 }

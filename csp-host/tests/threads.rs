@@ -1,7 +1,8 @@
-//! Determinism across worker threads: SAC steps at sizes where the matrix products are split
-//! across the pool's threads (1024 rows x 128 x 128 is above burn's threshold for a parallel
-//! product) give the same bytes on every repetition with 2 threads, and the same bytes as with
-//! 1 thread: the products split the output between threads, never the sum of one element.
+//! Determinism across worker threads: SAC steps at sizes where work is split across the pool's
+//! threads (the two critics run side by side, the critic update beside the policy's forward,
+//! and 1024 rows x 128 x 128 is above burn's threshold for a parallel product) give the same
+//! bytes on every repetition with 2 threads, and the same bytes as with 1 thread: work is split
+//! by output, never inside the sum of one element.
 
 use csp_host::nn::rng::seeded;
 use csp_host::nn::{NamedValues, Parameters, train_device};

@@ -3,6 +3,10 @@
 //! generator, bias generator and path selector are ensembles with one member per action
 //! dimension (the authors' `EnsembleMLP`), and its log-std net is an ensemble of one member.
 
+mod rows;
+
+pub use rows::{RowsGrads, RowsTape};
+
 use super::mlp::{MlpInit, layer_init};
 use super::rng::Rng;
 use super::{Device, Param, Parameters, Tensor, activation};

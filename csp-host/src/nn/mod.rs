@@ -24,7 +24,7 @@ mod mlp;
 pub mod rng;
 
 pub use adam::{Adam, AdamConfig, AdamState};
-pub use ensemble::Ensemble;
+pub use ensemble::{Ensemble, RowsGrads, RowsTape};
 pub use mlp::{Mlp, MlpInit};
 
 /// A tensor of rank `D` (float, on whatever device it was created on).

@@ -1,0 +1,351 @@
+//! A hand-written forward and backward of an [`Ensemble`] on plain row-major buffers, for SAC's
+//! twin critics.
+//!
+//! The critics hold most of a training step's arithmetic, and burn's graph runs them as one
+//! batched product per layer on one thread (a two-member batch is below its batch-parallel
+//! threshold). Here each member runs its whole forward and backward as plain `gemm` calls, one
+//! member per task of the rayon pool the step runs in: with two threads the twin critics run
+//! side by side. Every member's arithmetic is the same whatever the thread count (each product
+//! runs on one thread, and the members' input gradients are summed in member order afterwards),
+//! so a run's numbers do not depend on `--threads`.
+//!
+//! The derivatives are the textbook ones of `relu(x W + b)` layers; `rows_match_burns_autodiff`
+//! checks them against burn's autodiff on random inputs.
+
+use super::Ensemble;
+use rayon::prelude::*;
+
+/// What a forward keeps for its backward: the shared input and every member's layer outputs
+/// (after ReLU for the hidden layers, raw for the last).
+#[derive(Clone, Debug)]
+pub struct RowsTape {
+    rows: usize,
+    input: Vec<f32>,
+    /// `[member][layer]`, each `[rows, size of that layer]`; only the last layer when the
+    /// forward kept nothing for a backward.
+    outputs: Vec<Vec<Vec<f32>>>,
+}
+
+impl RowsTape {
+    /// Number of input rows.
+    pub fn rows(&self) -> usize {
+        self.rows
+    }
+
+    /// Number of members.
+    pub fn members(&self) -> usize {
+        self.outputs.len()
+    }
+
+    /// Member `m`'s output, `[rows, out]`.
+    pub fn output(&self, m: usize) -> &[f32] {
+        self.outputs[m].last().map_or(&[], Vec::as_slice)
+    }
+}
+
+/// The gradients a backward returns.
+#[derive(Clone, Debug)]
+pub struct RowsGrads {
+    /// One gradient per parameter in [`crate::nn::Parameters::params`] order (every layer's
+    /// weights, then every layer's biases), when asked for.
+    pub params: Option<Vec<Vec<f32>>>,
+    /// The gradient of the shared input, `[rows, in]`, summed over the members.
+    pub input: Vec<f32>,
+}
+
+/// One layer's parameter gradients: weights `[in, out]` and biases `[out]`.
+type LayerGrads = (Vec<f32>, Vec<f32>);
+
+#[allow(unsafe_code)]
+/// `dst [m, n] (row stride n) = (dst if accumulate, else 0) + lhs [m, k] @ rhs [k, n]`, where
+/// `lhs` and `rhs` are strided views `(values, row stride, column stride)`, on one thread.
+fn product(
+    (m, n, k): (usize, usize, usize),
+    dst: &mut [f32],
+    accumulate: bool,
+    (lhs, lhs_rs, lhs_cs): (&[f32], usize, usize),
+    (rhs, rhs_rs, rhs_cs): (&[f32], usize, usize),
+) {
+    if m == 0 || n == 0 {
+        return;
+    }
+    if k == 0 {
+        if !accumulate {
+            dst[..m * n].fill(0.0);
+        }
+        return;
+    }
+    // The last element each view reaches must lie inside it: what makes the call below sound.
+    assert!(dst.len() >= m * n, "product: destination too small");
+    assert!(
+        (m - 1) * lhs_rs + (k - 1) * lhs_cs < lhs.len(),
+        "product: left view out of bounds"
+    );
+    assert!(
+        (k - 1) * rhs_rs + (n - 1) * rhs_cs < rhs.len(),
+        "product: right view out of bounds"
+    );
+    let s = |x: usize| x as isize;
+    // SAFETY: the asserts above keep every element the three strided views address inside its
+    // slice, `dst` is borrowed mutably and so aliases neither input, and gemm reads `dst` only
+    // when `accumulate` says its values are initialised (they always are: it is a `&mut [f32]`).
+    unsafe {
+        gemm::gemm(
+            m,
+            n,
+            k,
+            dst.as_mut_ptr(),
+            1,
+            s(n),
+            accumulate,
+            lhs.as_ptr(),
+            s(lhs_cs),
+            s(lhs_rs),
+            rhs.as_ptr(),
+            s(rhs_cs),
+            s(rhs_rs),
+            1.0,
+            1.0,
+            false,
+            false,
+            false,
+            gemm::Parallelism::None,
+        );
+    }
+}
+
+impl Ensemble {
+    /// Member `m`'s layer `l`: weights `[in, out]` (input-major) and biases `[out]`.
+    fn layer_values(&self, m: usize, l: usize) -> (&[f32], &[f32], usize, usize) {
+        let (w, b) = self.member_layer(m, l);
+        (w, b, self.sizes[l], self.sizes[l + 1])
+    }
+
+    /// One member's forward on `x: [rows, in]`: every layer's output when `keep`, else the last.
+    fn member_forward(&self, m: usize, x: &[f32], rows: usize, keep: bool) -> Vec<Vec<f32>> {
+        let layers = self.weights.len();
+        let mut outputs: Vec<Vec<f32>> = Vec::with_capacity(if keep { layers } else { 1 });
+        let mut prev: Option<Vec<f32>> = None;
+        for l in 0..layers {
+            let (w, b, fi, fo) = self.layer_values(m, l);
+            // Start from the biases and add the product onto them.
+            let mut h: Vec<f32> = b.repeat(rows);
+            let input = prev.as_deref().unwrap_or(x);
+            product((rows, fo, fi), &mut h, true, (input, fi, 1), (w, fo, 1));
+            if l + 1 < layers {
+                h.iter_mut().for_each(|v| *v = v.max(0.0));
+            }
+            if keep && let Some(p) = prev.take() {
+                outputs.push(p);
+            }
+            prev = Some(h);
+        }
+        outputs.extend(prev);
+        outputs
+    }
+
+    /// Every member on the same input `x: [rows, in]` (row-major), members in parallel on the
+    /// current rayon pool; `keep` keeps what [`Ensemble::backward_rows`] needs.
+    ///
+    /// # Panics
+    /// If `x` is not `rows` rows of the input size.
+    pub fn forward_rows(&self, x: Vec<f32>, rows: usize, keep: bool) -> RowsTape {
+        assert_eq!(x.len(), rows * self.sizes[0], "forward_rows: input size");
+        let outputs = (0..self.members)
+            .into_par_iter()
+            .map(|m| self.member_forward(m, &x, rows, keep))
+            .collect();
+        RowsTape {
+            rows,
+            input: if keep { x } else { Vec::new() },
+            outputs,
+        }
+    }
+
+    /// One member's backward from `d_out: [rows, out]`: its parameter gradients per layer
+    /// `(weights, biases)` when `param_grads`, and its input gradient.
+    fn member_backward(
+        &self,
+        m: usize,
+        tape: &RowsTape,
+        d_out: &[f32],
+        param_grads: bool,
+    ) -> (Vec<LayerGrads>, Vec<f32>) {
+        let rows = tape.rows;
+        let layers = self.weights.len();
+        let outs = &tape.outputs[m];
+        let mut grads = Vec::with_capacity(if param_grads { layers } else { 0 });
+        let mut g = d_out.to_vec();
+        for l in (0..layers).rev() {
+            let (w, _, fi, fo) = self.layer_values(m, l);
+            let input: &[f32] = if l == 0 { &tape.input } else { &outs[l - 1] };
+            if param_grads {
+                // dW = input^T g, db = the column sums of g.
+                let mut dw = vec![0.0f32; fi * fo];
+                product((fi, fo, rows), &mut dw, false, (input, 1, fi), (&g, fo, 1));
+                let mut db = vec![0.0f32; fo];
+                for row in g.chunks_exact(fo) {
+                    db.iter_mut().zip(row).for_each(|(d, &v)| *d += v);
+                }
+                grads.push((dw, db));
+            }
+            // d input = g W^T, then through the ReLU of the layer below (its output > 0).
+            let mut d_in = vec![0.0f32; rows * fi];
+            product((rows, fi, fo), &mut d_in, false, (&g, fo, 1), (w, 1, fo));
+            if l > 0 {
+                d_in.iter_mut()
+                    .zip(input)
+                    .for_each(|(d, &a)| *d = if a > 0.0 { *d } else { 0.0 });
+            }
+            g = d_in;
+        }
+        grads.reverse();
+        (grads, g)
+    }
+
+    /// The backward of [`Ensemble::forward_rows`] (which must have kept its tape) from the
+    /// gradient of every member's output, `d_out: [M, rows, out]`; members in parallel.
+    ///
+    /// # Panics
+    /// If the tape was made without `keep`, or `d_out` has the wrong size.
+    pub fn backward_rows(&self, tape: &RowsTape, d_out: &[f32], param_grads: bool) -> RowsGrads {
+        let rows = tape.rows;
+        let per_member = rows * self.out_dim();
+        assert_eq!(
+            d_out.len(),
+            self.members * per_member,
+            "backward_rows: size"
+        );
+        assert!(
+            tape.input.len() == rows * self.sizes[0]
+                && tape.outputs.iter().all(|o| o.len() == self.weights.len()),
+            "backward_rows: the forward kept no tape"
+        );
+        let members: Vec<_> = (0..self.members)
+            .into_par_iter()
+            .map(|m| {
+                let d = &d_out[m * per_member..(m + 1) * per_member];
+                self.member_backward(m, tape, d, param_grads)
+            })
+            .collect();
+        // Summed in member order: one summation order at any thread count.
+        let mut input = vec![0.0f32; rows * self.sizes[0]];
+        for (_, d_in) in &members {
+            input.iter_mut().zip(d_in).for_each(|(a, &b)| *a += b);
+        }
+        let params = param_grads.then(|| {
+            let layers = self.weights.len();
+            let (mut ws, mut bs) = (Vec::with_capacity(layers), Vec::with_capacity(layers));
+            for l in 0..layers {
+                ws.push(
+                    members
+                        .iter()
+                        .flat_map(|(g, _)| g[l].0.iter().copied())
+                        .collect(),
+                );
+                bs.push(
+                    members
+                        .iter()
+                        .flat_map(|(g, _)| g[l].1.iter().copied())
+                        .collect(),
+                );
+            }
+            ws.into_iter().chain(bs).collect()
+        });
+        RowsGrads { params, input }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::super::{Ensemble, MlpInit};
+    use crate::nn::rng::{normals, seeded};
+    use crate::nn::{Parameters, tensor2, to_vec, train_device};
+
+    fn close(a: f32, b: f32) -> bool {
+        (a - b).abs() <= 1e-4 * (1.0 + a.abs().max(b.abs()))
+    }
+
+    /// Forward values, parameter gradients and input gradients of a random loss
+    /// `sum(out * c)` against burn's autodiff on the same ensemble, for several shapes.
+    #[test]
+    fn rows_match_burns_autodiff() {
+        let dev = train_device();
+        for (seed, sizes, members, rows) in [
+            (0u64, vec![5, 7, 1], 2, 9),
+            (1, vec![10, 16, 16, 1], 2, 33),
+            (2, vec![3, 4, 6, 2], 3, 1),
+            (3, vec![4, 1], 1, 5),
+        ] {
+            let mut rng = seeded(seed, 0);
+            let ens = Ensemble::rlkit("q", members, &sizes, MlpInit::RLKIT, &mut rng, &dev);
+            let x = normals(&mut rng, rows * sizes[0]);
+            let out_dim = *sizes.last().unwrap();
+            let c = normals(&mut rng, members * rows * out_dim);
+
+            let xt = tensor2(x.clone(), rows, sizes[0], &dev).require_grad();
+            let out = ens.forward_shared(xt.clone(), false);
+            let ct = crate::nn::tensor3(c.clone(), [members, rows, out_dim], &dev);
+            let graph_out = to_vec(out.clone());
+            let grads = (out * ct).sum().backward();
+            let graph_dx = to_vec(xt.grad(&grads).expect("input gradient"));
+
+            let tape = ens.forward_rows(x, rows, true);
+            let own_out: Vec<f32> = (0..members).flat_map(|m| tape.output(m).to_vec()).collect();
+            let own = ens.backward_rows(&tape, &c, true);
+            for (i, (a, b)) in own_out.iter().zip(&graph_out).enumerate() {
+                assert!(close(*a, *b), "{sizes:?} output {i}: {a} vs {b}");
+            }
+            for (i, (a, b)) in own.input.iter().zip(&graph_dx).enumerate() {
+                assert!(close(*a, *b), "{sizes:?} input grad {i}: {a} vs {b}");
+            }
+            let params = own.params.expect("asked for");
+            assert_eq!(params.len(), ens.params().len());
+            for (p, g) in ens.params().iter().zip(&params) {
+                let want = p.grad(&grads).expect("parameter gradient");
+                assert_eq!(want.len(), g.len(), "{}", p.name());
+                for (i, (a, b)) in g.iter().zip(&want).enumerate() {
+                    assert!(close(*a, *b), "{sizes:?} {} [{i}]: {a} vs {b}", p.name());
+                }
+            }
+            // Without parameter gradients, the same input gradient.
+            let frozen = ens.backward_rows(&tape, &c, false);
+            assert!(frozen.params.is_none());
+            assert_eq!(frozen.input, own.input);
+            // A forward that keeps nothing gives the same outputs.
+            let lean = ens.forward_rows(tape.input.clone(), rows, false);
+            for m in 0..members {
+                assert_eq!(lean.output(m), tape.output(m));
+            }
+        }
+    }
+
+    /// The members' work splits over the pool's threads without changing a bit.
+    #[test]
+    fn rows_are_the_same_at_one_and_two_threads() {
+        let dev = train_device();
+        let mut rng = seeded(7, 0);
+        let sizes = [12, 32, 32, 1];
+        let ens = Ensemble::rlkit("q", 2, &sizes, MlpInit::RLKIT, &mut rng, &dev);
+        let rows = 40;
+        let x = normals(&mut rng, rows * sizes[0]);
+        let c = normals(&mut rng, 2 * rows);
+        let run = |threads: usize| {
+            let pool = rayon::ThreadPoolBuilder::new()
+                .num_threads(threads)
+                .build()
+                .expect("pool");
+            pool.install(|| {
+                let tape = ens.forward_rows(x.clone(), rows, true);
+                let g = ens.backward_rows(&tape, &c, true);
+                (
+                    tape.output(0).to_vec(),
+                    tape.output(1).to_vec(),
+                    g.input,
+                    g.params,
+                )
+            })
+        };
+        assert_eq!(run(1), run(2));
+    }
+}
