@@ -20,13 +20,28 @@ fn stderr(o: &Output) -> String {
     String::from_utf8_lossy(&o.stderr).into_owned()
 }
 
-/// A file in a per-test temporary folder.
-fn temp_file(test: &str, name: &str, contents: &str) -> PathBuf {
-    let dir = std::env::temp_dir().join(format!("csp-cli-env-{}-{test}", std::process::id()));
-    std::fs::create_dir_all(&dir).unwrap();
-    let p = dir.join(name);
-    std::fs::write(&p, contents).unwrap();
-    p
+/// A per-test temporary folder, removed when the test ends.
+struct Scratch(PathBuf);
+
+impl Scratch {
+    fn new(test: &str) -> Self {
+        let dir = std::env::temp_dir().join(format!("csp-cli-env-{}-{test}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        Self(dir)
+    }
+
+    /// A file in the folder.
+    fn file(&self, name: &str, contents: &str) -> PathBuf {
+        let p = self.0.join(name);
+        std::fs::write(&p, contents).unwrap();
+        p
+    }
+}
+
+impl Drop for Scratch {
+    fn drop(&mut self) {
+        let _ = std::fs::remove_dir_all(&self.0);
+    }
 }
 
 /// Runs csp, expects failure and returns stderr.
@@ -84,7 +99,8 @@ fn envs_lists_ids_and_parameters() {
 
 #[test]
 fn cartpole_rollout_matches_the_library() {
-    let acts = temp_file("cartpole", "acts.json", "[0.5, [-1], 1, 0.25, 3.0]");
+    let scratch = Scratch::new("cartpole");
+    let acts = scratch.file("acts.json", "[0.5, [-1], 1, 0.25, 3.0]");
     let out = rollout_json(&[
         "env",
         "rollout",
@@ -130,7 +146,8 @@ fn rollout_reproduces_a_gymnasium_trace() {
         "/tests/fixtures/gym/pendulum_light_spin.json"
     );
     let trace: Value = serde_json::from_str(&std::fs::read_to_string(path).unwrap()).unwrap();
-    let acts = temp_file("trace", "acts.json", &trace["actions"].to_string());
+    let scratch = Scratch::new("trace");
+    let acts = scratch.file("acts.json", &trace["actions"].to_string());
     let out = rollout_json(&[
         "env",
         "rollout",
@@ -153,7 +170,8 @@ fn rollout_reproduces_a_gymnasium_trace() {
 #[test]
 fn rollout_defaults_and_options() {
     // No --task and no --state: Gymnasium's parameters, a seeded reset; deterministic.
-    let acts = temp_file("defaults", "acts.json", "[0, 0, 0]");
+    let scratch = Scratch::new("defaults");
+    let acts = scratch.file("acts.json", "[0, 0, 0]");
     let a = acts.to_str().unwrap();
     let one = rollout_json(&["env", "rollout", "--env", "pendulum-params", "--actions", a]);
     let two = rollout_json(&["env", "rollout", "--env", "pendulum-params", "--actions", a]);
@@ -183,11 +201,7 @@ fn rollout_defaults_and_options() {
     ]);
     assert_eq!(listed.len(), 3);
     // --stop-on-done stops at the terminating step.
-    let acts = temp_file(
-        "defaults",
-        "many.json",
-        &serde_json::json!(vec![1.0; 50]).to_string(),
-    );
+    let acts = scratch.file("many.json", &serde_json::json!(vec![1.0; 50]).to_string());
     let many = [
         "env",
         "rollout",
@@ -211,7 +225,8 @@ fn rollout_defaults_and_options() {
 
 #[test]
 fn rollout_errors_are_clear() {
-    let acts = temp_file("errors", "acts.json", "[0.1, 0.2]");
+    let scratch = Scratch::new("errors");
+    let acts = scratch.file("acts.json", "[0.1, 0.2]");
     let a = acts.to_str().unwrap();
     let base = |extra: &[&'static str]| {
         let mut v = vec!["env", "rollout", "--actions", a];
@@ -282,7 +297,7 @@ fn rollout_errors_are_clear() {
     );
 
     // 1e300 is a finite JSON number but not a finite f32.
-    let inf = temp_file("errors", "inf.json", "[0.1, [1e300]]");
+    let inf = scratch.file("inf.json", "[0.1, [1e300]]");
     let e = fails(&[
         "env",
         "rollout",
@@ -296,7 +311,7 @@ fn rollout_errors_are_clear() {
         "{e}"
     );
 
-    let wide = temp_file("errors", "wide.json", "[[0.1, 0.2]]");
+    let wide = scratch.file("wide.json", "[[0.1, 0.2]]");
     let e = fails(&[
         "env",
         "rollout",
@@ -307,7 +322,7 @@ fn rollout_errors_are_clear() {
     ]);
     assert!(e.contains("has 2 values, the environment takes 1"), "{e}");
 
-    let text = temp_file("errors", "text.json", r#"["left"]"#);
+    let text = scratch.file("text.json", r#"["left"]"#);
     let e = fails(&[
         "env",
         "rollout",
@@ -318,7 +333,7 @@ fn rollout_errors_are_clear() {
     ]);
     assert!(e.contains("`\"left\"` is not a number"), "{e}");
 
-    let bad = temp_file("errors", "bad.json", "[0.1,");
+    let bad = scratch.file("bad.json", "[0.1,");
     let e = fails(&[
         "env",
         "rollout",
