@@ -388,14 +388,7 @@ impl Sac {
         let (z, post) = if context_free {
             (tensor2(vec![0.0; t * l], t, l, device), None)
         } else {
-            let ctx = ContextEncoder::context_tensor(
-                batch.context.clone(),
-                t,
-                batch.context_rows,
-                nets.encoder.input_dim(),
-                device,
-            );
-            let post = nets.encoder.posterior(ctx);
+            let post = posterior(&nets.encoder, batch, device);
             (post.rsample(rng), Some(post))
         };
         let z_values = to_vec(z.clone().detach());
@@ -472,6 +465,18 @@ impl Sac {
             .collect();
         StepStats { terms }
     }
+}
+
+/// Each task's posterior from the batch's context rows.
+fn posterior(encoder: &ContextEncoder, batch: &StepBatch, device: &Device) -> Posterior {
+    let ctx = ContextEncoder::context_tensor(
+        batch.context.clone(),
+        batch.tasks,
+        batch.context_rows,
+        encoder.input_dim(),
+        device,
+    );
+    encoder.posterior(ctx)
 }
 
 /// The critics' input rows `[s, a, z]`: one row per action row (`samples x T x B`, sample-major),
@@ -783,14 +788,7 @@ mod graph_reference {
         let n = rl.obs.len() / rows;
         let a = rl.actions.len() / rows;
         let inner = device.clone().inner();
-        let ctx = ContextEncoder::context_tensor(
-            batch.context.clone(),
-            t,
-            batch.context_rows,
-            nets.encoder.input_dim(),
-            device,
-        );
-        let post = nets.encoder.posterior(ctx);
+        let post = posterior(&nets.encoder, batch, device);
         let z = post.rsample(rng);
         let z_const = z.clone().inner();
         let next_obs = tensor2(rl.next_obs.clone(), rows, n, &inner);
