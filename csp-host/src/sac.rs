@@ -346,14 +346,11 @@ impl Sac {
     ) -> Vec<f32> {
         let c = &self.cfg;
         let rows = rewards.len();
-        let q = qf_target.forward_rows(next_x, rows, false);
+        let tape = qf_target.forward_rows(next_x, rows, false);
+        let q = member_outputs(&tape);
         (0..rows)
             .map(|r| {
-                // The first of equals, and a NaN in the first critic stays (as in `min_q`).
-                let q_min = (1..q.members())
-                    .map(|m| q.output(m)[r])
-                    .fold(q.output(0)[r], |a, b| if b < a { b } else { a });
-                let v = q_min - next_log_pi[r] * c.alpha;
+                let v = member_min(&q, r).1 - next_log_pi[r] * c.alpha;
                 rewards[r] * c.reward_scale + (1.0 - terminals[r]) * (v * c.discount)
             })
             .collect()
@@ -522,23 +519,30 @@ fn critic_loss(q: &[&[f32]], y: &[f32]) -> (f32, Vec<f32>) {
     ((squares * f64::from(scale)) as f32, d_q)
 }
 
+/// The member with the smallest output at `row` and that output: the first of equals, and a NaN
+/// in member 0 stays the minimum (`min(Q1, Q2)` of the critic target and the policy loss).
+fn member_min(q: &[&[f32]], row: usize) -> (usize, f32) {
+    let mut best = (0, q[0][row]);
+    for (m, member) in q.iter().enumerate().skip(1) {
+        if member[row] < best.1 {
+            best = (m, member[row]);
+        }
+    }
+    best
+}
+
 /// `mean(min_m Q_m)` over the rows, and the gradient of `-mean(min_m Q_m)` with respect to each
-/// member's output (`[M, rows]`): `-1 / rows` on the smallest member of each row (the first of
-/// equals; a NaN in member 0 stays the minimum).
+/// member's output (`[M, rows]`): `-1 / rows` on the smallest member of each row
+/// ([`member_min`]).
 fn min_q(q: &[&[f32]]) -> (f32, Vec<f32>) {
     let rows = q.first().map_or(0, |m| m.len());
     let mut d_q = vec![0.0f32; q.len() * rows];
     let per_row = -1.0 / rows.max(1) as f32;
     let mut sum = 0.0f64;
     for r in 0..rows {
-        let mut best = (0, q[0][r]);
-        for (m, member) in q.iter().enumerate().skip(1) {
-            if member[r] < best.1 {
-                best = (m, member[r]);
-            }
-        }
-        sum += f64::from(best.1);
-        d_q[best.0 * rows + r] = per_row;
+        let (m, v) = member_min(q, r);
+        sum += f64::from(v);
+        d_q[m * rows + r] = per_row;
     }
     ((sum / rows.max(1) as f64) as f32, d_q)
 }
