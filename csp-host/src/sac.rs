@@ -18,7 +18,7 @@ use crate::nn::{
 };
 use crate::pearl::buffer::Batch;
 use crate::pearl::encoder::{ContextEncoder, EncoderConfig, Posterior};
-use crate::policies::{PolicySizes, TrainPolicy};
+use crate::policies::{PolicyOutput, PolicySizes, RowsForward, TrainPolicy};
 
 /// Section `[sac]`: the critics and the SAC losses (the authors' values by default).
 #[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
@@ -391,40 +391,49 @@ impl Sac {
         let z_values = to_vec(z.clone().detach());
 
         // 2-3. Critic target without gradients.
-        let next_obs = tensor2(rl.next_obs.clone(), rows, n, &inner);
-        let (next_a, next_lp) =
-            policy.forward_target(next_obs.reshape([t, b, n]), z.clone().inner(), rng);
-        let next_x = critic_rows((&rl.next_obs, n), (&to_vec(next_a), a), (&z_values, l), b);
+        let (next_a, next_lp) = match policy.forward_target_rows(&rl.next_obs, &z_values, t, rng) {
+            Some(target) => target,
+            None => {
+                let next_obs = tensor2(rl.next_obs.clone(), rows, n, &inner);
+                let (next_a, next_lp) =
+                    policy.forward_target(next_obs.reshape([t, b, n]), z.clone().inner(), rng);
+                (to_vec(next_a), to_vec(next_lp))
+            }
+        };
+        let next_x = critic_rows((&rl.next_obs, n), (&next_a, a), (&z_values, l), b);
         let y = self.critic_target(
             &nets.qf_target,
             &rl.rewards,
             &rl.terminals,
             next_x,
-            &to_vec(next_lp),
+            &next_lp,
         );
 
         // 4-5 and the first half of 6, side by side: the critic and encoder update, and the
         // policy's forward on [s, z] (z detached, so its graph shares nothing with the
         // encoder's, and the forward reads neither the critics nor their optimiser).
         let x = critic_rows((&rl.obs, n), (&rl.actions, a), (&z_values, l), b);
-        let obs = tensor2(rl.obs.clone(), rows, n, device);
-        let z_det = z.clone().detach();
-        let ((q_loss, kl), out) = rayon::join(
+        let ((q_loss, kl), pass) = rayon::join(
             || self.update_critics(nets, x, &y, (&z, post), (n + a, b), device),
-            || policy.forward_train(obs.reshape([t, b, n]), z_det, rng),
+            || match policy.forward_train_rows(&rl.obs, &z_values, t, rng) {
+                Some(fwd) => PolicyPass::Rows(fwd),
+                None => {
+                    let obs = tensor2(rl.obs.clone(), rows, n, device);
+                    let out = policy.forward_train(obs.reshape([t, b, n]), z.clone().detach(), rng);
+                    let action = to_vec(out.action.clone());
+                    PolicyPass::Graph(Box::new(out), action)
+                }
+            },
         );
 
         // 6. Policy loss `mean(alpha log pi - min Q)` through the updated critics, frozen
         // (gradients reach the action only).
-        let s = out.samples;
+        let (s, act_values) = match &pass {
+            PolicyPass::Rows(fwd) => (fwd.samples, fwd.action.as_slice()),
+            PolicyPass::Graph(out, action) => (out.samples, action.as_slice()),
+        };
         let pi_rows = s * rows;
-        let act_pi: Tensor<2> = out.action.reshape([pi_rows, a]);
-        let x_pi = critic_rows(
-            (&rl.obs, n),
-            (&to_vec(act_pi.clone()), a),
-            (&z_values, l),
-            b,
-        );
+        let x_pi = critic_rows((&rl.obs, n), (act_values, a), (&z_values, l), b);
         let tape = nets.qf.forward_rows(x_pi, pi_rows, true);
         let (q_pi, d_q) = min_q(&member_outputs(&tape));
         let d_x = nets.qf.backward_rows(&tape, &d_q, false).input;
@@ -434,26 +443,40 @@ impl Sac {
             .chunks_exact(cols)
             .flat_map(|row| row[n..n + a].iter().copied())
             .collect();
-        let log_pi = out.log_prob.reshape([pi_rows, 1]).mean();
-        let mut loss = log_pi.clone().mul_scalar(self.cfg.alpha)
-            + (act_pi * tensor2(d_act, pi_rows, a, device)).sum();
         debug_assert_eq!(
             policy.loss_terms().len(),
-            out.extra_losses.len(),
+            pass.extra_losses(),
             "loss_terms names each term"
         );
-        let log_pi = to_scalar(log_pi);
-        let mut policy_loss = log_pi * self.cfg.alpha - q_pi;
-        let mut extra = Vec::with_capacity(out.extra_losses.len());
-        for e in out.extra_losses {
-            let v = to_scalar(e.clone());
-            policy_loss += v;
-            extra.push(v);
-            loss = loss + e;
-        }
-        let grads = loss.backward();
         let clip = policy.grad_clip();
-        self.policy_opt.step(policy.params_mut(), &grads, clip);
+        let (log_pi, extra) = match pass {
+            PolicyPass::Rows(fwd) => {
+                let log_pi = (fwd.log_prob.iter().map(|&v| f64::from(v)).sum::<f64>()
+                    / pi_rows.max(1) as f64) as f32;
+                let d_log_prob = self.cfg.alpha / pi_rows.max(1) as f32;
+                let grads = policy.backward_train_rows(&fwd, &d_act, d_log_prob);
+                self.policy_opt.step_with(policy.params_mut(), grads, clip);
+                (log_pi, fwd.extra_losses)
+            }
+            PolicyPass::Graph(out, action) => {
+                let act_pi: Tensor<2> = out.action.reshape([pi_rows, a]);
+                debug_assert_eq!(action.len(), pi_rows * a);
+                let log_pi = out.log_prob.reshape([pi_rows, 1]).mean();
+                let mut loss = log_pi.clone().mul_scalar(self.cfg.alpha)
+                    + (act_pi * tensor2(d_act, pi_rows, a, device)).sum();
+                let mut extra = Vec::with_capacity(out.extra_losses.len());
+                for e in out.extra_losses {
+                    extra.push(to_scalar(e.clone()));
+                    loss = loss + e;
+                }
+                let grads = loss.backward();
+                self.policy_opt.step(policy.params_mut(), &grads, clip);
+                (to_scalar(log_pi), extra)
+            }
+        };
+        let policy_loss = extra
+            .iter()
+            .fold(log_pi * self.cfg.alpha - q_pi, |acc, v| acc + v);
 
         let values = [q_loss, kl, policy_loss, log_pi, q_pi];
         let terms = step_terms(policy)
@@ -461,6 +484,23 @@ impl Sac {
             .zip(values.into_iter().chain(extra))
             .collect();
         StepStats { terms }
+    }
+}
+
+/// The policy's training forward: on plain buffers with its own backward, or in burn's graph
+/// (with its actions read out).
+enum PolicyPass {
+    Rows(RowsForward),
+    Graph(Box<PolicyOutput>, Vec<f32>),
+}
+
+impl PolicyPass {
+    /// Number of extra loss terms.
+    fn extra_losses(&self) -> usize {
+        match self {
+            Self::Rows(fwd) => fwd.extra_losses.len(),
+            Self::Graph(out, _) => out.extra_losses.len(),
+        }
     }
 }
 

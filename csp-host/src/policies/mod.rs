@@ -6,7 +6,9 @@
 //!   autograd for the policy loss, [`TrainPolicy::forward_target`] without gradients for the
 //!   critic target), batched as
 //!   `[T, B, n]` observations with one latent per task `[T, L]`, so that a policy that generates
-//!   its weights from `z` (CSP's symbolic network, a hypernetwork) does that once per task;
+//!   its weights from `z` (CSP's symbolic network, a hypernetwork) does that once per task; a
+//!   policy may also run it on plain buffers with a hand-written backward
+//!   ([`TrainPolicy::forward_train_rows`], CSP's), and the graph form is then its reference;
 //! - the **rollout path** [`Actor`] on plain slices ([`Actor::set_rollout_z`] once per latent
 //!   sample, then [`Actor::act`] per step), which is where CSP regenerates its coefficients and
 //!   samples its Bernoulli mask.
@@ -48,6 +50,45 @@ pub struct PolicyOutput {
     /// Extra terms added to the policy loss, already weighted, as one-element tensors with their
     /// graph, in [`TrainPolicy::loss_terms`] order.
     pub extra_losses: Vec<Tensor<1>>,
+}
+
+/// What a training forward on plain buffers returns ([`TrainPolicy::forward_train_rows`]): the
+/// values of [`PolicyOutput`] and what the policy's own backward needs.
+pub struct RowsForward {
+    /// `tanh(u)`, `[samples * T * B, A]` row-major, rows ordered as [`PolicyOutput`]'s.
+    pub action: Vec<f32>,
+    /// `log pi(a | s, z)`, one per action row.
+    pub log_prob: Vec<f32>,
+    /// Number of sample blocks.
+    pub samples: usize,
+    /// The extra loss terms' values, already weighted, in [`TrainPolicy::loss_terms`] order.
+    pub extra_losses: Vec<f32>,
+    /// The policy's record of the forward, read back by its backward.
+    tape: Box<dyn std::any::Any + Send>,
+}
+
+impl RowsForward {
+    /// A forward's values with the policy's own record `tape`.
+    pub fn new(
+        action: Vec<f32>,
+        log_prob: Vec<f32>,
+        samples: usize,
+        extra_losses: Vec<f32>,
+        tape: impl std::any::Any + Send,
+    ) -> Self {
+        Self {
+            action,
+            log_prob,
+            samples,
+            extra_losses,
+            tape: Box::new(tape),
+        }
+    }
+
+    /// The policy's record, if it is a `T`.
+    pub fn tape<T: 'static>(&self) -> Option<&T> {
+        self.tape.downcast_ref()
+    }
 }
 
 /// Errors a policy can report.
@@ -122,6 +163,52 @@ pub trait TrainPolicy: Actor + Parameters {
         z: Tensor<2>,
         rng: &mut Rng,
     ) -> (Tensor<3>, Tensor<3>);
+
+    /// The training forward on plain buffers, outside burn's graph, for a policy with a
+    /// hand-written backward ([`TrainPolicy::backward_train_rows`]); `None` (the default) when
+    /// it has none, and then `rng` is untouched. `obs`: `T x B` rows of `n`, `z`: `T` rows of
+    /// `L` (detached). Draws the same noise from `rng`, in the same order, as
+    /// [`TrainPolicy::forward_train`], and computes the same values.
+    fn forward_train_rows(
+        &mut self,
+        obs: &[f32],
+        z: &[f32],
+        tasks: usize,
+        rng: &mut Rng,
+    ) -> Option<RowsForward> {
+        let _ = (obs, z, tasks, rng);
+        None
+    }
+
+    /// The gradients of `sum(action * d_action) + d_log_prob * sum(log_prob) + sum(extras)`
+    /// with respect to every parameter, in [`Parameters::params`] order (`None`: not reached),
+    /// from a forward of [`TrainPolicy::forward_train_rows`].
+    ///
+    /// # Panics
+    /// If the policy has no such forward, or `fwd` is not its own.
+    fn backward_train_rows(
+        &self,
+        fwd: &RowsForward,
+        d_action: &[f32],
+        d_log_prob: f32,
+    ) -> Vec<Option<Vec<f32>>> {
+        let _ = (fwd, d_action, d_log_prob);
+        unimplemented!("this policy has no forward on rows")
+    }
+
+    /// [`TrainPolicy::forward_target`] on plain buffers (`obs`, `z` as in
+    /// [`TrainPolicy::forward_train_rows`]): actions `[T * B, A]` and log-probabilities
+    /// `[T * B]`, or `None` (the default, `rng` untouched) for the graph path.
+    fn forward_target_rows(
+        &mut self,
+        obs: &[f32],
+        z: &[f32],
+        tasks: usize,
+        rng: &mut Rng,
+    ) -> Option<(Vec<f32>, Vec<f32>)> {
+        let _ = (obs, z, tasks, rng);
+        None
+    }
 
     /// Names of the extra policy-loss terms [`PolicyOutput::extra_losses`] carries, in order
     /// (metrics columns; fixed for a run).

@@ -222,6 +222,9 @@ impl Trainer {
         let pool = rayon::ThreadPoolBuilder::new()
             .num_threads(cfg.threads)
             .thread_name(|i| format!("csp-train-{i}"))
+            // Formulas are read from a bank built on the stack, which needs more than the
+            // default 2 MiB in an unoptimised build (virtual memory only until touched).
+            .stack_size(16 << 20)
             .build()
             .map_err(|e| TrainError::Threads {
                 threads: cfg.threads,

@@ -16,11 +16,16 @@
 //! - log std from a neural net on `[s, z]` (64 x 3), clamped to [-20, 2]; action `tanh(u)`.
 //!
 //! The rollout path evaluates the network with csp-core's masked dense evaluation, so the host
-//! acts exactly as the exported, compiled policy does on a device.
+//! acts exactly as the exported, compiled policy does on a device. The trainer's forwards run on
+//! plain buffers with a hand-written backward (the `rows` module); the tensor forms here
+//! ([`TrainPolicy::forward_train`], [`TrainPolicy::forward_target`]) are their tested reference.
 
+mod rows;
 pub mod symbolic;
 
-use super::{Actor, PolicyKind, PolicyOutput, PolicySizes, TrainPolicy, tanh_gaussian_log_prob};
+use super::{
+    Actor, PolicyKind, PolicyOutput, PolicySizes, RowsForward, TrainPolicy, tanh_gaussian_log_prob,
+};
 use crate::config::{ConfigError, check};
 use crate::nn::rng::{Rng, normals, uniforms};
 use crate::nn::{Device, Ensemble, Param, Parameters, Tensor, activation, tensor3, to_vec};
@@ -275,6 +280,17 @@ impl CspPolicy {
         self.cfg.selector == Selector::L1 && self.iteration >= self.cfg.hard_epoch
     }
 
+    /// The weight of the L1 term now: `l1_scale`, or the L1 ablation's rising scale.
+    fn l1_weight(&self) -> f32 {
+        match self.cfg.selector {
+            Selector::Path => self.cfg.l1_scale,
+            Selector::L1 => {
+                let h = self.cfg.hard_epoch.max(1);
+                self.cfg.l1_max_scale * self.iteration.min(h) as f32 / h as f32
+            }
+        }
+    }
+
     /// Coefficients and selection probabilities for latent `z` (plain Rust, no tensors).
     pub fn generate(&self, z: &[f32]) -> Generated {
         let mut g = Generated {
@@ -430,15 +446,15 @@ impl CspPolicy {
             .permute([0, 1, 3, 2])
             .reshape([s * t, bsz, a]);
         let zb: Tensor<3> = z.reshape([t, 1, l]).expand([t, bsz, l]);
-        let sx: Tensor<3> = Tensor::cat(vec![obs, zb], 2)
-            .unsqueeze_dim::<4>(0)
-            .expand([s, t, bsz, n + l])
-            .reshape([1, s * t * bsz, n + l]);
+        // The log std does not depend on the mask: computed once and shared by the samples
+        // (the backward sums the samples' gradients, as a per-sample forward would).
+        let sx: Tensor<3> = Tensor::cat(vec![obs, zb], 2).reshape([1, t * bsz, n + l]);
         let log_std = self
             .std_net
             .forward(sx, constant)
-            .reshape([s * t, bsz, a])
-            .clamp(LOG_STD_MIN, LOG_STD_MAX);
+            .clamp(LOG_STD_MIN, LOG_STD_MAX)
+            .expand([s, t * bsz, a])
+            .reshape([s * t, bsz, a]);
         (mean, log_std, out.penalty)
     }
 }
@@ -573,13 +589,7 @@ impl TrainPolicy for CspPolicy {
             }
             Selector::L1 => (Tensor::zeros([1], &device), Tensor::zeros([1], &device)),
         };
-        let l1_weight = match self.cfg.selector {
-            Selector::Path => self.cfg.l1_scale,
-            Selector::L1 => {
-                let h = self.cfg.hard_epoch.max(1);
-                self.cfg.l1_max_scale * self.iteration.min(h) as f32 / h as f32
-            }
-        };
+        let l1_weight = self.l1_weight();
         PolicyOutput {
             action,
             pre_tanh: u,
@@ -623,6 +633,36 @@ impl TrainPolicy for CspPolicy {
         let action = u.clone().tanh();
         let log_prob = tanh_gaussian_log_prob(u, mean, log_std, action.clone());
         (action, log_prob)
+    }
+
+    fn forward_train_rows(
+        &mut self,
+        obs: &[f32],
+        z: &[f32],
+        tasks: usize,
+        rng: &mut Rng,
+    ) -> Option<RowsForward> {
+        Some(self.train_rows(obs, z, tasks, rng))
+    }
+
+    fn backward_train_rows(
+        &self,
+        fwd: &RowsForward,
+        d_action: &[f32],
+        d_log_prob: f32,
+    ) -> Vec<Option<Vec<f32>>> {
+        let tape = fwd.tape().expect("a forward of this policy");
+        self.train_rows_backward((tape, &fwd.action), d_action, d_log_prob)
+    }
+
+    fn forward_target_rows(
+        &mut self,
+        obs: &[f32],
+        z: &[f32],
+        tasks: usize,
+        rng: &mut Rng,
+    ) -> Option<(Vec<f32>, Vec<f32>)> {
+        Some(self.target_rows(obs, z, tasks, rng))
     }
 
     fn loss_terms(&self) -> &'static [&'static str] {

@@ -297,3 +297,196 @@ fn fused_layers_match_burns_autodiff() {
         }
     }
 }
+
+/// A policy of `arch` and sizes with the given selector settings, at iteration `iteration`.
+fn rows_case(
+    arch: ArchKind,
+    (obs_dim, action_dim): (usize, usize),
+    selector: Selector,
+    straight_through: bool,
+    iteration: usize,
+) -> CspPolicy {
+    let cfg = CspConfig {
+        arch,
+        context_hidden: 16,
+        std_hidden: 8,
+        hard_epoch: 4,
+        selector,
+        straight_through,
+        // Large enough that the box constraint, the hinge and the L1 term all have gradients.
+        constrain_scale: 0.5,
+        l1_max_scale: 0.3,
+        ..Default::default()
+    };
+    let mut p = cfg.init(
+        sizes(obs_dim, action_dim),
+        &mut seeded(9, 0),
+        &train_device(),
+    );
+    p.begin_iteration(iteration);
+    // Spread the selector's logits past the box bounds and the generated weights around the
+    // L1 ablation's pruning threshold.
+    for param in p.params_mut() {
+        // Logits around both box bounds (past about 17 the authors' log(p) saturates to NaN
+        // gradients, in the graph form too).
+        let scale = if param.name() == "csp.score.b2" {
+            16.0
+        } else {
+            1.0
+        };
+        let mut rng = seeded(param.len() as u64, 3);
+        let v: Vec<f32> = (0..param.len())
+            .map(|_| rng.random_range(-0.5f32..0.5) * scale)
+            .collect();
+        param.set_data(v);
+    }
+    p
+}
+
+fn near(a: f32, b: f32, tol: f32) -> bool {
+    (a - b).abs() <= tol * (1.0 + a.abs().max(b.abs()))
+}
+
+/// The forward on plain buffers gives the graph form's values (same noise from the same seed),
+/// and its backward gives burn's autodiff gradient of
+/// `sum(action * c) + k sum(log_prob) + sum(extras)` for every parameter.
+#[test]
+fn rows_forward_and_backward_match_the_graph() {
+    let dev = train_device();
+    let cases = [
+        (ArchKind::Arranged0, (4, 1), Selector::Path, false, 1),
+        (ArchKind::Arranged0, (3, 2), Selector::Path, true, 2),
+        (ArchKind::Arranged1, (11, 3), Selector::Path, false, 6),
+        (ArchKind::Plain, (4, 2), Selector::Path, false, 0),
+        (ArchKind::DenseUnarranged, (3, 1), Selector::L1, false, 1),
+        (ArchKind::Arranged0, (4, 2), Selector::L1, false, 5),
+    ];
+    for (case, (kind, dims, selector, st, iteration)) in cases.into_iter().enumerate() {
+        let what = format!("case {case} ({kind:?}, {dims:?}, {selector:?}, st {st})");
+        let mut policy = rows_case(kind, dims, selector, st, iteration);
+        let (n, a) = dims;
+        let (t, b) = (3, 5);
+        let mut rng = seeded(case as u64, 1);
+        let obs: Vec<f32> = (0..t * b * n)
+            .map(|_| rng.random_range(-2.0..2.0))
+            .collect();
+        let z: Vec<f32> = (0..t * 5).map(|_| rng.random_range(-1.0..1.0)).collect();
+
+        let fwd = policy
+            .forward_train_rows(&obs, &z, t, &mut seeded(40, case as u64))
+            .expect("CSP has a rows forward");
+        let out = policy.forward_train(
+            tensor2(obs.clone(), t * b, n, &dev).reshape([t, b, n]),
+            tensor2(z.clone(), t, 5, &dev),
+            &mut seeded(40, case as u64),
+        );
+        let s = out.samples;
+        assert_eq!(fwd.samples, s);
+        let graph_action = to_vec(out.action.clone());
+        let graph_lp = to_vec(out.log_prob.clone());
+        assert_eq!(fwd.action.len(), graph_action.len(), "{what}");
+        for (i, (x, y)) in fwd.action.iter().zip(&graph_action).enumerate() {
+            assert!(near(*x, *y, 1e-4), "{what} action {i}: {x} vs graph {y}");
+        }
+        for (i, (x, y)) in fwd.log_prob.iter().zip(&graph_lp).enumerate() {
+            assert!(near(*x, *y, 1e-3), "{what} log_prob {i}: {x} vs graph {y}");
+        }
+        for (i, (x, e)) in fwd.extra_losses.iter().zip(&out.extra_losses).enumerate() {
+            let y = to_scalar(e.clone());
+            assert!(near(*x, y, 1e-4), "{what} extra {i}: {x} vs graph {y}");
+        }
+
+        let c: Vec<f32> = (0..s * t * b * a)
+            .map(|_| rng.random_range(-1.0..1.0))
+            .collect();
+        let k = 0.37f32;
+        let mut loss = (out.action * crate::nn::tensor3(c.clone(), [s * t, b, a], &dev)).sum()
+            + out.log_prob.sum().mul_scalar(k);
+        for e in out.extra_losses {
+            loss = loss + e;
+        }
+        let grads = loss.backward();
+        let own = policy.backward_train_rows(&fwd, &c, k);
+        let params = policy.params();
+        assert_eq!(own.len(), params.len(), "{what}");
+        for (p, g) in params.iter().zip(&own) {
+            let want = p.grad(&grads);
+            assert_eq!(want.is_some(), g.is_some(), "{what} {}: reached", p.name());
+            let (Some(want), Some(g)) = (want, g) else {
+                continue;
+            };
+            let scale = want.iter().fold(0.0f32, |m, v| m.max(v.abs())).max(1e-3);
+            for (i, (x, y)) in g.iter().zip(&want).enumerate() {
+                assert!(
+                    (x - y).abs() <= 2e-3 * scale,
+                    "{what} {} [{i}]: {x} vs graph {y} (largest {scale})",
+                    p.name()
+                );
+            }
+        }
+    }
+}
+
+/// The critic target's forward on plain buffers gives the graph form's actions and
+/// log-probabilities.
+#[test]
+fn rows_target_matches_the_graph() {
+    let inner = infer_device();
+    for (case, (selector, iteration)) in [(Selector::Path, 1), (Selector::L1, 5)]
+        .into_iter()
+        .enumerate()
+    {
+        let mut policy = rows_case(ArchKind::Arranged0, (4, 2), selector, false, iteration);
+        let (t, b, n) = (2, 6, 4);
+        let mut rng = seeded(case as u64, 2);
+        let obs: Vec<f32> = (0..t * b * n)
+            .map(|_| rng.random_range(-2.0..2.0))
+            .collect();
+        let z: Vec<f32> = (0..t * 5).map(|_| rng.random_range(-1.0..1.0)).collect();
+        let (act, lp) = policy
+            .forward_target_rows(&obs, &z, t, &mut seeded(41, case as u64))
+            .expect("CSP has a rows target");
+        let (ga, glp) = policy.forward_target(
+            tensor2(obs, t * b, n, &inner).reshape([t, b, n]),
+            tensor2(z, t, 5, &inner),
+            &mut seeded(41, case as u64),
+        );
+        for (x, y) in act.iter().zip(&to_vec(ga)) {
+            assert!(near(*x, *y, 1e-4), "{selector:?} action: {x} vs graph {y}");
+        }
+        for (x, y) in lp.iter().zip(&to_vec(glp)) {
+            assert!(
+                near(*x, *y, 1e-3),
+                "{selector:?} log_prob: {x} vs graph {y}"
+            );
+        }
+    }
+}
+
+/// The networks' work splits over the pool's threads without changing a bit.
+#[test]
+fn rows_are_the_same_at_one_and_two_threads() {
+    let run = |threads: usize| {
+        let pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(threads)
+            .build()
+            .expect("pool");
+        pool.install(|| {
+            let mut policy = rows_case(ArchKind::Arranged0, (5, 3), Selector::Path, false, 1);
+            let (t, b) = (4, 9);
+            let mut rng = seeded(2, 2);
+            let obs: Vec<f32> = (0..t * b * 5)
+                .map(|_| rng.random_range(-2.0..2.0))
+                .collect();
+            let z: Vec<f32> = (0..t * 5).map(|_| rng.random_range(-1.0..1.0)).collect();
+            let fwd = policy
+                .forward_train_rows(&obs, &z, t, &mut seeded(3, 3))
+                .expect("rows forward");
+            let c = vec![0.5f32; fwd.action.len()];
+            let g = policy.backward_train_rows(&fwd, &c, 0.1);
+            (fwd.action, fwd.log_prob, fwd.extra_losses, g)
+        })
+    };
+    // Compared as a whole; printing them would flood the log.
+    assert!(run(1) == run(2), "one thread and two differ");
+}
