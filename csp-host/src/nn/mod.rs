@@ -24,7 +24,9 @@ mod mlp;
 pub mod rng;
 
 pub use adam::{Adam, AdamConfig, AdamState};
-pub use ensemble::{Ensemble, RowsGrads, RowsTape};
+pub use ensemble::{
+    Dense, Ensemble, LayerGrads, RowsGrads, RowsTape, chain_backward, chain_forward,
+};
 pub use mlp::{Mlp, MlpInit};
 
 /// A tensor of rank `D` (float, on whatever device it was created on).

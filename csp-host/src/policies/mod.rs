@@ -26,7 +26,7 @@ mod tanh_gaussian;
 pub use any::{AnyPolicy, PolicyKind};
 pub use tanh_gaussian::{
     LOG_STD_MAX, LOG_STD_MIN, sample_tanh_gaussian, tanh_gaussian_log_prob,
-    tanh_gaussian_log_prob_row,
+    tanh_gaussian_log_prob_row, tanh_gaussian_rows, tanh_gaussian_rows_backward,
 };
 
 use crate::envs::Task;

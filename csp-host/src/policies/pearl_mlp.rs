@@ -6,9 +6,13 @@
 //! `u = mean + std * eps`. The policy loss adds PEARL's regularisers
 //! `mean_reg * mean(mean^2) + std_reg * mean(log_std^2)` (PEARL's defaults 1e-3 each).
 
-use super::{Actor, PolicyKind, PolicyOutput, PolicySizes, TrainPolicy, tanh_gaussian_log_prob};
+use super::{
+    Actor, PolicyKind, PolicyOutput, PolicySizes, RowsForward, TrainPolicy, tanh_gaussian_log_prob,
+    tanh_gaussian_rows, tanh_gaussian_rows_backward,
+};
 use crate::config::{ConfigError, check};
 use crate::nn::rng::{Rng, normals};
+use crate::nn::{Dense, chain_backward, chain_forward};
 use crate::nn::{Device, Mlp, MlpInit, Param, Parameters, Tensor, tensor3};
 
 pub use super::{LOG_STD_MAX, LOG_STD_MIN};
@@ -133,6 +137,73 @@ impl PearlMlpPolicy {
     }
 }
 
+/// What [`PearlMlpPolicy`]'s forward on plain buffers keeps for its backward.
+struct PearlRowsTape {
+    /// The net's input `[s, z]` rows and every layer's output.
+    input: Vec<f32>,
+    outputs: Vec<Vec<f32>>,
+    /// Per action element: the noise, the mean and the clamped log std.
+    eps: Vec<f32>,
+    mean: Vec<f32>,
+    log_std: Vec<f32>,
+}
+
+impl PearlMlpPolicy {
+    /// The trunk and the head as one chain of layers (ReLU after every trunk layer, none after
+    /// the head).
+    fn chain(&self) -> Vec<Dense<'_>> {
+        debug_assert!(self.trunk.relu_last() && !self.head.relu_last());
+        [&self.trunk, &self.head]
+            .into_iter()
+            .flat_map(|mlp| {
+                let sizes = mlp.sizes();
+                (0..sizes.len() - 1).map(move |l| {
+                    let (w, b) = mlp.layer(l);
+                    Dense {
+                        w,
+                        b,
+                        fan_in: sizes[l],
+                        fan_out: sizes[l + 1],
+                    }
+                })
+            })
+            .collect()
+    }
+
+    /// The chain on `[s, z_task]` rows: the input, every layer's output (the last only unless
+    /// `keep`), and the mean and clamped log std `[T * B, A]`.
+    fn heads_rows(
+        &self,
+        obs: &[f32],
+        z: &[f32],
+        tasks: usize,
+        keep: bool,
+    ) -> (Vec<f32>, Vec<Vec<f32>>, Vec<f32>, Vec<f32>) {
+        let (n, l, a) = (
+            self.sizes.obs_dim,
+            self.sizes.latent_dim,
+            self.sizes.action_dim,
+        );
+        let rows = obs.len() / n.max(1);
+        let per_task = rows / tasks.max(1);
+        let mut x = Vec::with_capacity(rows * (n + l));
+        for (r, o) in obs.chunks_exact(n).enumerate() {
+            let t = r / per_task.max(1);
+            x.extend_from_slice(o);
+            x.extend_from_slice(&z[t * l..(t + 1) * l]);
+        }
+        let outputs = chain_forward(&self.chain(), &x, rows, keep);
+        let out = outputs.last().map_or(&[][..], Vec::as_slice);
+        let mut mean = Vec::with_capacity(rows * a);
+        let mut log_std = Vec::with_capacity(rows * a);
+        for row in out.chunks_exact(2 * a) {
+            mean.extend_from_slice(&row[..a]);
+            log_std.extend(row[a..].iter().map(|v| v.clamp(LOG_STD_MIN, LOG_STD_MAX)));
+        }
+        (x, outputs, mean, log_std)
+    }
+}
+
 impl Parameters for PearlMlpPolicy {
     fn params(&self) -> Vec<&Param> {
         let mut p = self.trunk.params();
@@ -194,6 +265,97 @@ impl TrainPolicy for PearlMlpPolicy {
         (action, log_prob)
     }
 
+    fn forward_train_rows(
+        &mut self,
+        obs: &[f32],
+        z: &[f32],
+        tasks: usize,
+        rng: &mut Rng,
+    ) -> Option<RowsForward> {
+        let (input, outputs, mean, log_std) = self.heads_rows(obs, z, tasks, true);
+        let eps = normals(rng, mean.len());
+        let (action, log_prob) = tanh_gaussian_rows(&mean, &log_std, &eps, self.sizes.action_dim);
+        let count = mean.len().max(1) as f64;
+        let mean_sq = mean.iter().map(|&m| f64::from(m * m)).sum::<f64>() / count;
+        let std_sq = log_std.iter().map(|&s| f64::from(s * s)).sum::<f64>() / count;
+        let extra = vec![
+            mean_sq as f32 * self.cfg.mean_reg,
+            std_sq as f32 * self.cfg.std_reg,
+        ];
+        let tape = PearlRowsTape {
+            input,
+            outputs,
+            eps,
+            mean,
+            log_std,
+        };
+        Some(RowsForward::new(action, log_prob, 1, extra, tape))
+    }
+
+    fn backward_train_rows(
+        &self,
+        fwd: &RowsForward,
+        d_action: &[f32],
+        d_log_prob: f32,
+    ) -> Vec<Option<Vec<f32>>> {
+        let tape: &PearlRowsTape = fwd.tape().expect("a forward of this policy");
+        let a = self.sizes.action_dim;
+        let (d_mean, d_log_std) = tanh_gaussian_rows_backward(
+            (&tape.mean, &tape.log_std, &tape.eps),
+            &fwd.action,
+            d_action,
+            d_log_prob,
+        );
+        // The regularisers' gradients, then the log std's clamp, into the head's `[mean, log
+        // std]` output rows.
+        let count = tape.mean.len().max(1) as f32;
+        let raw = tape.outputs.last().map_or(&[][..], Vec::as_slice);
+        let mut d_out = vec![0.0f32; raw.len()];
+        for (i, (d_row, raw_row)) in d_out
+            .chunks_exact_mut(2 * a)
+            .zip(raw.chunks_exact(2 * a))
+            .enumerate()
+        {
+            for k in 0..a {
+                let e = i * a + k;
+                d_row[k] = d_mean[e] + 2.0 * self.cfg.mean_reg * tape.mean[e] / count;
+                if (LOG_STD_MIN..=LOG_STD_MAX).contains(&raw_row[a + k]) {
+                    d_row[a + k] = d_log_std[e] + 2.0 * self.cfg.std_reg * tape.log_std[e] / count;
+                }
+            }
+        }
+        let rows = tape.input.len() / (self.sizes.obs_dim + self.sizes.latent_dim).max(1);
+        let (grads, _) = chain_backward(
+            &self.chain(),
+            (&tape.input, &tape.outputs),
+            &d_out,
+            rows,
+            true,
+        );
+        // The trunk's then the head's parameters, each layer's weights then biases.
+        grads
+            .into_iter()
+            .flat_map(|(w, b)| [Some(w), Some(b)])
+            .collect()
+    }
+
+    fn forward_target_rows(
+        &mut self,
+        obs: &[f32],
+        z: &[f32],
+        tasks: usize,
+        rng: &mut Rng,
+    ) -> Option<(Vec<f32>, Vec<f32>)> {
+        let (_, _, mean, log_std) = self.heads_rows(obs, z, tasks, false);
+        let eps = normals(rng, mean.len());
+        Some(tanh_gaussian_rows(
+            &mean,
+            &log_std,
+            &eps,
+            self.sizes.action_dim,
+        ))
+    }
+
     fn loss_terms(&self) -> &'static [&'static str] {
         &["policy_mean_reg", "policy_std_reg"]
     }
@@ -253,6 +415,93 @@ mod tests {
             for d in 0..2 {
                 assert!((det[d] - mean[d].tanh()).abs() < 1e-5);
             }
+        }
+    }
+
+    /// The forward on plain buffers gives the graph form's values (same noise from the same
+    /// seed), and its backward burn's autodiff gradient of
+    /// `sum(action * c) + k sum(log_prob) + sum(extras)` for every parameter; the critic
+    /// target's forward gives the graph form's values too.
+    #[test]
+    fn rows_forward_and_backward_match_the_graph() {
+        use crate::nn::{tensor2, to_scalar};
+        use rand::Rng as _;
+        let dev = train_device();
+        let mut p = small();
+        // Large regularisers, and a log-std head past the clamp on some rows.
+        p.cfg.mean_reg = 0.3;
+        p.cfg.std_reg = 0.2;
+        let (t, b, n, a) = (3, 4, 3, 2);
+        let mut rng = seeded(4, 4);
+        let obs: Vec<f32> = (0..t * b * n)
+            .map(|_| rng.random_range(-2.0..2.0))
+            .collect();
+        let z: Vec<f32> = (0..t * 2).map(|_| rng.random_range(-1.0..1.0)).collect();
+        for param in p.params_mut() {
+            let mut r = seeded(param.len() as u64, 5);
+            let v = (0..param.len())
+                .map(|_| r.random_range(-0.8f32..0.8))
+                .collect();
+            param.set_data(v);
+        }
+        let fwd = p
+            .forward_train_rows(&obs, &z, t, &mut seeded(6, 0))
+            .expect("rows forward");
+        let out = p.forward_train(
+            tensor3(obs.clone(), [t, b, n], &dev),
+            tensor2(z.clone(), t, 2, &dev),
+            &mut seeded(6, 0),
+        );
+        let close = |x: f32, y: f32, tol: f32| (x - y).abs() <= tol * (1.0 + x.abs().max(y.abs()));
+        for (x, y) in fwd.action.iter().zip(&to_vec(out.action.clone())) {
+            assert!(close(*x, *y, 1e-5), "action {x} vs graph {y}");
+        }
+        for (x, y) in fwd.log_prob.iter().zip(&to_vec(out.log_prob.clone())) {
+            assert!(close(*x, *y, 1e-4), "log_prob {x} vs graph {y}");
+        }
+        for (x, e) in fwd.extra_losses.iter().zip(&out.extra_losses) {
+            let y = to_scalar(e.clone());
+            assert!(close(*x, y, 1e-5), "extra {x} vs graph {y}");
+        }
+        let c: Vec<f32> = (0..t * b * a)
+            .map(|_| rng.random_range(-1.0..1.0))
+            .collect();
+        let k = 0.41f32;
+        let mut loss = (out.action * tensor3(c.clone(), [t, b, a], &dev)).sum()
+            + out.log_prob.sum().mul_scalar(k);
+        for e in out.extra_losses {
+            loss = loss + e;
+        }
+        let grads = loss.backward();
+        let own = p.backward_train_rows(&fwd, &c, k);
+        let params = p.params();
+        assert_eq!(own.len(), params.len());
+        for (param, g) in params.iter().zip(&own) {
+            let want = param.grad(&grads).expect("reached");
+            let g = g.as_ref().expect("reached");
+            let scale = want.iter().fold(0.0f32, |m, v| m.max(v.abs())).max(1e-3);
+            for (i, (x, y)) in g.iter().zip(&want).enumerate() {
+                assert!(
+                    (x - y).abs() <= 1e-4 * scale,
+                    "{} [{i}]: {x} vs graph {y}",
+                    param.name()
+                );
+            }
+        }
+        let inner = crate::nn::infer_device();
+        let (ta, tlp) = p
+            .forward_target_rows(&obs, &z, t, &mut seeded(7, 0))
+            .expect("rows target");
+        let (ga, glp) = p.forward_target(
+            tensor3(obs, [t, b, n], &inner),
+            tensor2(z, t, 2, &inner),
+            &mut seeded(7, 0),
+        );
+        for (x, y) in ta.iter().zip(&to_vec(ga)) {
+            assert!(close(*x, *y, 1e-5), "target action {x} vs graph {y}");
+        }
+        for (x, y) in tlp.iter().zip(&to_vec(glp)) {
+            assert!(close(*x, *y, 1e-4), "target log_prob {x} vs graph {y}");
         }
     }
 }

@@ -1,5 +1,6 @@
-//! A hand-written forward and backward of an [`Ensemble`] on plain row-major buffers, for SAC's
-//! twin critics.
+//! A hand-written forward and backward of chains of `relu(x W + b)` layers on plain row-major
+//! buffers ([`chain_forward`], [`chain_backward`]), and of an [`Ensemble`] built on them: SAC's
+//! twin critics, CSP's generators and log-std net, PEARL's policy.
 //!
 //! The critics hold most of a training step's arithmetic, and burn's graph runs them as one
 //! batched product per layer on one thread (a two-member batch is below its batch-parallel
@@ -54,7 +55,7 @@ pub struct RowsGrads {
 }
 
 /// One layer's parameter gradients: weights `[in, out]` and biases `[out]`.
-type LayerGrads = (Vec<f32>, Vec<f32>);
+pub type LayerGrads = (Vec<f32>, Vec<f32>);
 
 #[allow(unsafe_code)]
 /// `dst [m, n] (row stride n) = (dst if accumulate, else 0) + lhs [m, k] @ rhs [k, n]`, where
@@ -114,34 +115,107 @@ fn product(
     }
 }
 
-impl Ensemble {
-    /// Member `m`'s layer `l`: weights `[in, out]` (input-major) and biases `[out]`.
-    fn layer_values(&self, m: usize, l: usize) -> (&[f32], &[f32], usize, usize) {
-        let (w, b) = self.member_layer(m, l);
-        (w, b, self.sizes[l], self.sizes[l + 1])
-    }
+/// One dense layer's values: weights `[fan_in, fan_out]` (input-major) and biases `[fan_out]`.
+#[derive(Clone, Copy, Debug)]
+pub struct Dense<'a> {
+    /// Weights, input-major.
+    pub w: &'a [f32],
+    /// Biases.
+    pub b: &'a [f32],
+    /// Input size.
+    pub fan_in: usize,
+    /// Output size.
+    pub fan_out: usize,
+}
 
-    /// One member's forward on `x: [rows, in]`: every layer's output when `keep`, else the last.
-    fn member_forward(&self, m: usize, x: &[f32], rows: usize, keep: bool) -> Vec<Vec<f32>> {
-        let layers = self.weights.len();
-        let mut outputs: Vec<Vec<f32>> = Vec::with_capacity(if keep { layers } else { 1 });
-        let mut prev: Option<Vec<f32>> = None;
-        for l in 0..layers {
-            let (w, b, fi, fo) = self.layer_values(m, l);
-            // Start from the biases and add the product onto them.
-            let mut h: Vec<f32> = b.repeat(rows);
-            let input = prev.as_deref().unwrap_or(x);
-            product((rows, fo, fi), &mut h, true, (input, fi, 1), (w, fo, 1));
-            if l + 1 < layers {
-                h.iter_mut().for_each(|v| *v = v.max(0.0));
-            }
-            if keep && let Some(p) = prev.take() {
-                outputs.push(p);
-            }
-            prev = Some(h);
+/// The forward of `relu(x W + b)` layers (no ReLU after the last) on `x: [rows, in]`: every
+/// layer's output when `keep`, else the last.
+pub fn chain_forward(layers: &[Dense], x: &[f32], rows: usize, keep: bool) -> Vec<Vec<f32>> {
+    let n = layers.len();
+    let mut outputs: Vec<Vec<f32>> = Vec::with_capacity(if keep { n } else { 1 });
+    let mut prev: Option<Vec<f32>> = None;
+    for (l, layer) in layers.iter().enumerate() {
+        let (fi, fo) = (layer.fan_in, layer.fan_out);
+        // Start from the biases and add the product onto them.
+        let mut h: Vec<f32> = layer.b.repeat(rows);
+        let input = prev.as_deref().unwrap_or(x);
+        product(
+            (rows, fo, fi),
+            &mut h,
+            true,
+            (input, fi, 1),
+            (layer.w, fo, 1),
+        );
+        if l + 1 < n {
+            h.iter_mut().for_each(|v| *v = v.max(0.0));
         }
-        outputs.extend(prev);
-        outputs
+        if keep && let Some(p) = prev.take() {
+            outputs.push(p);
+        }
+        prev = Some(h);
+    }
+    outputs.extend(prev);
+    outputs
+}
+
+/// The backward of [`chain_forward`] (which kept every output, `outs`) from `d_out: [rows, out]`:
+/// each layer's `(weights, biases)` gradient when `param_grads`, and the input's gradient.
+pub fn chain_backward(
+    layers: &[Dense],
+    (input, outs): (&[f32], &[Vec<f32>]),
+    d_out: &[f32],
+    rows: usize,
+    param_grads: bool,
+) -> (Vec<LayerGrads>, Vec<f32>) {
+    let mut grads = Vec::with_capacity(if param_grads { layers.len() } else { 0 });
+    let mut g = d_out.to_vec();
+    for (l, layer) in layers.iter().enumerate().rev() {
+        let (fi, fo) = (layer.fan_in, layer.fan_out);
+        let x: &[f32] = if l == 0 { input } else { &outs[l - 1] };
+        if param_grads {
+            // dW = x^T g, db = the column sums of g.
+            let mut dw = vec![0.0f32; fi * fo];
+            product((fi, fo, rows), &mut dw, false, (x, 1, fi), (&g, fo, 1));
+            let mut db = vec![0.0f32; fo];
+            for row in g.chunks_exact(fo) {
+                db.iter_mut().zip(row).for_each(|(d, &v)| *d += v);
+            }
+            grads.push((dw, db));
+        }
+        // d x = g W^T, then through the ReLU of the layer below (its output > 0).
+        let mut d_in = vec![0.0f32; rows * fi];
+        product(
+            (rows, fi, fo),
+            &mut d_in,
+            false,
+            (&g, fo, 1),
+            (layer.w, 1, fo),
+        );
+        if l > 0 {
+            d_in.iter_mut()
+                .zip(x)
+                .for_each(|(d, &a)| *d = if a > 0.0 { *d } else { 0.0 });
+        }
+        g = d_in;
+    }
+    grads.reverse();
+    (grads, g)
+}
+
+impl Ensemble {
+    /// Member `m`'s layers.
+    fn member_layers(&self, m: usize) -> Vec<Dense<'_>> {
+        (0..self.weights.len())
+            .map(|l| {
+                let (w, b) = self.member_layer(m, l);
+                Dense {
+                    w,
+                    b,
+                    fan_in: self.sizes[l],
+                    fan_out: self.sizes[l + 1],
+                }
+            })
+            .collect()
     }
 
     /// Every member on the same input `x: [rows, in]` (row-major), members in parallel on the
@@ -153,54 +227,13 @@ impl Ensemble {
         assert_eq!(x.len(), rows * self.sizes[0], "forward_rows: input size");
         let outputs = (0..self.members)
             .into_par_iter()
-            .map(|m| self.member_forward(m, &x, rows, keep))
+            .map(|m| chain_forward(&self.member_layers(m), &x, rows, keep))
             .collect();
         RowsTape {
             rows,
             input: if keep { x } else { Vec::new() },
             outputs,
         }
-    }
-
-    /// One member's backward from `d_out: [rows, out]`: its parameter gradients per layer
-    /// `(weights, biases)` when `param_grads`, and its input gradient.
-    fn member_backward(
-        &self,
-        m: usize,
-        tape: &RowsTape,
-        d_out: &[f32],
-        param_grads: bool,
-    ) -> (Vec<LayerGrads>, Vec<f32>) {
-        let rows = tape.rows;
-        let layers = self.weights.len();
-        let outs = &tape.outputs[m];
-        let mut grads = Vec::with_capacity(if param_grads { layers } else { 0 });
-        let mut g = d_out.to_vec();
-        for l in (0..layers).rev() {
-            let (w, _, fi, fo) = self.layer_values(m, l);
-            let input: &[f32] = if l == 0 { &tape.input } else { &outs[l - 1] };
-            if param_grads {
-                // dW = input^T g, db = the column sums of g.
-                let mut dw = vec![0.0f32; fi * fo];
-                product((fi, fo, rows), &mut dw, false, (input, 1, fi), (&g, fo, 1));
-                let mut db = vec![0.0f32; fo];
-                for row in g.chunks_exact(fo) {
-                    db.iter_mut().zip(row).for_each(|(d, &v)| *d += v);
-                }
-                grads.push((dw, db));
-            }
-            // d input = g W^T, then through the ReLU of the layer below (its output > 0).
-            let mut d_in = vec![0.0f32; rows * fi];
-            product((rows, fi, fo), &mut d_in, false, (&g, fo, 1), (w, 1, fo));
-            if l > 0 {
-                d_in.iter_mut()
-                    .zip(input)
-                    .for_each(|(d, &a)| *d = if a > 0.0 { *d } else { 0.0 });
-            }
-            g = d_in;
-        }
-        grads.reverse();
-        (grads, g)
     }
 
     /// The backward of [`Ensemble::forward_rows`] (which must have kept its tape) from the
@@ -225,7 +258,9 @@ impl Ensemble {
             .into_par_iter()
             .map(|m| {
                 let d = &d_out[m * per_member..(m + 1) * per_member];
-                self.member_backward(m, tape, d, param_grads)
+                let outs = &tape.outputs[m];
+                let layers = self.member_layers(m);
+                chain_backward(&layers, (&tape.input, outs), d, rows, param_grads)
             })
             .collect();
         // Summed in member order: one summation order at any thread count.

@@ -24,14 +24,9 @@ use super::{CspPolicy, GUMBEL_EPS, LOG_STD_MAX, LOG_STD_MIN, Selector, target_ra
 use crate::nn::Parameters;
 use crate::nn::RowsTape;
 use crate::nn::rng::{Rng, normals, uniforms};
-use crate::policies::RowsForward;
+use crate::policies::{RowsForward, tanh_gaussian_rows, tanh_gaussian_rows_backward};
 use csp_core::arch::{Arch, Layer};
 use rayon::prelude::*;
-
-/// `0.5 ln(2 pi)`, the Gaussian's normaliser.
-fn half_log_2pi() -> f32 {
-    0.5 * (2.0 * std::f32::consts::PI).ln()
-}
 
 fn sigmoid(x: f32) -> f32 {
     1.0 / (1.0 + (-x).exp())
@@ -394,38 +389,6 @@ impl CspPolicy {
         (log_std, tape)
     }
 
-    /// `tanh(mean + exp(log_std) eps)` and its log-density per row, for `samples` blocks that
-    /// share one log std `[T * B, A]`.
-    fn sample_rows(
-        mean: &[f32],
-        log_std: &[f32],
-        eps: &[f32],
-        a_dim: usize,
-    ) -> (Vec<f32>, Vec<f32>) {
-        let c = half_log_2pi();
-        let per_block = log_std.len();
-        let mut action = Vec::with_capacity(mean.len());
-        let mut log_prob = Vec::with_capacity(mean.len() / a_dim.max(1));
-        for (row, (m_row, e_row)) in mean
-            .chunks_exact(a_dim)
-            .zip(eps.chunks_exact(a_dim))
-            .enumerate()
-        {
-            let ls_row = &log_std[(row * a_dim) % per_block..][..a_dim];
-            let mut lp = 0.0f32;
-            for ((&m, &e), &ls) in m_row.iter().zip(e_row).zip(ls_row) {
-                let u = m + ls.exp() * e;
-                let act = u.tanh();
-                let q = (u - m) * (-ls).exp();
-                let log_n = -0.5 * (q * q) - ls - c;
-                lp += log_n - (1.0 + 1e-6 - act * act).ln();
-                action.push(act);
-            }
-            log_prob.push(lp);
-        }
-        (action, log_prob)
-    }
-
     /// The training forward of [`crate::policies::TrainPolicy::forward_train`] on plain buffers.
     pub(super) fn train_rows(
         &self,
@@ -489,7 +452,7 @@ impl CspPolicy {
         let nets = self.symbolic_rows(&layout, obs, (&w_g, &b_g, &mask), (tasks, rows, s), true);
         let (log_std, std_tape) = self.log_std_rows(obs, z, tasks, true);
         let eps = normals(rng, s * tasks * rows * a_dim);
-        let (action, log_prob) = Self::sample_rows(&nets.mean, &log_std, &eps, a_dim);
+        let (action, log_prob) = tanh_gaussian_rows(&nets.mean, &log_std, &eps, a_dim);
 
         // The mean over every network's rows.
         let total = (s * tasks * a_dim * rows) as f64;
@@ -563,25 +526,22 @@ impl CspPolicy {
             "backward: action gradient size"
         );
 
-        // The sample: d mean and d log std (summed over the sample blocks that share it).
-        let block = tasks * rows * a_dim;
+        // The sample: d mean and d log std (summed over the sample blocks that share it), then
+        // through the clamp.
         let raw_log_std = tape.std_tape.output(0);
-        let mut d_mean = vec![0.0f32; tape.mean.len()];
-        let mut d_log_std = vec![0.0f32; block];
-        for i in 0..tape.mean.len() {
-            let raw = raw_log_std[i % block];
-            let ls = raw.clamp(LOG_STD_MIN, LOG_STD_MAX);
-            let (m, e, act) = (tape.mean[i], tape.eps[i], action[i]);
-            let std = ls.exp();
-            let u = m + std * e;
-            let inv_std = (-ls).exp();
-            let q = (u - m) * inv_std;
-            let d_a = d_action[i] + d_log_prob * 2.0 * act / (1.0 + 1e-6 - act * act);
-            let d_u = d_a * (1.0 - act * act) - d_log_prob * q * inv_std;
-            d_mean[i] = d_u + d_log_prob * q * inv_std;
-            let d_ls = d_u * std * e + d_log_prob * (q * q - 1.0);
-            if (LOG_STD_MIN..=LOG_STD_MAX).contains(&raw) {
-                d_log_std[i % block] += d_ls;
+        let log_std: Vec<f32> = raw_log_std
+            .iter()
+            .map(|v| v.clamp(LOG_STD_MIN, LOG_STD_MAX))
+            .collect();
+        let (d_mean, mut d_log_std) = tanh_gaussian_rows_backward(
+            (&tape.mean, &log_std, &tape.eps),
+            action,
+            d_action,
+            d_log_prob,
+        );
+        for (d, raw) in d_log_std.iter_mut().zip(raw_log_std) {
+            if !(LOG_STD_MIN..=LOG_STD_MAX).contains(raw) {
+                *d = 0.0;
             }
         }
 
@@ -720,7 +680,7 @@ impl CspPolicy {
         let nets = self.symbolic_rows(&layout, obs, (&w_g, &b_g, &keep), (tasks, rows, 1), false);
         let (log_std, _) = self.log_std_rows(obs, z, tasks, false);
         let eps = normals(rng, tasks * rows * a_dim);
-        Self::sample_rows(&nets.mean, &log_std, &eps, a_dim)
+        tanh_gaussian_rows(&nets.mean, &log_std, &eps, a_dim)
     }
 }
 
