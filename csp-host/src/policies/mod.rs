@@ -91,6 +91,24 @@ impl RowsForward {
     }
 }
 
+/// The rows `[s, z_task]` a policy's nets read on plain buffers: each of `obs`'s rows of
+/// `obs_dim` followed by its task's latent (`z`: one row of `latent` per task, `rows_per_task`
+/// observation rows each).
+pub(crate) fn state_latent_rows(
+    obs: &[f32],
+    z: &[f32],
+    (obs_dim, latent): (usize, usize),
+    rows_per_task: usize,
+) -> Vec<f32> {
+    let mut x = Vec::with_capacity(obs.len() / obs_dim.max(1) * (obs_dim + latent));
+    for (r, o) in obs.chunks_exact(obs_dim).enumerate() {
+        let t = r / rows_per_task.max(1);
+        x.extend_from_slice(o);
+        x.extend_from_slice(&z[t * latent..(t + 1) * latent]);
+    }
+    x
+}
+
 /// Errors a policy can report.
 #[derive(Debug, thiserror::Error)]
 #[non_exhaustive]

@@ -7,8 +7,8 @@
 //! `mean_reg * mean(mean^2) + std_reg * mean(log_std^2)` (PEARL's defaults 1e-3 each).
 
 use super::{
-    Actor, PolicyKind, PolicyOutput, PolicySizes, RowsForward, TrainPolicy, tanh_gaussian_log_prob,
-    tanh_gaussian_rows, tanh_gaussian_rows_backward,
+    Actor, PolicyKind, PolicyOutput, PolicySizes, RowsForward, TrainPolicy, state_latent_rows,
+    tanh_gaussian_log_prob, tanh_gaussian_rows, tanh_gaussian_rows_backward,
 };
 use crate::config::{ConfigError, check};
 use crate::nn::rng::{Rng, normals};
@@ -185,13 +185,7 @@ impl PearlMlpPolicy {
             self.sizes.action_dim,
         );
         let rows = obs.len() / n.max(1);
-        let per_task = rows / tasks.max(1);
-        let mut x = Vec::with_capacity(rows * (n + l));
-        for (r, o) in obs.chunks_exact(n).enumerate() {
-            let t = r / per_task.max(1);
-            x.extend_from_slice(o);
-            x.extend_from_slice(&z[t * l..(t + 1) * l]);
-        }
+        let x = state_latent_rows(obs, z, (n, l), rows / tasks.max(1));
         let outputs = chain_forward(&self.chain(), &x, rows, keep);
         let out = outputs.last().map_or(&[][..], Vec::as_slice);
         let mut mean = Vec::with_capacity(rows * a);

@@ -24,7 +24,9 @@ use super::{CspPolicy, GUMBEL_EPS, LOG_STD_MAX, LOG_STD_MIN, Selector, target_ra
 use crate::nn::Parameters;
 use crate::nn::RowsTape;
 use crate::nn::rng::{Rng, normals, uniforms};
-use crate::policies::{RowsForward, tanh_gaussian_rows, tanh_gaussian_rows_backward};
+use crate::policies::{
+    RowsForward, state_latent_rows, tanh_gaussian_rows, tanh_gaussian_rows_backward,
+};
 use csp_core::arch::{Arch, Layer};
 use rayon::prelude::*;
 
@@ -272,17 +274,6 @@ pub struct CspRowsTape {
     l1_weight: f32,
 }
 
-/// Rows `[obs, z_task]` of the log-std net, `T x B` of them.
-fn std_rows(obs: &[f32], z: &[f32], (n, l): (usize, usize), rows_per_task: usize) -> Vec<f32> {
-    let mut x = Vec::with_capacity(obs.len() / n.max(1) * (n + l));
-    for (r, o) in obs.chunks_exact(n).enumerate() {
-        let t = r / rows_per_task.max(1);
-        x.extend_from_slice(o);
-        x.extend_from_slice(&z[t * l..(t + 1) * l]);
-    }
-    x
-}
-
 /// Every member's output of a forward, member-major.
 fn stacked(tape: &RowsTape) -> Vec<f32> {
     (0..tape.members())
@@ -379,7 +370,7 @@ impl CspPolicy {
     ) -> (Vec<f32>, RowsTape) {
         let (n, l) = (self.sizes.obs_dim, self.sizes.latent_dim);
         let rows = obs.len() / n.max(1) / tasks.max(1);
-        let x = std_rows(obs, z, (n, l), rows);
+        let x = state_latent_rows(obs, z, (n, l), rows);
         let tape = self.std_net.forward_rows(x, tasks * rows, keep);
         let log_std = tape
             .output(0)
