@@ -287,6 +287,59 @@ impl Op {
         }
     }
 
+    /// Everything a training step needs of one evaluation at once: [`Op::apply`],
+    /// [`Op::apply_grad`], [`Op::penalty`] and [`Op::penalty_grad`], with each transcendental
+    /// computed once (`sin` and `cos` share one `sincosf`, `exp` and `ifelse` one `expf`). The
+    /// bits are those of the four separate calls.
+    #[inline]
+    pub fn eval_train(self, units: &[f32]) -> OpTrain {
+        let u = |i: usize| units.get(i).copied().unwrap_or(f32::NAN);
+        let (value, grad) = match self {
+            Op::Exp => {
+                let x = u(0);
+                let e = libm::expf(clip(x, EXP_MIN, EXP_MAX));
+                // Inside the clip the clipped argument is `x` itself, so `e` is `expf(x)`.
+                let d = if (EXP_MIN..=EXP_MAX).contains(&x) {
+                    e
+                } else {
+                    0.0
+                };
+                (e, [d, 0.0, 0.0])
+            }
+            Op::Sin => {
+                let (s, c) = libm::sincosf(u(0));
+                (s, [c, 0.0, 0.0])
+            }
+            Op::Cos => {
+                let (s, c) = libm::sincosf(u(0));
+                (c, [-s, 0.0, 0.0])
+            }
+            Op::IfElse => {
+                let (c, a, b) = (u(0), u(1), u(2));
+                let s = sigmoid(c);
+                (s * a + (1.0 - s) * b, [s * (1.0 - s) * (a - b), s, 1.0 - s])
+            }
+            Op::Tanh => {
+                let t = crate::softfloat::tanh(u(0));
+                // The derivative is libm's everywhere; the forward equals it where soft floats
+                // are not in use.
+                let tl = if crate::softfloat::IN_USE {
+                    libm::tanhf(u(0))
+                } else {
+                    t
+                };
+                (t, [1.0 - tl * tl, 0.0, 0.0])
+            }
+            _ => (self.apply(units), self.apply_grad(units)),
+        };
+        OpTrain {
+            value,
+            grad,
+            penalty: self.penalty(units),
+            penalty_grad: self.penalty_grad(units),
+        }
+    }
+
     /// Whether the operator is a transcendental call in the cost convention (sin, cos, exp, log,
     /// tanh; `ifelse` counts its sigmoid's `exp`).
     pub const fn transcendental_calls(self) -> u32 {
@@ -295,6 +348,19 @@ impl Op {
             _ => 0,
         }
     }
+}
+
+/// One evaluation of an operator with what its training backward needs ([`Op::eval_train`]).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct OpTrain {
+    /// The safe forward, [`Op::apply`].
+    pub value: f32,
+    /// Its partial derivatives, [`Op::apply_grad`].
+    pub grad: [f32; 3],
+    /// The penalty term, [`Op::penalty`].
+    pub penalty: f32,
+    /// The penalty's partial derivatives, [`Op::penalty_grad`].
+    pub penalty_grad: [f32; 3],
 }
 
 #[cfg(test)]
@@ -346,6 +412,44 @@ mod tests {
                 }
                 for i in op.arity()..3 {
                     assert_eq!((g[i], p[i]), (0.0, 0.0), "{op:?}: unused slot {i}");
+                }
+            }
+        }
+    }
+
+    /// The fused form gives the four separate calls' bits, across the whole f32 range (a
+    /// stride through every bit pattern, both signs) and at the special values.
+    #[test]
+    fn eval_train_has_the_separate_calls_bits() {
+        let bits = |x: f32| x.to_bits();
+        let same = |a: f32, b: f32| bits(a) == bits(b) || (a.is_nan() && b.is_nan());
+        let mut xs: Vec<f32> = (0..=u32::MAX).step_by(4099).map(f32::from_bits).collect();
+        xs.extend([
+            0.0,
+            -0.0,
+            INF,
+            -INF,
+            f32::NAN,
+            1e-40,
+            -1e-40,
+            4.0,
+            -10.0,
+            100.0,
+            0.01,
+        ]);
+        for op in ALL_OPS {
+            for (i, &x) in xs.iter().enumerate() {
+                let u = [x, xs[(i * 7 + 3) % xs.len()], xs[(i * 13 + 5) % xs.len()]];
+                let f = op.eval_train(&u);
+                let (g, pg) = (op.apply_grad(&u), op.penalty_grad(&u));
+                assert!(same(f.value, op.apply(&u)), "{op:?} value at {u:?}");
+                assert!(same(f.penalty, op.penalty(&u)), "{op:?} penalty at {u:?}");
+                for k in 0..3 {
+                    assert!(same(f.grad[k], g[k]), "{op:?} d/du{k} at {u:?}");
+                    assert!(
+                        same(f.penalty_grad[k], pg[k]),
+                        "{op:?} penalty d/du{k} at {u:?}"
+                    );
                 }
             }
         }

@@ -7,8 +7,9 @@
 //! - the relaxed masks element by element;
 //! - each of the `samples x tasks x action dims` symbolic networks row by row over csp-core's
 //!   value slots (the layout [`csp_core::dense::evaluate`] runs on a device), one network per
-//!   task of the rayon pool, with the operators' derivatives from csp-core ([`Op::apply_grad`],
-//!   [`Op::penalty_grad`]);
+//!   task of the rayon pool, with each operator's value, derivatives and penalty from one
+//!   call of csp-core's [`Op::eval_train`] (the bits of [`Op::apply_grad`] and
+//!   [`Op::penalty_grad`], each transcendental computed once) in a row loop per operator;
 //! - the tanh-Gaussian sample and its log-density with their textbook derivatives.
 //!
 //! Every reduction runs in a fixed order (rows, then networks, then samples), so a run's numbers
@@ -17,6 +18,7 @@
 //! parameter's gradient against burn's autodiff of it, for both selectors, both mask estimators
 //! and every architecture.
 //!
+//! [`Op::eval_train`]: csp_core::ops::Op::eval_train
 //! [`Op::apply_grad`]: csp_core::ops::Op::apply_grad
 //! [`Op::penalty_grad`]: csp_core::ops::Op::penalty_grad
 
@@ -28,6 +30,7 @@ use crate::policies::{
     RowsForward, state_latent_rows, tanh_gaussian_rows, tanh_gaussian_rows_backward,
 };
 use csp_core::arch::{Arch, Layer};
+use csp_core::ops::Op;
 use rayon::prelude::*;
 
 fn sigmoid(x: f32) -> f32 {
@@ -114,6 +117,62 @@ fn unit_column(layer: &Layer, k: usize, (w, b): (&[f32], &[f32]), v: &[f32], out
     out.iter_mut().for_each(|h| *h += bias);
 }
 
+/// One node of operator `op` over every row: `args` holds its units' columns (`arity x rows`),
+/// `out` gets its output column. With `records` (the units' derivative and penalty-derivative
+/// columns) it also records what the backward needs and returns the sum over rows of the
+/// penalty, in row order; without, 0.
+fn node_rows(
+    op: Op,
+    args: &[f32],
+    out: &mut [f32],
+    records: Option<(&mut [f32], &mut [f32])>,
+) -> f64 {
+    // One copy of the row loop per operator, so that the operator's `match` leaves the loop.
+    macro_rules! per_op {
+        ($($op:ident),*) => {
+            match op {
+                $(Op::$op => op_rows::<{ Op::$op as u8 }>(args, out, records),)*
+            }
+        };
+    }
+    per_op!(Mul, Div, Log, Exp, Sin, Cos, Identity, IfElse, Tanh, Relu)
+}
+
+/// [`node_rows`] for the operator with index `OP`.
+#[inline(always)]
+fn op_rows<const OP: u8>(
+    args: &[f32],
+    out: &mut [f32],
+    records: Option<(&mut [f32], &mut [f32])>,
+) -> f64 {
+    let op = Op::from_index(OP).expect("an operator index");
+    let (arity, rows) = (op.arity(), out.len());
+    let units = |r: usize| {
+        let mut u = [0.0f32; 3];
+        for (i, u) in u.iter_mut().enumerate().take(arity) {
+            *u = args[i * rows + r];
+        }
+        u
+    };
+    let Some((deriv, penalty_grad)) = records else {
+        for (r, o) in out.iter_mut().enumerate() {
+            *o = op.apply(&units(r)[..arity]);
+        }
+        return 0.0;
+    };
+    let mut penalty = 0.0f64;
+    for (r, o) in out.iter_mut().enumerate() {
+        let f = op.eval_train(&units(r)[..arity]);
+        *o = f.value;
+        for i in 0..arity {
+            deriv[i * rows + r] = f.grad[i];
+            penalty_grad[i * rows + r] = f.penalty_grad[i];
+        }
+        penalty += f64::from(f.penalty);
+    }
+    penalty
+}
+
 /// One network on `obs: [rows, n]` (row-major) with effective weights `w` and biases `b`: its
 /// outputs, the sum over rows and operators of the penalties, and its tape when `keep`.
 fn net_forward(
@@ -145,23 +204,16 @@ fn net_forward(
         }
         for node in layer.nodes() {
             let units = node.units();
-            let out_at = node.output_slot * rows;
-            for r in 0..rows {
-                let mut args = [0.0f32; 3];
-                for (i, u) in units.clone().enumerate() {
-                    args[i] = h[u * rows + r];
-                }
-                let args = &args[..units.len()];
-                v[out_at + r] = node.op.apply(args);
-                if keep {
-                    let (g, pg) = (node.op.apply_grad(args), node.op.penalty_grad(args));
-                    for (i, u) in units.clone().enumerate() {
-                        tape.deriv[(offset + u) * rows + r] = g[i];
-                        tape.penalty_grad[(offset + u) * rows + r] = pg[i];
-                    }
-                    penalty += f64::from(node.op.penalty(args));
-                }
-            }
+            let args = &h[units.start * rows..units.end * rows];
+            let out = &mut v[node.output_slot * rows..(node.output_slot + 1) * rows];
+            let records = (offset + units.start) * rows..(offset + units.end) * rows;
+            let records = keep.then(|| {
+                (
+                    &mut tape.deriv[records.clone()],
+                    &mut tape.penalty_grad[records],
+                )
+            });
+            penalty += node_rows(node.op, args, out, records);
         }
     }
     let mut out = vec![0.0f32; rows];
