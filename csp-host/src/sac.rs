@@ -303,7 +303,8 @@ impl Sac {
         let [tasks, latent] = z.dims();
         let tape = nets.qf.forward_rows(x, rows, true);
         let (q_loss, d_q) = critic_loss(&member_outputs(&tape), y);
-        let q_grads = nets.qf.backward_rows(&tape, &d_q, true);
+        // The input's gradient feeds only the encoder (through the z columns).
+        let q_grads = nets.qf.backward_rows(&tape, &d_q, (true, post.is_some()));
         drop(tape);
         let kl = post.map_or(0.0, |p| {
             // dL/dz of each task: the z columns of the critics' input gradient, summed over the
@@ -390,7 +391,7 @@ impl Sac {
         };
         let z_values = to_vec(z.clone().detach());
 
-        // 2-3. Critic target without gradients.
+        // 2. The next actions for the critic target (no gradients).
         let (next_a, next_lp) = match policy.forward_target_rows(&rl.next_obs, &z_values, t, rng) {
             Some(target) => target,
             None => {
@@ -401,20 +402,22 @@ impl Sac {
             }
         };
         let next_x = critic_rows((&rl.next_obs, n), (&next_a, a), (&z_values, l), b);
-        let y = self.critic_target(
-            &nets.qf_target,
-            &rl.rewards,
-            &rl.terminals,
-            next_x,
-            &next_lp,
-        );
 
-        // 4-5 and the first half of 6, side by side: the critic and encoder update, and the
-        // policy's forward on [s, z] (z detached, so its graph shares nothing with the
-        // encoder's, and the forward reads neither the critics nor their optimiser).
+        // 3-5 and the first half of 6, side by side: the target critics, the critic and encoder
+        // update, and the policy's forward on [s, z] (z detached, so its graph shares nothing
+        // with the encoder's, and the forward reads neither the critics nor their optimiser).
         let x = critic_rows((&rl.obs, n), (&rl.actions, a), (&z_values, l), b);
         let ((q_loss, kl), pass) = rayon::join(
-            || self.update_critics(nets, x, &y, (&z, post), (n + a, b), device),
+            || {
+                let y = self.critic_target(
+                    &nets.qf_target,
+                    &rl.rewards,
+                    &rl.terminals,
+                    next_x,
+                    &next_lp,
+                );
+                self.update_critics(nets, x, &y, (&z, post), (n + a, b), device)
+            },
             || match policy.forward_train_rows(&rl.obs, &z_values, t, rng) {
                 Some(fwd) => PolicyPass::Rows(fwd),
                 None => {
@@ -436,7 +439,7 @@ impl Sac {
         let x_pi = critic_rows((&rl.obs, n), (act_values, a), (&z_values, l), b);
         let tape = nets.qf.forward_rows(x_pi, pi_rows, true);
         let (q_pi, d_q) = min_q(&member_outputs(&tape));
-        let d_x = nets.qf.backward_rows(&tape, &d_q, false).input;
+        let d_x = nets.qf.backward_rows(&tape, &d_q, (false, true)).input;
         drop(tape);
         let cols = n + a + l;
         let d_act: Vec<f32> = d_x

@@ -14,8 +14,8 @@ use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
-/// Seconds-long run with a checkpoint every iteration, so kills land between, during and after
-/// checkpoint writes.
+/// A run of a second or less with a checkpoint every iteration, so kills land between, during
+/// and after checkpoint writes.
 const TINY: &[&str] = &[
     "schedule.num_iterations=10",
     "collect.num_initial_steps=200",
@@ -161,7 +161,12 @@ fn kill_later(child: &mut Child, dir: &Path, delay: Duration, on_checkpoint_writ
 #[test]
 fn sigkill_at_random_moments_then_resume_gives_the_uninterrupted_result() {
     let reference = tmp("reference");
+    let started = Instant::now();
     let o = fresh(&reference, false).output().unwrap();
+    // The random kills land within the first fifth of an uninterrupted run's time, so that a
+    // dozen land on a fast machine as on a slow one (the run takes well under a second on a
+    // fast one).
+    let window_ms = (started.elapsed().as_millis() as u64 / 5).max(10);
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     let want = metrics_without_wall(&reference);
     assert_eq!(want.len(), 11, "header + 10 iterations");
@@ -171,10 +176,10 @@ fn sigkill_at_random_moments_then_resume_gives_the_uninterrupted_result() {
     let (mut kills, mut during_write, mut temporaries) = (0, 0, 0);
     let mut child = spawn(fresh(&dir, false));
     loop {
-        // Alternate: kill as soon as a checkpoint write starts, or after a random delay (0 to
-        // 0.5 s: before the config exists, mid-iteration, mid-write, after the run).
+        // Alternate: kill as soon as a checkpoint write starts, or after a random delay (before
+        // the config exists, mid-iteration, mid-write, after the run).
         let on_write = kills % 3 == 1 && kills < 12;
-        let delay = Duration::from_millis(rng.next_u64() % 500);
+        let delay = Duration::from_millis(rng.next_u64() % window_ms);
         let killed = kills < 12 && kill_later(&mut child, &dir, delay, on_write);
         if !killed {
             if kills >= 12 {

@@ -1,6 +1,7 @@
 //! Adam with PyTorch's update rule, on the plain values of [`Param`]s.
 
 use super::{Gradients, NnError, Param};
+use rayon::prelude::*;
 
 /// Adam's hyper-parameters (PyTorch defaults apart from the learning rate).
 #[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
@@ -134,41 +135,44 @@ impl Adam {
             self.state.slots.len(),
             "optimiser built for another network"
         );
-        let sq: f64 = grads
-            .iter()
+        // Each parameter's sum of squares on its own task, then their sum in parameter order:
+        // the bits of one sequential pass, at any thread count.
+        let per_param: Vec<f64> = grads
+            .par_iter()
             .flatten()
             .map(|g| g.iter().map(|&x| f64::from(x) * f64::from(x)).sum::<f64>())
-            .sum();
-        let norm = sq.sqrt() as f32;
-        if let Some(max) = max_norm {
-            let coef = max / (norm + 1e-6);
-            if coef < 1.0 {
-                for g in grads.iter_mut().flatten() {
-                    for x in g.iter_mut() {
-                        *x *= coef;
-                    }
-                }
-            }
-        }
+            .collect();
+        let norm = per_param.iter().sum::<f64>().sqrt() as f32;
+        let coef = max_norm
+            .map(|max| max / (norm + 1e-6))
+            .filter(|&coef| coef < 1.0);
         let c = self.config;
-        for ((p, g), slot) in params.into_iter().zip(grads).zip(&mut self.state.slots) {
-            let Some(g) = g else { continue };
-            assert_eq!(g.len(), slot.m.len(), "gradient size of `{}`", p.name());
-            slot.step += 1;
-            let t = slot.step as i32;
-            let bc1 = 1.0 - c.beta1.powi(t);
-            let bc2_sqrt = (1.0 - c.beta2.powi(t)).sqrt();
-            let step_size = c.lr / bc1;
-            let data = p.data_mut();
-            // Zipped slices, no indices: the loop compiles to vector code (same IEEE results).
-            let moments = slot.m.iter_mut().zip(slot.v.iter_mut());
-            for ((x, &gi), (m, v)) in data.iter_mut().zip(&g).zip(moments) {
-                *m = c.beta1 * *m + (1.0 - c.beta1) * gi;
-                *v = c.beta2 * *v + (1.0 - c.beta2) * gi * gi;
-                *x -= step_size * *m / (v.sqrt() / bc2_sqrt + c.eps);
-            }
-            p.refresh();
-        }
+        // Every parameter's update is independent of the others'.
+        params
+            .into_par_iter()
+            .zip(grads.par_iter_mut())
+            .zip(self.state.slots.par_iter_mut())
+            .for_each(|((p, g), slot)| {
+                let Some(g) = g else { return };
+                assert_eq!(g.len(), slot.m.len(), "gradient size of `{}`", p.name());
+                if let Some(coef) = coef {
+                    g.iter_mut().for_each(|x| *x *= coef);
+                }
+                slot.step += 1;
+                let t = slot.step as i32;
+                let bc1 = 1.0 - c.beta1.powi(t);
+                let bc2_sqrt = (1.0 - c.beta2.powi(t)).sqrt();
+                let step_size = c.lr / bc1;
+                let data = p.data_mut();
+                // Zipped slices, no indices: the loop compiles to vector code (same IEEE results).
+                let moments = slot.m.iter_mut().zip(slot.v.iter_mut());
+                for ((x, &gi), (m, v)) in data.iter_mut().zip(g.iter()).zip(moments) {
+                    *m = c.beta1 * *m + (1.0 - c.beta1) * gi;
+                    *v = c.beta2 * *v + (1.0 - c.beta2) * gi * gi;
+                    *x -= step_size * *m / (v.sqrt() / bc2_sqrt + c.eps);
+                }
+                p.refresh();
+            });
         norm
     }
 }

@@ -7,7 +7,7 @@
 //! # Parameters
 //! A [`Param`] keeps its values twice: as a `Vec<f32>` (the authoritative copy, which the
 //! optimiser updates, checkpoints save and the plain-Rust inference path reads) and as a flat
-//! rank-1 leaf tensor on the autodiff device (rebuilt after each update), which a training forward
+//! rank-1 leaf tensor on the autodiff device (made on first use after each update), which a training forward
 //! reshapes to the shape it needs. That keeps optimiser state, soft target updates and
 //! checkpoints plain Rust, exactly reproducible, and independent of burn's record formats.
 //!
@@ -28,6 +28,7 @@ pub use ensemble::{
     Dense, Ensemble, LayerGrads, RowsGrads, RowsTape, chain_backward, chain_forward,
 };
 pub use mlp::{Mlp, MlpInit};
+use std::sync::OnceLock;
 
 /// A tensor of rank `D` (float, on whatever device it was created on).
 pub type Tensor<const D: usize> = burn::tensor::Tensor<D>;
@@ -90,12 +91,17 @@ pub fn to_scalar<const D: usize>(t: Tensor<D>) -> f32 {
 }
 
 /// One trainable parameter: named, shaped, and kept both as plain values and as a leaf tensor.
+///
+/// The leaf is made from the values when a graph first asks for it ([`Param::val`]) and dropped
+/// when the values change: the networks that train on plain buffers (the critics, CSP's and
+/// PEARL's policies) never pay for a tensor copy of every parameter at every update.
 #[derive(Clone, Debug)]
 pub struct Param {
     name: String,
     shape: Vec<usize>,
     data: Vec<f32>,
-    leaf: Tensor<1>,
+    device: Device,
+    leaf: OnceLock<Tensor<1>>,
 }
 
 impl Param {
@@ -114,13 +120,19 @@ impl Param {
             shape.iter().product::<usize>(),
             "parameter size does not match its shape"
         );
-        let leaf = Self::make_leaf(&data, device);
         Self {
             name: name.into(),
             shape,
             data,
-            leaf,
+            device: device.clone(),
+            leaf: OnceLock::new(),
         }
+    }
+
+    /// The leaf tensor of the current values, made on first use.
+    fn leaf(&self) -> &Tensor<1> {
+        self.leaf
+            .get_or_init(|| Self::make_leaf(&self.data, &self.device))
     }
 
     fn make_leaf(data: &[f32], device: &Device) -> Tensor<1> {
@@ -157,7 +169,7 @@ impl Param {
         &self.data
     }
 
-    /// Replaces the values (same length) and rebuilds the leaf tensor.
+    /// Replaces the values (same length); the leaf tensor follows them.
     ///
     /// # Panics
     /// If the length differs.
@@ -177,10 +189,10 @@ impl Param {
         &mut self.data
     }
 
-    /// Rebuilds the leaf tensor from the values (after [`Param::data_mut`]).
+    /// Marks the leaf tensor stale after [`Param::data_mut`]: the next graph use makes a new
+    /// one from the values.
     pub fn refresh(&mut self) {
-        let device = self.leaf.device();
-        self.leaf = Self::make_leaf(&self.data, &device);
+        self.leaf = OnceLock::new();
     }
 
     /// The parameter as a tensor of rank `D` that records gradients (training forward).
@@ -188,13 +200,13 @@ impl Param {
     /// # Panics
     /// If `D` does not match the parameter's rank.
     pub fn val<const D: usize>(&self) -> Tensor<D> {
-        self.leaf.clone().reshape(self.dims::<D>())
+        self.leaf().clone().reshape(self.dims::<D>())
     }
 
     /// The parameter as a constant of rank `D`: no autodiff bookkeeping, no gradient (target
     /// networks, frozen critics, batched inference).
     pub fn val_const<const D: usize>(&self) -> Tensor<D> {
-        self.leaf.clone().inner().reshape(self.dims::<D>())
+        self.leaf().clone().inner().reshape(self.dims::<D>())
     }
 
     fn dims<const D: usize>(&self) -> [usize; D] {
@@ -212,7 +224,8 @@ impl Param {
 
     /// This parameter's gradient in `grads`, if the last backward reached it.
     pub fn grad(&self, grads: &Gradients) -> Option<Vec<f32>> {
-        self.leaf.grad(grads).map(to_vec)
+        // A leaf no graph has used since the last update received no gradient.
+        self.leaf.get()?.grad(grads).map(to_vec)
     }
 }
 

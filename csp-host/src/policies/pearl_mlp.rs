@@ -324,7 +324,8 @@ impl TrainPolicy for PearlMlpPolicy {
             (&tape.input, &tape.outputs),
             &d_out,
             rows,
-            true,
+            // The state and z are detached: no input gradient.
+            (true, false),
         );
         // The trunk's then the head's parameters, each layer's weights then biases.
         grads

@@ -50,7 +50,8 @@ pub struct RowsGrads {
     /// One gradient per parameter in [`crate::nn::Parameters::params`] order (every layer's
     /// weights, then every layer's biases), when asked for.
     pub params: Option<Vec<Vec<f32>>>,
-    /// The gradient of the shared input, `[rows, in]`, summed over the members.
+    /// The gradient of the shared input, `[rows, in]`, summed over the members (empty when not
+    /// asked for).
     pub input: Vec<f32>,
 }
 
@@ -159,13 +160,14 @@ pub fn chain_forward(layers: &[Dense], x: &[f32], rows: usize, keep: bool) -> Ve
 }
 
 /// The backward of [`chain_forward`] (which kept every output, `outs`) from `d_out: [rows, out]`:
-/// each layer's `(weights, biases)` gradient when `param_grads`, and the input's gradient.
+/// each layer's `(weights, biases)` gradient when `param_grads`, and the input's gradient when
+/// `input_grad` (else an empty vector: a detached input skips the first layer's input product).
 pub fn chain_backward(
     layers: &[Dense],
     (input, outs): (&[f32], &[Vec<f32>]),
     d_out: &[f32],
     rows: usize,
-    param_grads: bool,
+    (param_grads, input_grad): (bool, bool),
 ) -> (Vec<LayerGrads>, Vec<f32>) {
     let mut grads = Vec::with_capacity(if param_grads { layers.len() } else { 0 });
     let mut g = d_out.to_vec();
@@ -181,6 +183,10 @@ pub fn chain_backward(
                 db.iter_mut().zip(row).for_each(|(d, &v)| *d += v);
             }
             grads.push((dw, db));
+        }
+        if l == 0 && !input_grad {
+            g = Vec::new();
+            break;
         }
         // d x = g W^T, then through the ReLU of the layer below (its output > 0).
         let mut d_in = vec![0.0f32; rows * fi];
@@ -237,11 +243,18 @@ impl Ensemble {
     }
 
     /// The backward of [`Ensemble::forward_rows`] (which must have kept its tape) from the
-    /// gradient of every member's output, `d_out: [M, rows, out]`; members in parallel.
+    /// gradient of every member's output, `d_out: [M, rows, out]`; members in parallel. It
+    /// computes the parameters' gradients when `param_grads` and the input's when `input_grad`
+    /// (else [`RowsGrads::input`] is empty).
     ///
     /// # Panics
     /// If the tape was made without `keep`, or `d_out` has the wrong size.
-    pub fn backward_rows(&self, tape: &RowsTape, d_out: &[f32], param_grads: bool) -> RowsGrads {
+    pub fn backward_rows(
+        &self,
+        tape: &RowsTape,
+        d_out: &[f32],
+        (param_grads, input_grad): (bool, bool),
+    ) -> RowsGrads {
         let rows = tape.rows;
         let per_member = rows * self.out_dim();
         assert_eq!(
@@ -260,11 +273,12 @@ impl Ensemble {
                 let d = &d_out[m * per_member..(m + 1) * per_member];
                 let outs = &tape.outputs[m];
                 let layers = self.member_layers(m);
-                chain_backward(&layers, (&tape.input, outs), d, rows, param_grads)
+                let wants = (param_grads, input_grad);
+                chain_backward(&layers, (&tape.input, outs), d, rows, wants)
             })
             .collect();
         // Summed in member order: one summation order at any thread count.
-        let mut input = vec![0.0f32; rows * self.sizes[0]];
+        let mut input = vec![0.0f32; if input_grad { rows * self.sizes[0] } else { 0 }];
         for (_, d_in) in &members {
             input.iter_mut().zip(d_in).for_each(|(a, &b)| *a += b);
         }
@@ -327,7 +341,7 @@ mod tests {
 
             let tape = ens.forward_rows(x, rows, true);
             let own_out: Vec<f32> = (0..members).flat_map(|m| tape.output(m).to_vec()).collect();
-            let own = ens.backward_rows(&tape, &c, true);
+            let own = ens.backward_rows(&tape, &c, (true, true));
             for (i, (a, b)) in own_out.iter().zip(&graph_out).enumerate() {
                 assert!(close(*a, *b), "{sizes:?} output {i}: {a} vs {b}");
             }
@@ -344,9 +358,13 @@ mod tests {
                 }
             }
             // Without parameter gradients, the same input gradient.
-            let frozen = ens.backward_rows(&tape, &c, false);
+            let frozen = ens.backward_rows(&tape, &c, (false, true));
             assert!(frozen.params.is_none());
             assert_eq!(frozen.input, own.input);
+            // Without the input's gradient, the same parameter gradients.
+            let detached = ens.backward_rows(&tape, &c, (true, false));
+            assert!(detached.input.is_empty());
+            assert_eq!(detached.params.as_ref(), Some(&params));
             // A forward that keeps nothing gives the same outputs.
             let lean = ens.forward_rows(tape.input.clone(), rows, false);
             for m in 0..members {
@@ -372,7 +390,7 @@ mod tests {
                 .expect("pool");
             pool.install(|| {
                 let tape = ens.forward_rows(x.clone(), rows, true);
-                let g = ens.backward_rows(&tape, &c, true);
+                let g = ens.backward_rows(&tape, &c, (true, true));
                 (
                     tape.output(0).to_vec(),
                     tape.output(1).to_vec(),

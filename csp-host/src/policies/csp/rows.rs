@@ -559,10 +559,6 @@ impl CspPolicy {
         d_action: &[f32],
         d_log_prob: f32,
     ) -> Vec<Option<Vec<f32>>> {
-        let a_dim = self.sizes.action_dim;
-        let (tasks, rows, s) = (tape.tasks, tape.rows, tape.samples);
-        let (w, bn) = (self.arch.num_weights(), self.arch.num_biases());
-        let count = a_dim * tasks * w;
         assert_eq!(
             d_action.len(),
             action.len(),
@@ -587,6 +583,30 @@ impl CspPolicy {
                 *d = 0.0;
             }
         }
+
+        // The symbolic networks and their generators beside the log-std net: they share no
+        // parameter.
+        let (mut grads, std_grads) = rayon::join(
+            || self.generators_backward(tape, &d_mean),
+            || {
+                self.std_net
+                    .backward_rows(&tape.std_tape, &d_log_std, (true, false))
+                    .params
+                    .expect("asked for")
+            },
+        );
+        grads.extend(std_grads.into_iter().map(Some));
+        grads
+    }
+
+    /// The part of [`CspPolicy::train_rows_backward`] from the gradient of the networks' means,
+    /// `d_mean: [S * T * B, A]`: the gradients of the generators' parameters (`constw`,
+    /// `constb`, then `score`; `None` for a net that got none).
+    fn generators_backward(&self, tape: &CspRowsTape, d_mean: &[f32]) -> Vec<Option<Vec<f32>>> {
+        let a_dim = self.sizes.action_dim;
+        let (tasks, rows, s) = (tape.tasks, tape.rows, tape.samples);
+        let (w, bn) = (self.arch.num_weights(), self.arch.num_biases());
+        let count = a_dim * tasks * w;
 
         // The symbolic networks: gradients of each network's effective weights and biases.
         let layout = Layout::new(&self.arch);
@@ -617,81 +637,83 @@ impl CspPolicy {
             })
             .collect();
 
-        // Back to the generators: weights through the masks, masks through the selector.
-        let mut d_w_g = vec![0.0f32; count];
-        let mut d_b_g = vec![0.0f32; a_dim * tasks * bn];
-        let mut d_mask = vec![0.0f32; s * count];
-        for (net, (dw, db)) in net_grads.iter().enumerate() {
-            let (sample, t, a) = (net / (tasks * a_dim), net / a_dim % tasks, net % a_dim);
-            let gen_at = (a * tasks + t) * w;
-            let mask_at = ((sample * a_dim + a) * tasks + t) * w;
-            for k in 0..w {
-                d_w_g[gen_at + k] += dw[k] * tape.mask[mask_at + k];
-                d_mask[mask_at + k] = dw[k] * tape.w_g[gen_at + k];
-            }
-            let b_at = (a * tasks + t) * bn;
-            d_b_g[b_at..b_at + bn]
-                .iter_mut()
-                .zip(db)
-                .for_each(|(d, g)| *d += g);
-        }
+        // Back to the generators: weights through the masks (summed over the samples in sample
+        // order), masks through the selector. Each generated `(a, t)` block is its own task.
+        let net_of = |sample: usize, at: usize| (sample * tasks + at % tasks) * a_dim + at / tasks;
         let l1_grad = tape.l1_weight / count.max(1) as f32;
-        for (d, &x) in d_w_g.iter_mut().zip(&tape.w_g) {
-            *d += l1_grad * sign(x);
+        let mut d_w_g = vec![0.0f32; count];
+        d_w_g.par_chunks_mut(w).enumerate().for_each(|(at, d)| {
+            let gen_at = at * w;
+            for sample in 0..s {
+                let dw = &net_grads[net_of(sample, at)].0;
+                let mask = &tape.mask[sample * count + gen_at..sample * count + gen_at + w];
+                for k in 0..w {
+                    d[k] += dw[k] * mask[k];
+                }
+            }
+            for (d, &x) in d.iter_mut().zip(&tape.w_g[gen_at..gen_at + w]) {
+                *d += l1_grad * sign(x);
+            }
+        });
+        let mut d_b_g = vec![0.0f32; a_dim * tasks * bn];
+        for (at, d) in d_b_g.chunks_exact_mut(bn).enumerate() {
+            for sample in 0..s {
+                let db = &net_grads[net_of(sample, at)].1;
+                d.iter_mut().zip(db).for_each(|(d, g)| *d += g);
+            }
         }
         let d_logits = match &tape.masks {
             Masks::Relaxed { soft, kappa } => {
                 let mut d = vec![0.0f32; count];
                 let hinge = self.cfg.spls / tasks as f32 / a_dim as f32;
                 let box_c = self.cfg.constrain_scale / tasks as f32;
-                for (i, d) in d.iter_mut().enumerate() {
-                    let x = tape.logits[i];
-                    let p = sigmoid(x);
-                    let dp_dx = p * (1.0 - p);
-                    let d_logit_p = dp_dx * (1.0 / (p + GUMBEL_EPS) + 1.0 / (1.0 + GUMBEL_EPS - p));
-                    let mut g = 0.0f32;
-                    for sample in 0..s {
-                        let sv = soft[sample * count + i];
-                        g += d_mask[sample * count + i] * kappa * sv * (1.0 - sv);
+                d.par_chunks_mut(w).enumerate().for_each(|(at, d)| {
+                    let t = at % tasks;
+                    for (k, d) in d.iter_mut().enumerate() {
+                        let i = at * w + k;
+                        let x = tape.logits[i];
+                        let p = sigmoid(x);
+                        let dp_dx = p * (1.0 - p);
+                        let d_logit_p =
+                            dp_dx * (1.0 / (p + GUMBEL_EPS) + 1.0 / (1.0 + GUMBEL_EPS - p));
+                        let mut g = 0.0f32;
+                        for sample in 0..s {
+                            // d mask = d w_eff * w_g.
+                            let d_mask = net_grads[net_of(sample, at)].0[k] * tape.w_g[i];
+                            let sv = soft[sample * count + i];
+                            g += d_mask * kappa * sv * (1.0 - sv);
+                        }
+                        *d = g * d_logit_p;
+                        if tape.expected[t] - tape.target > 0.0 {
+                            *d += hinge * dp_dx;
+                        }
+                        if x - 6.0 > 0.0 {
+                            *d += box_c;
+                        }
+                        if -x - 6.0 > 0.0 {
+                            *d -= box_c;
+                        }
                     }
-                    *d = g * d_logit_p;
-                    let t = i / w % tasks;
-                    if tape.expected[t] - tape.target > 0.0 {
-                        *d += hinge * dp_dx;
-                    }
-                    if x - 6.0 > 0.0 {
-                        *d += box_c;
-                    }
-                    if -x - 6.0 > 0.0 {
-                        *d -= box_c;
-                    }
-                }
+                });
                 Some(d)
             }
             Masks::Fixed => None,
         };
 
-        let mut grads: Vec<Option<Vec<f32>>> = Vec::new();
+        // The three generators side by side.
         let nets = [Some(&d_w_g), Some(&d_b_g), d_logits.as_ref()];
-        for (i, ens) in [&self.constw, &self.constb, &self.score]
-            .into_iter()
+        let per_net: Vec<Vec<Option<Vec<f32>>>> = [&self.constw, &self.constb, &self.score]
+            .into_par_iter()
             .enumerate()
-        {
-            match (nets[i], tape.generators.get(i)) {
+            .map(|(i, ens)| match (nets[i], tape.generators.get(i)) {
                 (Some(d), Some(gt)) => {
-                    let g = ens.backward_rows(gt, d, true).params.expect("asked for");
-                    grads.extend(g.into_iter().map(Some));
+                    let g = ens.backward_rows(gt, d, (true, false));
+                    g.params.expect("asked for").into_iter().map(Some).collect()
                 }
-                _ => grads.extend(std::iter::repeat_n(None, ens.params().len())),
-            }
-        }
-        let g = self
-            .std_net
-            .backward_rows(&tape.std_tape, &d_log_std, true)
-            .params
-            .expect("asked for");
-        grads.extend(g.into_iter().map(Some));
-        grads
+                _ => vec![None; ens.params().len()],
+            })
+            .collect();
+        per_net.into_iter().flatten().collect()
     }
 
     /// [`crate::policies::TrainPolicy::forward_target`] on plain buffers.
