@@ -9,7 +9,8 @@
 //!
 //! Run with `cargo bench -p csp-host --bench train_step`; pin to one core with
 //! `taskset -c 0 cargo bench ...` (the products use every thread the process may use, so
-//! `taskset -c 0,1` measures 2 threads). Throughput is reported as steps per second.
+//! `taskset -c 0,1` measures 2 threads). Throughput is reported as steps per second. The steps
+//! run on a worker of a rayon pool of that many threads, as `csp train` runs its iterations.
 
 // criterion_group! generates undocumented functions.
 #![allow(missing_docs)]
@@ -22,7 +23,7 @@ use csp_host::policies::csp::CspConfig;
 use csp_host::policies::pearl_mlp::PearlMlpConfig;
 use csp_host::policies::{PolicySizes, TrainPolicy as _};
 use csp_host::sac::{Sac, SacConfig, StepBatch, ValueNets};
-use std::time::Duration;
+use std::time::{Duration, Instant};
 
 // The allocator the `csp` binary runs with (csp-host/src/main.rs).
 #[global_allocator]
@@ -40,8 +41,31 @@ struct StepSizes {
     policy_hidden: Vec<usize>,
 }
 
+/// Runs `step` `iters` times on a worker of `pool` and returns the time they took. `csp train`
+/// runs each iteration inside its pool ([`rayon::ThreadPool::install`]); called from outside a
+/// pool instead, every parallel region of the step would first have to wake a sleeping worker
+/// (about 0.13 ms each on a 2-vCPU cloud VM, against 0.01 ms from inside the pool).
+fn in_pool<T>(
+    pool: &rayon::ThreadPool,
+    mut step: impl FnMut() -> T + Send,
+    iters: u64,
+) -> Duration {
+    pool.install(|| {
+        let start = Instant::now();
+        for _ in 0..iters {
+            std::hint::black_box(step());
+        }
+        start.elapsed()
+    })
+}
+
 fn bench(c: &mut Criterion) {
     let dev = train_device();
+    // As many threads as the process may use (`taskset -c 0` gives 1), like `csp train`'s
+    // default.
+    let pool = rayon::ThreadPoolBuilder::new()
+        .build()
+        .expect("a thread pool");
     let mut rng = seeded(0, 0);
     let mut g = c.benchmark_group("train_step");
     g.throughput(Throughput::Elements(1));
@@ -100,14 +124,26 @@ fn bench(c: &mut Criterion) {
             let mut nets = ValueNets::new(sizes, &sac_cfg, &enc_cfg, &mut rng, &dev);
             let mut sac = Sac::new(&sac_cfg, &enc_cfg, &nets, &policy);
             g.bench_function(pearl_name, |bch| {
-                bch.iter(|| sac.step(&mut policy, &mut nets, &batch, &mut rng, &dev));
+                bch.iter_custom(|iters| {
+                    in_pool(
+                        &pool,
+                        || sac.step(&mut policy, &mut nets, &batch, &mut rng, &dev),
+                        iters,
+                    )
+                });
             });
             let mut csp = CspConfig::default().init(sizes, &mut rng, &dev);
             csp.begin_iteration(10);
             let mut nets = ValueNets::new(sizes, &sac_cfg, &enc_cfg, &mut rng, &dev);
             let mut sac = Sac::new(&sac_cfg, &enc_cfg, &nets, &csp);
             g.bench_function(format!("csp_{env}_{}", sz.name), |bch| {
-                bch.iter(|| sac.step(&mut csp, &mut nets, &batch, &mut rng, &dev));
+                bch.iter_custom(|iters| {
+                    in_pool(
+                        &pool,
+                        || sac.step(&mut csp, &mut nets, &batch, &mut rng, &dev),
+                        iters,
+                    )
+                });
             });
         }
     }
