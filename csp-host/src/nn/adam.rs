@@ -171,7 +171,6 @@ impl Adam {
                     *v = c.beta2 * *v + (1.0 - c.beta2) * gi * gi;
                     *x -= step_size * *m / (v.sqrt() / bc2_sqrt + c.eps);
                 }
-                p.refresh();
             });
         norm
     }

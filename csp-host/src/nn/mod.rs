@@ -7,8 +7,8 @@
 //! # Parameters
 //! A [`Param`] keeps its values twice: as a `Vec<f32>` (the authoritative copy, which the
 //! optimiser updates, checkpoints save and the plain-Rust inference path reads) and as a flat
-//! rank-1 leaf tensor on the autodiff device (made on first use after each update), which a training forward
-//! reshapes to the shape it needs. That keeps optimiser state, soft target updates and
+//! rank-1 leaf tensor on the autodiff device (made on first use after each change of the values),
+//! which a training forward reshapes to the shape it needs. That keeps optimiser state, soft target updates and
 //! checkpoints plain Rust, exactly reproducible, and independent of burn's record formats.
 //!
 //! # Backend
@@ -181,18 +181,14 @@ impl Param {
             self.name
         );
         self.data = data;
-        self.refresh();
-    }
-
-    /// Mutable access to the values; call [`Param::refresh`] afterwards.
-    pub fn data_mut(&mut self) -> &mut [f32] {
-        &mut self.data
-    }
-
-    /// Marks the leaf tensor stale after [`Param::data_mut`]: the next graph use makes a new
-    /// one from the values.
-    pub fn refresh(&mut self) {
         self.leaf = OnceLock::new();
+    }
+
+    /// Mutable access to the values. The leaf tensor of the old values is dropped: the next
+    /// graph use makes one from the new values.
+    pub fn data_mut(&mut self) -> &mut [f32] {
+        self.leaf = OnceLock::new();
+        &mut self.data
     }
 
     /// The parameter as a tensor of rank `D` that records gradients (training forward).
@@ -316,7 +312,6 @@ pub fn soft_update(target: &mut dyn Parameters, source: &dyn Parameters, tau: f3
         for (x, y) in d.data_mut().iter_mut().zip(s.data()) {
             *x = (1.0 - tau) * *x + tau * y;
         }
-        d.refresh();
     }
 }
 
