@@ -14,7 +14,7 @@ use crate::config::{ConfigError, check};
 use crate::nn::rng::Rng;
 use crate::nn::{
     Adam, AdamConfig, AdamState, Device, Ensemble, MlpInit, NamedValues, NnError, Parameters,
-    RowsTape, Tensor, soft_update, tensor2, to_scalar, to_vec,
+    RowsTape, Tensor, Wanted, soft_update, tensor2, to_scalar, to_vec,
 };
 use crate::pearl::buffer::Batch;
 use crate::pearl::encoder::{ContextEncoder, EncoderConfig, Posterior};
@@ -304,7 +304,14 @@ impl Sac {
         let tape = nets.qf.forward_rows(x, rows, true);
         let (q_loss, d_q) = critic_loss(&member_outputs(&tape), y);
         // The input's gradient feeds only the encoder (through the z columns).
-        let q_grads = nets.qf.backward_rows(&tape, &d_q, (true, post.is_some()));
+        let q_grads = nets.qf.backward_rows(
+            &tape,
+            &d_q,
+            Wanted {
+                params: true,
+                input: post.is_some(),
+            },
+        );
         drop(tape);
         let kl = post.map_or(0.0, |p| {
             // dL/dz of each task: the z columns of the critics' input gradient, summed over the
@@ -439,7 +446,7 @@ impl Sac {
         let x_pi = critic_rows((&rl.obs, n), (act_values, a), (&z_values, l), b);
         let tape = nets.qf.forward_rows(x_pi, pi_rows, true);
         let (q_pi, d_q) = min_q(&member_outputs(&tape));
-        let d_x = nets.qf.backward_rows(&tape, &d_q, (false, true)).input;
+        let d_x = nets.qf.backward_rows(&tape, &d_q, Wanted::INPUT).input;
         drop(tape);
         let cols = n + a + l;
         let d_act: Vec<f32> = d_x

@@ -5,7 +5,7 @@
 
 mod rows;
 
-pub use rows::{Dense, LayerGrads, RowsGrads, RowsTape, chain_backward, chain_forward};
+pub use rows::{Dense, LayerGrads, RowsGrads, RowsTape, Wanted, chain_backward, chain_forward};
 
 use super::mlp::{MlpInit, layer_init};
 use super::rng::Rng;

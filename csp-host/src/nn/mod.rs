@@ -25,7 +25,7 @@ pub mod rng;
 
 pub use adam::{Adam, AdamConfig, AdamState};
 pub use ensemble::{
-    Dense, Ensemble, LayerGrads, RowsGrads, RowsTape, chain_backward, chain_forward,
+    Dense, Ensemble, LayerGrads, RowsGrads, RowsTape, Wanted, chain_backward, chain_forward,
 };
 pub use mlp::{Mlp, MlpInit};
 use std::sync::OnceLock;

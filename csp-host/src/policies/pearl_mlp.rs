@@ -12,7 +12,7 @@ use super::{
 };
 use crate::config::{ConfigError, check};
 use crate::nn::rng::{Rng, normals};
-use crate::nn::{Dense, chain_backward, chain_forward};
+use crate::nn::{Dense, Wanted, chain_backward, chain_forward};
 use crate::nn::{Device, Mlp, MlpInit, Param, Parameters, Tensor, tensor3};
 
 pub use super::{LOG_STD_MAX, LOG_STD_MIN};
@@ -325,7 +325,7 @@ impl TrainPolicy for PearlMlpPolicy {
             &d_out,
             rows,
             // The state and z are detached: no input gradient.
-            (true, false),
+            Wanted::PARAMS,
         );
         // The trunk's then the head's parameters, each layer's weights then biases.
         grads

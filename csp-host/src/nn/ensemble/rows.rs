@@ -55,6 +55,34 @@ pub struct RowsGrads {
     pub input: Vec<f32>,
 }
 
+/// Which gradients a backward computes.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Wanted {
+    /// Every layer's weight and bias gradients.
+    pub params: bool,
+    /// The input's gradient (a detached input needs none, and skips the first layer's input
+    /// product).
+    pub input: bool,
+}
+
+impl Wanted {
+    /// The parameters' and the input's gradients.
+    pub const ALL: Self = Self {
+        params: true,
+        input: true,
+    };
+    /// The parameters' gradients only (a detached input).
+    pub const PARAMS: Self = Self {
+        params: true,
+        input: false,
+    };
+    /// The input's gradient only (frozen layers).
+    pub const INPUT: Self = Self {
+        params: false,
+        input: true,
+    };
+}
+
 /// One layer's parameter gradients: weights `[in, out]` and biases `[out]`.
 pub type LayerGrads = (Vec<f32>, Vec<f32>);
 
@@ -160,21 +188,21 @@ pub fn chain_forward(layers: &[Dense], x: &[f32], rows: usize, keep: bool) -> Ve
 }
 
 /// The backward of [`chain_forward`] (which kept every output, `outs`) from `d_out: [rows, out]`:
-/// each layer's `(weights, biases)` gradient when `param_grads`, and the input's gradient when
-/// `input_grad` (else an empty vector: a detached input skips the first layer's input product).
+/// each layer's `(weights, biases)` gradient when `wanted.params`, and the input's gradient when
+/// `wanted.input` (else an empty vector).
 pub fn chain_backward(
     layers: &[Dense],
     (input, outs): (&[f32], &[Vec<f32>]),
     d_out: &[f32],
     rows: usize,
-    (param_grads, input_grad): (bool, bool),
+    wanted: Wanted,
 ) -> (Vec<LayerGrads>, Vec<f32>) {
-    let mut grads = Vec::with_capacity(if param_grads { layers.len() } else { 0 });
+    let mut grads = Vec::with_capacity(if wanted.params { layers.len() } else { 0 });
     let mut g = d_out.to_vec();
     for (l, layer) in layers.iter().enumerate().rev() {
         let (fi, fo) = (layer.fan_in, layer.fan_out);
         let x: &[f32] = if l == 0 { input } else { &outs[l - 1] };
-        if param_grads {
+        if wanted.params {
             // dW = x^T g, db = the column sums of g.
             let mut dw = vec![0.0f32; fi * fo];
             product((fi, fo, rows), &mut dw, false, (x, 1, fi), (&g, fo, 1));
@@ -184,7 +212,7 @@ pub fn chain_backward(
             }
             grads.push((dw, db));
         }
-        if l == 0 && !input_grad {
+        if l == 0 && !wanted.input {
             g = Vec::new();
             break;
         }
@@ -244,17 +272,12 @@ impl Ensemble {
 
     /// The backward of [`Ensemble::forward_rows`] (which must have kept its tape) from the
     /// gradient of every member's output, `d_out: [M, rows, out]`; members in parallel. It
-    /// computes the parameters' gradients when `param_grads` and the input's when `input_grad`
-    /// (else [`RowsGrads::input`] is empty).
+    /// computes the gradients `wanted` asks for ([`RowsGrads::params`] is `None` and
+    /// [`RowsGrads::input`] empty for the others).
     ///
     /// # Panics
     /// If the tape was made without `keep`, or `d_out` has the wrong size.
-    pub fn backward_rows(
-        &self,
-        tape: &RowsTape,
-        d_out: &[f32],
-        (param_grads, input_grad): (bool, bool),
-    ) -> RowsGrads {
+    pub fn backward_rows(&self, tape: &RowsTape, d_out: &[f32], wanted: Wanted) -> RowsGrads {
         let rows = tape.rows;
         let per_member = rows * self.out_dim();
         assert_eq!(
@@ -273,16 +296,22 @@ impl Ensemble {
                 let d = &d_out[m * per_member..(m + 1) * per_member];
                 let outs = &tape.outputs[m];
                 let layers = self.member_layers(m);
-                let wants = (param_grads, input_grad);
-                chain_backward(&layers, (&tape.input, outs), d, rows, wants)
+                chain_backward(&layers, (&tape.input, outs), d, rows, wanted)
             })
             .collect();
         // Summed in member order: one summation order at any thread count.
-        let mut input = vec![0.0f32; if input_grad { rows * self.sizes[0] } else { 0 }];
+        let mut input = vec![
+            0.0f32;
+            if wanted.input {
+                rows * self.sizes[0]
+            } else {
+                0
+            }
+        ];
         for (_, d_in) in &members {
             input.iter_mut().zip(d_in).for_each(|(a, &b)| *a += b);
         }
-        let params = param_grads.then(|| {
+        let params = wanted.params.then(|| {
             let layers = self.weights.len();
             let (mut ws, mut bs) = (Vec::with_capacity(layers), Vec::with_capacity(layers));
             for l in 0..layers {
@@ -308,6 +337,7 @@ impl Ensemble {
 #[cfg(test)]
 mod tests {
     use super::super::{Ensemble, MlpInit};
+    use super::Wanted;
     use crate::nn::rng::{normals, seeded};
     use crate::nn::{Parameters, tensor2, to_vec, train_device};
 
@@ -341,7 +371,7 @@ mod tests {
 
             let tape = ens.forward_rows(x, rows, true);
             let own_out: Vec<f32> = (0..members).flat_map(|m| tape.output(m).to_vec()).collect();
-            let own = ens.backward_rows(&tape, &c, (true, true));
+            let own = ens.backward_rows(&tape, &c, Wanted::ALL);
             for (i, (a, b)) in own_out.iter().zip(&graph_out).enumerate() {
                 assert!(close(*a, *b), "{sizes:?} output {i}: {a} vs {b}");
             }
@@ -358,11 +388,11 @@ mod tests {
                 }
             }
             // Without parameter gradients, the same input gradient.
-            let frozen = ens.backward_rows(&tape, &c, (false, true));
+            let frozen = ens.backward_rows(&tape, &c, Wanted::INPUT);
             assert!(frozen.params.is_none());
             assert_eq!(frozen.input, own.input);
             // Without the input's gradient, the same parameter gradients.
-            let detached = ens.backward_rows(&tape, &c, (true, false));
+            let detached = ens.backward_rows(&tape, &c, Wanted::PARAMS);
             assert!(detached.input.is_empty());
             assert_eq!(detached.params.as_ref(), Some(&params));
             // A forward that keeps nothing gives the same outputs.
@@ -390,7 +420,7 @@ mod tests {
                 .expect("pool");
             pool.install(|| {
                 let tape = ens.forward_rows(x.clone(), rows, true);
-                let g = ens.backward_rows(&tape, &c, (true, true));
+                let g = ens.backward_rows(&tape, &c, Wanted::ALL);
                 (
                     tape.output(0).to_vec(),
                     tape.output(1).to_vec(),

@@ -24,8 +24,8 @@
 
 use super::{CspPolicy, GUMBEL_EPS, LOG_STD_MAX, LOG_STD_MIN, Selector, target_ratio, temperature};
 use crate::nn::Parameters;
-use crate::nn::RowsTape;
 use crate::nn::rng::{Rng, normals, uniforms};
+use crate::nn::{RowsTape, Wanted};
 use crate::policies::{
     RowsForward, state_latent_rows, tanh_gaussian_rows, tanh_gaussian_rows_backward,
 };
@@ -590,7 +590,7 @@ impl CspPolicy {
             || self.generators_backward(tape, &d_mean),
             || {
                 self.std_net
-                    .backward_rows(&tape.std_tape, &d_log_std, (true, false))
+                    .backward_rows(&tape.std_tape, &d_log_std, Wanted::PARAMS)
                     .params
                     .expect("asked for")
             },
@@ -707,7 +707,7 @@ impl CspPolicy {
             .enumerate()
             .map(|(i, ens)| match (nets[i], tape.generators.get(i)) {
                 (Some(d), Some(gt)) => {
-                    let g = ens.backward_rows(gt, d, (true, false));
+                    let g = ens.backward_rows(gt, d, Wanted::PARAMS);
                     g.params.expect("asked for").into_iter().map(Some).collect()
                 }
                 _ => vec![None; ens.params().len()],
