@@ -326,6 +326,29 @@ pub struct CspRowsTape {
     l1_weight: f32,
 }
 
+/// Network `net`'s sample, task and action dimension (networks run sample-major, then task,
+/// then action dimension).
+fn net_indices(net: usize, tasks: usize, a_dim: usize) -> (usize, usize, usize) {
+    (net / (tasks * a_dim), net / a_dim % tasks, net % a_dim)
+}
+
+/// Network `net`'s effective weights: its generated weights (`w_g: [A, T, W]`) times its mask
+/// (`mask: [S, A, T, W]`).
+fn effective_weights(
+    (w_g, mask): (&[f32], &[f32]),
+    net: usize,
+    (tasks, a_dim, w): (usize, usize, usize),
+) -> Vec<f32> {
+    let (s, t, a) = net_indices(net, tasks, a_dim);
+    let gen_at = (a * tasks + t) * w;
+    let mask_at = ((s * a_dim + a) * tasks + t) * w;
+    w_g[gen_at..gen_at + w]
+        .iter()
+        .zip(&mask[mask_at..mask_at + w])
+        .map(|(x, m)| x * m)
+        .collect()
+}
+
 /// Every member's output of a forward, member-major.
 fn stacked(tape: &RowsTape) -> Vec<f32> {
     (0..tape.members())
@@ -361,14 +384,8 @@ impl CspPolicy {
         let results: Vec<(Vec<f32>, f64, NetTape)> = (0..samples * tasks * a_dim)
             .into_par_iter()
             .map(|net| {
-                let (s, t, a) = (net / (tasks * a_dim), net / a_dim % tasks, net % a_dim);
-                let gen_at = (a * tasks + t) * w;
-                let mask_at = ((s * a_dim + a) * tasks + t) * w;
-                let w_eff: Vec<f32> = w_g[gen_at..gen_at + w]
-                    .iter()
-                    .zip(&mask[mask_at..mask_at + w])
-                    .map(|(x, m)| x * m)
-                    .collect();
+                let (_, t, a) = net_indices(net, tasks, a_dim);
+                let w_eff = effective_weights((w_g, mask), net, (tasks, a_dim, w));
                 let b = &b_g[(a * tasks + t) * bn..(a * tasks + t + 1) * bn];
                 let o = &obs[t * rows * n..(t + 1) * rows * n];
                 let (out, pen, tape) = net_forward(layout, o, (&w_eff, b), keep);
@@ -614,14 +631,8 @@ impl CspPolicy {
         let net_grads: Vec<(Vec<f32>, Vec<f32>)> = (0..s * tasks * a_dim)
             .into_par_iter()
             .map(|net| {
-                let (sample, t, a) = (net / (tasks * a_dim), net / a_dim % tasks, net % a_dim);
-                let gen_at = (a * tasks + t) * w;
-                let mask_at = ((sample * a_dim + a) * tasks + t) * w;
-                let w_eff: Vec<f32> = tape.w_g[gen_at..gen_at + w]
-                    .iter()
-                    .zip(&tape.mask[mask_at..mask_at + w])
-                    .map(|(x, m)| x * m)
-                    .collect();
+                let (sample, t, a) = net_indices(net, tasks, a_dim);
+                let w_eff = effective_weights((&tape.w_g, &tape.mask), net, (tasks, a_dim, w));
                 let st = sample * tasks + t;
                 let d_out: Vec<f32> = (0..rows)
                     .map(|r| d_mean[(st * rows + r) * a_dim + a])
@@ -639,6 +650,7 @@ impl CspPolicy {
 
         // Back to the generators: weights through the masks (summed over the samples in sample
         // order), masks through the selector. Each generated `(a, t)` block is its own task.
+        // The network of `sample` on generated block `at = a * T + t` (`net_indices` inverted).
         let net_of = |sample: usize, at: usize| (sample * tasks + at % tasks) * a_dim + at / tasks;
         let l1_grad = tape.l1_weight / count.max(1) as f32;
         let mut d_w_g = vec![0.0f32; count];
