@@ -247,18 +247,25 @@ macro_rules! preset {
 pub const PRESETS: &[(&str, &str, &str)] = &[
     preset!("cartpole-fl-ood", "paper"),
     preset!("cartpole-fl-ood", "quick"),
+    preset!("cartpole-fl-ood", "standard"),
     preset!("pendulum-params", "paper"),
     preset!("pendulum-params", "quick"),
+    preset!("pendulum-params", "standard"),
     preset!("lunarlander-g", "paper"),
     preset!("lunarlander-g", "quick"),
+    preset!("lunarlander-g", "standard"),
     preset!("inverted-double-pendulum-params", "paper"),
     preset!("inverted-double-pendulum-params", "quick"),
+    preset!("inverted-double-pendulum-params", "standard"),
     preset!("hopper-params", "paper"),
     preset!("hopper-params", "quick"),
+    preset!("hopper-params", "standard"),
     preset!("walker2d-params", "paper"),
     preset!("walker2d-params", "quick"),
+    preset!("walker2d-params", "standard"),
     preset!("cheetah-vel-ood", "paper"),
     preset!("cheetah-vel-ood", "quick"),
+    preset!("cheetah-vel-ood", "standard"),
 ];
 
 /// The TOML text of a preset.
@@ -279,7 +286,7 @@ pub fn preset_toml(env: &str, preset: &str) -> Result<&'static str, ConfigError>
                 env: env.into(),
                 preset: preset.into(),
                 valid: if valid.is_empty() {
-                    "paper, quick".into()
+                    "paper, quick, standard".into()
                 } else {
                     valid.join(", ")
                 },

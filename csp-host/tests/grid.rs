@@ -425,6 +425,9 @@ fn replanning_reporting_and_refusals_on_the_smoke_grid() {
         "summary.md",
         "banks/cartpole-fl-ood__csp__s0.bin",
         "banks/cartpole-fl-ood__csp__s1.bin",
+        "cross/cartpole-fl-ood__csp__s0-bank.csv",
+        "cross/cartpole-fl-ood__csp__s0-agent.csv",
+        "cross/cartpole-fl-ood__csp__s1-agent.png",
     ] {
         assert!(rep.join(f).is_file(), "{f} missing");
     }
@@ -436,7 +439,31 @@ fn replanning_reporting_and_refusals_on_the_smoke_grid() {
         let exported: f64 = f[7].parse().unwrap();
         assert!(final_return.is_finite() && exported.is_finite(), "{l}");
         assert!(f[5].parse::<f64>().unwrap() >= 0.0, "selected paths: {l}");
+        // The adaptation gains and the posterior separation of the crosses.
+        let mostly: f64 = f[9].parse().unwrap();
+        assert!(
+            (0.0..=f[5].parse::<f64>().unwrap()).contains(&mostly),
+            "{l}"
+        );
+        for (i, what) in [(10, "bank gain"), (11, "agent gain"), (12, "separation")] {
+            assert!(f[i].parse::<f64>().unwrap().is_finite(), "{what}: {l}");
+        }
     }
+    // A run's bank gain is the mean gain of its matrix's rows.
+    let cross =
+        std::fs::read_to_string(rep.join("cross/cartpole-fl-ood__csp__s0-bank.csv")).unwrap();
+    let gains: Vec<f64> = cross
+        .lines()
+        .skip(1)
+        .map(|l| l.rsplit(',').next().unwrap().parse().unwrap())
+        .collect();
+    let row0: Vec<&str> = runs_csv.lines().nth(1).unwrap().split(',').collect();
+    assert!(row0[0].ends_with("s0"), "{runs_csv}");
+    let mean_gain = gains.iter().sum::<f64>() / gains.len() as f64;
+    assert!(
+        (row0[10].parse::<f64>().unwrap() - mean_gain).abs() < 1e-9,
+        "{cross}"
+    );
     let compare_csv = std::fs::read_to_string(rep.join("compare.csv")).unwrap();
     assert!(compare_csv.contains("\ncsp,0 1,"), "{compare_csv}");
     let summary = std::fs::read_to_string(rep.join("summary.md")).unwrap();

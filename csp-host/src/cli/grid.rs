@@ -184,16 +184,19 @@ pub struct StatusArgs {
 Examples:
   csp grid report runs/study
   csp grid report runs/study --reference LQR=200
-  csp grid report runs/study --no-export
+  csp grid report runs/study --no-export --no-cross
 
 For every env of the grid, its finished runs go through `csp compare`'s machinery with one group
 per policy and setting: DIR/report/ENV/compare.{png,svg} (test return against env steps, mean
 over the seeds with a min-max band), compare.{csv,md} (final test return per group, mean ± std,
 per seed, wall time). Every finished CSP run is exported as `csp export --tasks test` does
-(into DIR/report/ENV/banks/RUN.bin) and its bank measured beside the full agent.
-DIR/report/ENV/runs.csv has every run's final and best return, selected paths and exported
-return, DIR/report/ENV/summary.md the table per group, and DIR/report/README.md every env's
-table and plot. Unfinished runs are left out and counted.")]
+(into DIR/report/ENV/banks/RUN.bin) and its bank measured beside the full agent. Every run with
+a context is crossed as `csp eval --cross` and `csp export --cross` do: each test task with the
+policy made for every test task (DIR/report/ENV/cross/RUN-agent.csv for the full agent,
+RUN-bank.csv for a CSP run's exported bank, each with a heatmap), giving the adaptation gain.
+DIR/report/ENV/runs.csv has every run's final and best return, selected paths, exported return,
+adaptation gains and posterior separation, DIR/report/ENV/summary.md the table per group, and
+DIR/report/README.md every env's table and plot. Unfinished runs are left out and counted.")]
 pub struct ReportArgs {
     /// The grid folder.
     dir: PathBuf,
@@ -203,10 +206,13 @@ pub struct ReportArgs {
     /// Do not export the CSP runs (faster: curves, returns and the paths of metrics.csv only).
     #[arg(long)]
     no_export: bool,
+    /// Do not cross the runs' contexts (no adaptation gains: faster).
+    #[arg(long)]
+    no_cross: bool,
     /// Mask choice of the exports (as `csp export --mask`).
     #[arg(long, default_value = "best-of-8")]
     mask: String,
-    /// Episodes per return of the exports.
+    /// Episodes per return of the exports, and per cell of the cross matrices.
     #[arg(long, default_value_t = 3, value_parser = clap::value_parser!(u64).range(1..))]
     episodes: u64,
 }
@@ -584,10 +590,11 @@ fn report_cmd(a: ReportArgs) -> CliResult {
             episodes: a.episodes as usize,
             seed: 0,
         }),
+        cross_episodes: (!a.no_cross).then_some(a.episodes as usize),
     };
     let mut write_err = None;
     let reports = report(&grid, &opts, &mut |run| {
-        if let Err(e) = outln!("export {run}") {
+        if let Err(e) = outln!("measure {run}") {
             write_err.get_or_insert(e);
         }
     })?;

@@ -47,7 +47,9 @@ pub struct TrainArgs {
     /// knows each task's parameters, evaluated with the same protocol, not trained).
     #[arg(long, default_value = "pearl")]
     policy: String,
-    /// Preset: `quick` (the project's own values, for a 2-core laptop) or `paper` (the authors').
+    /// Preset: `quick` (the project's own values, minutes per run on a 2-core laptop), `standard`
+    /// (the project's comparison budget: up to four times quick's gradient steps, under an hour
+    /// per run on one core) or `paper` (the authors').
     #[arg(long, default_value = "quick")]
     preset: String,
     /// Seed of everything: task list, initialisation, data, minibatches, evaluation.
@@ -99,7 +101,7 @@ pub struct ConfigArgs {
     /// Policy (as for `csp train`).
     #[arg(long, default_value = "pearl")]
     policy: String,
-    /// Preset: `quick` or `paper`.
+    /// Preset: `quick`, `standard` or `paper`.
     #[arg(long, default_value = "quick")]
     preset: String,
     /// Seed.

@@ -33,9 +33,9 @@ fn defaults_are_the_authors_values() {
 }
 
 #[test]
-fn every_env_has_both_presets() {
+fn every_env_has_every_preset() {
     for spec in crate::envs::env_specs() {
-        for name in ["paper", "quick"] {
+        for name in ["paper", "quick", "standard"] {
             let c = TrainConfig::resolve(spec.id, name, &[])
                 .unwrap_or_else(|e| panic!("{}/{name}: {e}", spec.id));
             assert_eq!(

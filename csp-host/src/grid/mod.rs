@@ -152,6 +152,14 @@ pub enum GridError {
         /// The cause.
         source: crate::export::ExportError,
     },
+    /// A cross-context matrix of the report failed.
+    #[error("run {run}: cross: {source}")]
+    Cross {
+        /// The run.
+        run: String,
+        /// The cause.
+        source: Box<crate::eval::CheckError>,
+    },
     /// Writing an exported bank failed.
     #[error("run {run}: bank: {source}")]
     Bank {

@@ -1,10 +1,12 @@
 //! `csp grid report`: a grid's finished runs through `csp compare`'s machinery, one comparison
 //! per env with a group per policy and setting (curves with min-max bands over the seeds, the
-//! table of final returns), and beside it the runs' selected paths and, for CSP runs, the
-//! returns of their exported policy banks.
+//! table of final returns), and beside it the runs' selected paths, for CSP runs the returns
+//! of their exported policy banks, and for every run with a context the adaptation gains of its
+//! cross-context matrices.
 
 use super::state::{RunState, inspect};
 use super::{GridDir, GridError, RunSpec, io_err};
+use crate::adapt::CrossMatrix;
 use crate::export::{MaskChoice, TaskSet, export_run};
 use crate::train::METRICS_FILE;
 use std::collections::BTreeMap;
@@ -20,6 +22,10 @@ pub struct ReportOptions {
     pub references: Vec<(String, f64)>,
     /// Export every finished CSP run's test tasks to a bank and measure it (`None`: no export).
     pub export: Option<ExportOptions>,
+    /// Cross every finished run's test tasks with one another's contexts, this many episodes
+    /// per cell (`None`: no cross). The full agent's matrix is made for every policy with a
+    /// context; an exported CSP bank's matrix comes with its export.
+    pub cross_episodes: Option<usize>,
 }
 
 /// The export of the report's CSP runs (as `csp export --tasks test`).
@@ -55,6 +61,14 @@ pub struct RunRow {
     pub exported_return: Option<f64>,
     /// CSP with export: the bank file.
     pub bank: Option<PathBuf>,
+    /// CSP with export: Table 2's "mostly selected" paths (in at least 90% of the tasks' masks).
+    pub mostly_selected: Option<f64>,
+    /// CSP with export: the exported bank's adaptation gain (own policy minus the others').
+    pub bank_gain: Option<f64>,
+    /// With cross: the full agent's adaptation gain (own z minus the others' z).
+    pub agent_gain: Option<f64>,
+    /// With cross: how far apart the test tasks' posteriors are, in their own widths.
+    pub posterior_separation: Option<f64>,
 }
 
 /// One group of an env: its runs' figures over the seeds.
@@ -72,6 +86,12 @@ pub struct GroupRow {
     pub exported_return: Option<f64>,
     /// Mean agent return of the exports, where measured.
     pub agent_return: Option<f64>,
+    /// Mean "mostly selected" paths, where measured.
+    pub mostly_selected: Option<f64>,
+    /// Mean adaptation gain of the exported banks, where measured.
+    pub bank_gain: Option<f64>,
+    /// Mean adaptation gain of the full agents, where measured.
+    pub agent_gain: Option<f64>,
 }
 
 /// The report of one env.
@@ -169,8 +189,22 @@ pub fn report(
                 agent_return: None,
                 exported_return: None,
                 bank: None,
+                mostly_selected: None,
+                bank_gain: None,
+                agent_gain: None,
+                posterior_separation: None,
             };
-            if let (Some(e), true) = (&opts.export, s.policy == "csp") {
+            let cross_dir = dir.join("cross");
+            let write_cross = |m: &CrossMatrix, kind: &str, title: &str| {
+                std::fs::create_dir_all(&cross_dir).map_err(io_err(&cross_dir))?;
+                m.write(&cross_dir, &format!("{}-{kind}", s.name), title)
+                    .map_err(|source| GridError::Cross {
+                        run: s.name.clone(),
+                        source: Box::new(source.into()),
+                    })
+            };
+            let exported = opts.export.as_ref().filter(|_| s.policy == "csp");
+            if let Some(e) = exported {
                 on_run(&s.name);
                 let (bank, r) = export_run(
                     &run_dir,
@@ -178,7 +212,7 @@ pub fn report(
                     &[e.mask],
                     e.episodes,
                     e.seed,
-                    false,
+                    opts.cross_episodes.is_some(),
                 )
                 .map_err(|source| GridError::Export {
                     run: s.name.clone(),
@@ -193,6 +227,33 @@ pub fn report(
                 row.agent_return = Some(r.agent_mean());
                 row.exported_return = Some(r.exported_mean(0));
                 row.bank = Some(path);
+                row.mostly_selected = Some(r.mostly_selected);
+                if opts.cross_episodes.is_some() {
+                    row.bank_gain = r.cross.mean_gain();
+                    write_cross(&r.cross, "bank", &format!("{}: exported bank", s.name))?;
+                    if let Some(m) = &r.agent_cross {
+                        row.agent_gain = m.mean_gain();
+                        write_cross(m, "agent", &format!("{}: full agent", s.name))?;
+                    }
+                    row.posterior_separation = r.posteriors.separation();
+                }
+            }
+            // The full agent's cross for the runs the export did not cross (every policy but
+            // LQR has an encoder; LQR reads its task and has nothing to infer).
+            if let (Some(episodes), None, false) =
+                (opts.cross_episodes, exported, s.policy == "lqr")
+            {
+                on_run(&s.name);
+                let (m, posteriors) =
+                    crate::eval::cross_run(&run_dir, episodes, 0).map_err(|source| {
+                        GridError::Cross {
+                            run: s.name.clone(),
+                            source: Box::new(source),
+                        }
+                    })?;
+                row.agent_gain = m.mean_gain();
+                row.posterior_separation = posteriors.and_then(|p| p.separation());
+                write_cross(&m, "agent", &format!("{}: full agent", s.name))?;
             }
             rows.push(row);
         }
@@ -214,6 +275,9 @@ pub fn report(
                     selected_paths: of(|r| r.selected_paths),
                     exported_return: of(|r| r.exported_return),
                     agent_return: of(|r| r.agent_return),
+                    mostly_selected: of(|r| r.mostly_selected),
+                    bank_gain: of(|r| r.bank_gain),
+                    agent_gain: of(|r| r.agent_gain),
                 }
             })
             .collect();
@@ -233,21 +297,26 @@ pub fn report(
 /// The markdown table of an env's groups.
 pub fn summary_table(groups: &[GroupRow]) -> String {
     let mut md = String::from(
-        "| policy and setting | seeds | final test return (mean ± std) | selected paths | exported bank | full agent (export) |\n|---|---:|---:|---:|---:|---:|\n",
+        "| policy and setting | seeds | final test return (mean ± std) | selected / mostly selected paths | exported bank | full agent (export) | adaptation gain: bank / agent |\n|---|---:|---:|---:|---:|---:|---:|\n",
     );
     for g in groups {
         let exported = match (g.exported_return, g.agent_return) {
             (Some(e), Some(a)) if a != 0.0 => format!("{e:.1} ({:.1}%)", 100.0 * e / a),
             (e, _) => show(e, 1),
         };
+        let paths = match g.mostly_selected {
+            Some(m) => format!("{} / {m:.2}", show(g.selected_paths, 2)),
+            None => show(g.selected_paths, 2),
+        };
         md.push_str(&format!(
-            "| {} | {} | {:.1} ± {:.1} | {} | {exported} | {} |\n",
+            "| {} | {} | {:.1} ± {:.1} | {paths} | {exported} | {} | {} / {} |\n",
             g.group,
             g.seeds,
             g.final_return.0,
             g.final_return.1,
-            show(g.selected_paths, 2),
             show(g.agent_return, 1),
+            show(g.bank_gain, 1),
+            show(g.agent_gain, 1),
         ));
     }
     md
@@ -271,12 +340,12 @@ fn write_env_files(
         }
     };
     let mut csv = String::from(
-        "run,group,seed,final_test_return,best_test_return,selected_paths,agent_return,exported_return,bank\n",
+        "run,group,seed,final_test_return,best_test_return,selected_paths,agent_return,exported_return,bank,mostly_selected,bank_gain,agent_gain,posterior_separation\n",
     );
     for r in rows {
         let num = |v: Option<f64>| v.map(|x| x.to_string()).unwrap_or_default();
         csv.push_str(&format!(
-            "{},{},{},{},{},{},{},{},{}\n",
+            "{},{},{},{},{},{},{},{},{},{},{},{},{}\n",
             quote(&r.run),
             quote(&r.group),
             r.seed,
@@ -288,7 +357,11 @@ fn write_env_files(
             r.bank
                 .as_ref()
                 .map(|b| quote(&b.display().to_string()))
-                .unwrap_or_default()
+                .unwrap_or_default(),
+            num(r.mostly_selected),
+            num(r.bank_gain),
+            num(r.agent_gain),
+            num(r.posterior_separation),
         ));
     }
     write(&dir.join("runs.csv"), &csv)?;
@@ -299,6 +372,11 @@ fn write_env_files(
             e.mask.name(),
             e.episodes,
             e.seed
+        ));
+    }
+    if let Some(episodes) = opts.cross_episodes {
+        md.push_str(&format!(
+            "\nAdaptation gain: each test task run with the policy made for every test task ({episodes} episodes per cell; `cross/RUN-bank.csv` for the exported bank, `cross/RUN-agent.csv` for the full agent on each task's inferred z); the gain is the own policy's return minus the mean of the others', averaged over the tasks.\n"
         ));
     }
     write(&dir.join("summary.md"), &md)
