@@ -167,7 +167,10 @@ fn compare_runs(
             x_max = x_max.max(x);
         }
         series.push(Series {
-            label: format!("{policy} (mean of {} seeds, band min-max)", runs.len()),
+            label: match runs.len() {
+                1 => format!("{policy} (1 seed)"),
+                n => format!("{policy} (mean of {n} seeds, band min-max)"),
+            },
             points,
             band,
         });
