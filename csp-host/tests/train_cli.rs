@@ -339,3 +339,54 @@ fn config_prints_what_train_records() {
         "{e}"
     );
 }
+
+#[test]
+fn resume_with_iterations_continues_a_finished_run_as_if_planned_longer() {
+    // Every column but the returns: the short run evaluates its last iteration, the long one
+    // only on the evaluation schedule, and evaluation does not touch the training state.
+    let training = |d: &Path| -> Vec<String> {
+        metrics_without_wall(d)
+            .iter()
+            .map(|l| {
+                let f: Vec<&str> = l.split(',').collect();
+                [&f[..2], &f[4..]].concat().join(",")
+            })
+            .collect()
+    };
+    let long = tmp("long");
+    ok(&train(&long, &[]));
+    let short = tmp("short");
+    ok(&train(&short, &["schedule.num_iterations=2"]));
+    assert_eq!(metrics_without_wall(&short).len(), 3);
+
+    // Below what is done: one error line, and the run is untouched.
+    let before = std::fs::read(short.join("checkpoint.bin")).unwrap();
+    let o = csp()
+        .args(["train", "--quiet", "--iterations", "1", "--resume"])
+        .arg(&short)
+        .output()
+        .unwrap();
+    assert!(!o.status.success());
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        err.contains("cannot extend the run to 1 iterations: the run has done 2 already"),
+        "{err}"
+    );
+    assert_eq!(std::fs::read(short.join("checkpoint.bin")).unwrap(), before);
+
+    ok(&csp()
+        .args(["train", "--quiet", "--iterations", "4", "--resume"])
+        .arg(&short)
+        .output()
+        .unwrap());
+    assert_eq!(training(&short), training(&long));
+    let config = std::fs::read_to_string(short.join("config.toml")).unwrap();
+    assert!(config.contains("num_iterations = 4"), "{config}");
+    let a = Trainer::load(&RunDir::open(&long)).unwrap();
+    let b = Trainer::load(&RunDir::open(&short)).unwrap();
+    assert_eq!(a.agent.state(), b.agent.state());
+    assert_eq!(b.cfg.train.schedule.num_iterations, 4);
+    for d in [long, short] {
+        let _ = std::fs::remove_dir_all(d);
+    }
+}

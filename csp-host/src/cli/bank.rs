@@ -12,7 +12,7 @@ use std::path::PathBuf;
 const EXPORT_EXAMPLES: &str = "\
 Examples:
   csp export runs/csp-s0 --tasks test --out bank.bin
-  csp export runs/csp-s0 --mask best-of-8 --compare bernoulli,threshold --out bank.bin
+  csp export runs/csp-s0 --mask best-of-8 --compare threshold,rollout-best-of-8 --out bank.bin
   csp export runs/csp-s0 --out bank.bin --cross results/cross
   csp export runs/csp-s0 --adapter adapter.bin
 
@@ -59,14 +59,14 @@ pub struct ExportArgs {
     #[arg(long, value_enum, default_value = "test")]
     tasks: TasksArg,
     /// How the exported mask is chosen: `bernoulli` (one sample, as the authors' rollouts),
-    /// `threshold` (probability > 0.5), `best-of-K` (K samples judged by the critics on the
-    /// collected context) or `rollout-best-of-K` (K samples, each compiled and run for one
-    /// episode on the task; the best return wins, and the reported returns come from other
-    /// episodes).
-    #[arg(long, default_value = "best-of-8")]
+    /// `threshold` (probability > 0.5: deterministic, and what the device's own adaptation
+    /// uses), `best-of-K` (K samples judged by the critics on the collected context) or
+    /// `rollout-best-of-K` (K samples, each compiled and run for one episode on the task; the
+    /// best return wins, and the reported returns come from other episodes).
+    #[arg(long, default_value = "threshold")]
     mask: String,
     /// Other mask choices to measure beside it (comma separated), for the report only.
-    #[arg(long, value_delimiter = ',', default_value = "bernoulli,threshold")]
+    #[arg(long, value_delimiter = ',', default_value = "bernoulli,best-of-8")]
     compare: Vec<String>,
     /// Episodes per return (agent and each compiled policy).
     #[arg(long, default_value_t = 3)]

@@ -210,7 +210,7 @@ pub struct ReportArgs {
     #[arg(long)]
     no_cross: bool,
     /// Mask choice of the exports (as `csp export --mask`).
-    #[arg(long, default_value = "best-of-8")]
+    #[arg(long, default_value = "threshold")]
     mask: String,
     /// Episodes per return of the exports, and per cell of the cross matrices.
     #[arg(long, default_value_t = 3, value_parser = clap::value_parser!(u64).range(1..))]

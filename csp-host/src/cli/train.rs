@@ -18,6 +18,7 @@ Examples:
   csp train --env cartpole-fl-ood --policy csp --set csp.spls=0.05 --set sac.reward_scale=1 \\
       --out runs/csp-sparse
   csp train --resume runs/pearl-s0
+  csp train --resume runs/pearl-s0 --iterations 120   # continue a finished run to 120
   taskset -c 0 csp train --env cartpole-fl-ood --policy csp --threads 1 --out runs/csp-core0
 
 Files written into --out: config.toml (resolved configuration), metrics.csv (one row per
@@ -75,6 +76,10 @@ pub struct TrainArgs {
     /// config.toml, and temporary files of an interrupted write are deleted.
     #[arg(long, value_name = "DIR", conflicts_with_all = ["env", "out", "set", "force", "threads"])]
     resume: Option<PathBuf>,
+    /// With --resume: change the run's total to N iterations, e.g. to continue a finished run
+    /// that was still improving. The iterations done are kept; config.toml records the new total.
+    #[arg(long, value_name = "N", requires = "resume", value_parser = clap::value_parser!(u64).range(1..))]
+    iterations: Option<u64>,
     /// Stop after this many iterations of this invocation (a checkpoint is written), for
     /// splitting a run into pieces.
     #[arg(long, value_name = "N", hide = true)]
@@ -201,7 +206,11 @@ pub fn train(args: TrainArgs) -> CliResult {
     let (mut trainer, dir) = match &args.resume {
         Some(dir) => {
             let dir = RunDir::open(dir);
-            (Trainer::resume(&dir)?, dir)
+            let mut trainer = Trainer::resume(&dir)?;
+            if let Some(n) = args.iterations {
+                trainer.extend(&dir, n as usize)?;
+            }
+            (trainer, dir)
         }
         None => {
             let opts = TrainOptions {

@@ -112,6 +112,14 @@ pub enum TrainError {
         /// The cause.
         source: std::io::Error,
     },
+    /// `--iterations` below what a resumed run has already done, or on an untrained policy.
+    #[error("cannot extend the run to {asked} iterations: {why}")]
+    Extend {
+        /// The total asked for.
+        asked: usize,
+        /// Why not.
+        why: String,
+    },
     /// A checkpoint that cannot be used.
     #[error("checkpoint {path}: {why}")]
     Checkpoint {
@@ -492,6 +500,42 @@ impl Trainer {
             save_agent(dir, &trainer.cfg, trainer.state.iteration, &trainer.agent)?;
         }
         Ok(trainer)
+    }
+
+    /// Sets the run's total to `iterations` (a longer run than planned, or a shorter one that
+    /// still covers what is done) and records it in `config.toml` and the checkpoint. The iterations already done
+    /// are kept as they are; the schedules that end at a fixed iteration (`csp.hard_epoch`) do
+    /// not move, so the added iterations train the pruned network further.
+    pub fn extend(&mut self, dir: &RunDir, iterations: usize) -> Result<(), TrainError> {
+        let refuse = |why: String| TrainError::Extend {
+            asked: iterations,
+            why,
+        };
+        if self.state.sac.is_none() {
+            return Err(refuse(format!(
+                "policy `{}` is not trained",
+                self.cfg.policy
+            )));
+        }
+        if iterations < self.state.iteration.max(1) {
+            return Err(refuse(format!(
+                "the run has done {} already",
+                self.state.iteration
+            )));
+        }
+        let mut cfg = self.cfg.clone();
+        cfg.train.schedule.num_iterations = iterations;
+        let (n, a) = (self.env.obs_dim(), self.env.action_dim());
+        check_memory(&cfg, n, a, self.env.num_train_tasks())?;
+        dir.write(CONFIG_FILE, cfg.to_toml().as_bytes())?;
+        self.cfg = cfg;
+        // The checkpoint carries the configuration too: rewrite it now, so that a kill before the
+        // next checkpoint resumes with the new total rather than the old one.
+        if dir.has(CHECKPOINT_FILE) {
+            let wall = self.state.metrics.last().map_or(0.0, |r| r.wall_seconds);
+            self.save(dir, wall)?;
+        }
+        Ok(())
     }
 
     /// Writes `checkpoint.bin` and `agent.bin`.
