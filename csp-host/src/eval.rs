@@ -177,30 +177,45 @@ pub fn evaluate_bank(
     let mut per_task = Vec::with_capacity(bank.len());
     for (i, policy) in bank.iter().enumerate() {
         let ctx = policy.context();
-        if ctx.values.len() != spec.params.len() {
-            return Err(mismatch(format!(
-                "context {} carries {} task values, the env's tasks have {} ({})",
-                ctx.id,
-                ctx.values.len(),
-                spec.params.len(),
-                spec.params
+        let task =
+            if ctx.values.len() == spec.params.len() {
+                let obj = spec
+                    .params
                     .iter()
-                    .map(|p| p.name)
-                    .collect::<Vec<_>>()
-                    .join(", ")
-            )));
-        }
-        let params: Vec<(String, f64)> = spec
-            .params
-            .iter()
-            .zip(&ctx.values)
-            .map(|(p, v)| (p.name.to_string(), f64::from(*v)))
-            .collect();
-        let obj = params
-            .iter()
-            .map(|(n, v)| (n.clone(), serde_json::Value::from(*v)))
-            .collect();
-        let task = spec.task_from_json(&serde_json::Value::Object(obj))?;
+                    .zip(&ctx.values)
+                    .map(|(p, v)| (p.name.to_string(), serde_json::Value::from(f64::from(*v))))
+                    .collect();
+                spec.task_from_json(&serde_json::Value::Object(obj))?
+            } else {
+                // A bank keeps at most MAX_CONTEXT_VALUES task values; the MuJoCo envs have 30 and
+                // more parameters. Their task lists are fixed, so the task is the env's own task of
+                // the context's id, accepted only where it starts with the values the bank kept.
+                let kept = csp_core::bank::MAX_CONTEXT_VALUES.min(spec.params.len());
+                env.tasks()
+                .get(ctx.id as usize)
+                .filter(|t| {
+                    ctx.values.len() == kept
+                        && t.params.len() == spec.params.len()
+                        && t.params.iter().zip(&ctx.values).all(|((_, v), c)| *v as f32 == *c)
+                })
+                .cloned()
+                .ok_or_else(|| {
+                    mismatch(format!(
+                        "context {} carries {} task values, the env's tasks have {} ({}), and the \
+                         env's task {} does not start with them",
+                        ctx.id,
+                        ctx.values.len(),
+                        spec.params.len(),
+                        spec.params
+                            .iter()
+                            .map(|p| p.name)
+                            .collect::<Vec<_>>()
+                            .join(", "),
+                        ctx.id
+                    ))
+                })?
+            };
+        let params = task.params.clone();
         env.set_task_params(&task)?;
         let returns = crate::adapt::row_seeds(seed, i, episodes)
             .into_iter()

@@ -400,3 +400,39 @@ fn random_baseline_matches_the_library_and_is_reproducible() {
     let e = fails(&["env", "random", "--env", "nope"]);
     assert!(e.contains("unknown environment `nope`"), "{e}");
 }
+
+/// A bank keeps at most eight task values per context, and Hopper's tasks have 37: `eval --bank`
+/// finds each context's task in the env's fixed task list and checks it against the kept values.
+#[cfg(feature = "mujoco")]
+#[test]
+fn eval_runs_a_committed_mujoco_bank_alone() {
+    let bank =
+        PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../docs/results/banks/hopper-params.bin");
+    let bank = bank.to_str().unwrap();
+    let o = csp(&[
+        "eval",
+        "--bank",
+        bank,
+        "--env",
+        "hopper-params",
+        "--episodes",
+        "1",
+        "--json",
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let v: Value = serde_json::from_str(&stdout(&o)).unwrap();
+    let per_task = v["per_task"].as_array().unwrap();
+    assert_eq!(per_task.len(), 10);
+    for t in per_task {
+        assert_eq!(t["params"].as_object().map(|p| p.len()), Some(37), "{t}");
+    }
+    // A random policy scores about 21 on these tasks; the exported bank hops (section 13 of
+    // docs/results/README.md: about 460 over 10 episodes).
+    assert!(v["mean_return"].as_f64().unwrap() > 250.0, "{v}");
+    // Another env's bank is refused in one line.
+    let e = fails(&["eval", "--bank", bank, "--env", "walker2d-params"]);
+    assert!(
+        e.starts_with("error: the bank does not fit env walker2d-params"),
+        "{e}"
+    );
+}
