@@ -177,44 +177,7 @@ pub fn evaluate_bank(
     let mut per_task = Vec::with_capacity(bank.len());
     for (i, policy) in bank.iter().enumerate() {
         let ctx = policy.context();
-        let task =
-            if ctx.values.len() == spec.params.len() {
-                let obj = spec
-                    .params
-                    .iter()
-                    .zip(&ctx.values)
-                    .map(|(p, v)| (p.name.to_string(), serde_json::Value::from(f64::from(*v))))
-                    .collect();
-                spec.task_from_json(&serde_json::Value::Object(obj))?
-            } else {
-                // A bank keeps at most MAX_CONTEXT_VALUES task values; the MuJoCo envs have 30 and
-                // more parameters. Their task lists are fixed, so the task is the env's own task of
-                // the context's id, accepted only where it starts with the values the bank kept.
-                let kept = csp_core::bank::MAX_CONTEXT_VALUES.min(spec.params.len());
-                env.tasks()
-                .get(ctx.id as usize)
-                .filter(|t| {
-                    ctx.values.len() == kept
-                        && t.params.len() == spec.params.len()
-                        && t.params.iter().zip(&ctx.values).all(|((_, v), c)| *v as f32 == *c)
-                })
-                .cloned()
-                .ok_or_else(|| {
-                    mismatch(format!(
-                        "context {} carries {} task values, the env's tasks have {} ({}), and the \
-                         env's task {} does not start with them",
-                        ctx.id,
-                        ctx.values.len(),
-                        spec.params.len(),
-                        spec.params
-                            .iter()
-                            .map(|p| p.name)
-                            .collect::<Vec<_>>()
-                            .join(", "),
-                        ctx.id
-                    ))
-                })?
-            };
+        let task = context_task(env_id, spec, env.as_ref(), ctx)?;
         let params = task.params.clone();
         env.set_task_params(&task)?;
         let returns = crate::adapt::row_seeds(seed, i, episodes)
@@ -236,6 +199,56 @@ pub fn evaluate_bank(
         episodes,
         per_task,
     })
+}
+
+/// The task a bank context was made for. A context with a value per parameter is rebuilt from
+/// them. A bank keeps at most [`csp_core::bank::MAX_CONTEXT_VALUES`] values, and the MuJoCo envs
+/// have 30 and more parameters; their task lists are fixed, so such a context's task is the env's
+/// own task of the context's id, accepted only where it starts with the values the bank kept.
+fn context_task(
+    env_id: &str,
+    spec: &crate::envs::EnvSpec,
+    env: &dyn crate::envs::MetaEnv,
+    ctx: &csp_core::bank::Context,
+) -> Result<crate::envs::Task, CheckError> {
+    if ctx.values.len() == spec.params.len() {
+        let obj = spec
+            .params
+            .iter()
+            .zip(&ctx.values)
+            .map(|(p, v)| (p.name.to_string(), serde_json::Value::from(f64::from(*v))))
+            .collect();
+        return Ok(spec.task_from_json(&serde_json::Value::Object(obj))?);
+    }
+    let kept = csp_core::bank::MAX_CONTEXT_VALUES.min(spec.params.len());
+    let starts_with_kept = |t: &&crate::envs::Task| {
+        ctx.values.len() == kept
+            && t.params.len() == spec.params.len()
+            && t.params
+                .iter()
+                .zip(&ctx.values)
+                .all(|((_, v), c)| *v as f32 == *c)
+    };
+    env.tasks()
+        .get(ctx.id as usize)
+        .filter(starts_with_kept)
+        .cloned()
+        .ok_or_else(|| {
+            let names: Vec<&str> = spec.params.iter().map(|p| p.name).collect();
+            let why = format!(
+                "context {} carries {} task values, the env's tasks have {} ({}), and the env's \
+                 task {} does not start with them",
+                ctx.id,
+                ctx.values.len(),
+                spec.params.len(),
+                names.join(", "),
+                ctx.id
+            );
+            CheckError::Mismatch {
+                env: env_id.to_string(),
+                why,
+            }
+        })
 }
 
 /// The full agent of the run in `dir` on each test task with each test task's inferred z: z is

@@ -503,9 +503,9 @@ impl Trainer {
     }
 
     /// Sets the run's total to `iterations` (a longer run than planned, or a shorter one that
-    /// still covers what is done) and records it in `config.toml` and the checkpoint. The iterations already done
-    /// are kept as they are; the schedules that end at a fixed iteration (`csp.hard_epoch`) do
-    /// not move, so the added iterations train the pruned network further.
+    /// still covers what is done) and records it in `config.toml` and the checkpoint. The
+    /// iterations already done are kept as they are; the schedules that end at a fixed iteration
+    /// (`csp.hard_epoch`) do not move, so the added iterations train the pruned network further.
     pub fn extend(&mut self, dir: &RunDir, iterations: usize) -> Result<(), TrainError> {
         let refuse = |why: String| TrainError::Extend {
             asked: iterations,
