@@ -6,9 +6,10 @@
 //! batched product per layer on one thread (a two-member batch is below its batch-parallel
 //! threshold). Here each member runs its whole forward and backward as plain `gemm` calls, one
 //! member per task of the rayon pool the step runs in: with two threads the twin critics run
-//! side by side. Every member's arithmetic is the same whatever the thread count (each product
-//! runs on one thread, and the members' input gradients are summed in member order afterwards),
-//! so a run's numbers do not depend on `--threads`.
+//! side by side, and a large product also splits by output blocks, so an idle worker takes a
+//! share. Every member's arithmetic is the same whatever the thread count (a split product keeps
+//! each element's sum in one order, and the members' input gradients are summed in member order
+//! afterwards), so a run's numbers do not depend on `--threads`.
 //!
 //! The derivatives are the textbook ones of `relu(x W + b)` layers; `rows_match_burns_autodiff`
 //! checks them against burn's autodiff on random inputs.
@@ -86,16 +87,33 @@ impl Wanted {
 /// One layer's parameter gradients: weights `[in, out]` and biases `[out]`.
 pub type LayerGrads = (Vec<f32>, Vec<f32>);
 
-#[allow(unsafe_code)]
+/// How one product may split: over the pool's threads when there are several. gemm splits a
+/// product by output blocks and keeps each element's sum over `k` in the same order (its depth
+/// blocking depends on the sizes, never on the thread count), so the bits are the same either
+/// way (`products_are_the_same_at_one_and_two_threads`). A thread that is busy with its own
+/// branch of a `join` takes no share; an idle one steals one, which is what balances a step's
+/// unequal branches on two threads.
+fn parallelism() -> gemm::Parallelism {
+    if rayon::current_num_threads() > 1 {
+        gemm::Parallelism::Rayon(0)
+    } else {
+        gemm::Parallelism::None
+    }
+}
+
 /// `dst [m, n] (row stride n) = (dst if accumulate, else 0) + lhs [m, k] @ rhs [k, n]`, where
-/// `lhs` and `rhs` are strided views `(values, row stride, column stride)`, on one thread.
+/// `lhs` and `rhs` are strided views `(values, row stride, column stride)`, split over the pool
+/// when it has several threads ([`parallelism`]). The tests' reference for [`product_new`] and
+/// for the bias added after the product.
+#[cfg(test)]
 fn product(
-    (m, n, k): (usize, usize, usize),
+    dims: (usize, usize, usize),
     dst: &mut [f32],
     accumulate: bool,
-    (lhs, lhs_rs, lhs_cs): (&[f32], usize, usize),
-    (rhs, rhs_rs, rhs_cs): (&[f32], usize, usize),
+    lhs: (&[f32], usize, usize),
+    rhs: (&[f32], usize, usize),
 ) {
+    let (m, n, k) = dims;
     if m == 0 || n == 0 {
         return;
     }
@@ -105,8 +123,53 @@ fn product(
         }
         return;
     }
-    // The last element each view reaches must lie inside it: what makes the call below sound.
     assert!(dst.len() >= m * n, "product: destination too small");
+    // SAFETY: `dst` holds at least `m * n` initialised values and, borrowed mutably, aliases
+    // neither input.
+    #[allow(unsafe_code)]
+    unsafe {
+        gemm_into(dims, dst.as_mut_ptr(), accumulate, lhs, rhs);
+    }
+}
+
+/// `lhs [m, k] @ rhs [k, n]` as a new `[m, n]` buffer. The buffer is not zeroed first: gemm
+/// writes every element without reading it (zeroing it cost 2% of PEARL's quick Hopper step).
+fn product_new(
+    dims: (usize, usize, usize),
+    lhs: (&[f32], usize, usize),
+    rhs: (&[f32], usize, usize),
+) -> Vec<f32> {
+    let (m, n, k) = dims;
+    if m == 0 || n == 0 || k == 0 {
+        return vec![0.0; m * n];
+    }
+    let mut dst: Vec<f32> = Vec::with_capacity(m * n);
+    // SAFETY: the capacity holds `m * n` values, a fresh allocation aliases neither input, and
+    // with `accumulate` false gemm writes all `m * n` elements of the `[m, n]` destination
+    // (row stride `n`) without reading any, so every element is initialised before `set_len`.
+    #[allow(unsafe_code)]
+    unsafe {
+        gemm_into(dims, dst.as_mut_ptr(), false, lhs, rhs);
+        dst.set_len(m * n);
+    }
+    dst
+}
+
+/// The one gemm call: `dst [m, n] (row stride n) = (dst if accumulate, else nothing read) + lhs
+/// @ rhs`, with `m, n, k > 0`.
+///
+/// # Safety
+/// `dst` must be valid for writes of `m * n` values, not alias `lhs` or `rhs`, and hold
+/// initialised values when `accumulate`.
+#[allow(unsafe_code)]
+unsafe fn gemm_into(
+    (m, n, k): (usize, usize, usize),
+    dst: *mut f32,
+    accumulate: bool,
+    (lhs, lhs_rs, lhs_cs): (&[f32], usize, usize),
+    (rhs, rhs_rs, rhs_cs): (&[f32], usize, usize),
+) {
+    // The last element each view reaches must lie inside it: what makes the call below sound.
     assert!(
         (m - 1) * lhs_rs + (k - 1) * lhs_cs < lhs.len(),
         "product: left view out of bounds"
@@ -116,15 +179,14 @@ fn product(
         "product: right view out of bounds"
     );
     let s = |x: usize| x as isize;
-    // SAFETY: the asserts above keep every element the three strided views address inside its
-    // slice, `dst` is borrowed mutably and so aliases neither input, and gemm reads `dst` only
-    // when `accumulate` says its values are initialised (they always are: it is a `&mut [f32]`).
+    // SAFETY: the asserts above keep every element the two strided views address inside its
+    // slice; the caller vouches for `dst`, which gemm reads only when `accumulate`.
     unsafe {
         gemm::gemm(
             m,
             n,
             k,
-            dst.as_mut_ptr(),
+            dst,
             1,
             s(n),
             accumulate,
@@ -139,7 +201,7 @@ fn product(
             false,
             false,
             false,
-            gemm::Parallelism::None,
+            parallelism(),
         );
     }
 }
@@ -165,18 +227,17 @@ pub fn chain_forward(layers: &[Dense], x: &[f32], rows: usize, keep: bool) -> Ve
     let mut prev: Option<Vec<f32>> = None;
     for (l, layer) in layers.iter().enumerate() {
         let (fi, fo) = (layer.fan_in, layer.fan_out);
-        // Start from the biases and add the product onto them.
-        let mut h: Vec<f32> = layer.b.repeat(rows);
         let input = prev.as_deref().unwrap_or(x);
-        product(
-            (rows, fo, fi),
-            &mut h,
-            true,
-            (input, fi, 1),
-            (layer.w, fo, 1),
-        );
-        if l + 1 < n {
-            h.iter_mut().for_each(|v| *v = v.max(0.0));
+        let mut h = product_new((rows, fo, fi), (input, fi, 1), (layer.w, fo, 1));
+        // The bias is added after the product, in the ReLU's pass: `x W + b` is one rounding
+        // either way (gemm sums the `k <= 512` inner terms in one block, then adds them to
+        // what `dst` held), so this gives the bits of starting `dst` from the biases.
+        let relu = l + 1 < n;
+        for row in h.chunks_exact_mut(fo) {
+            for (v, &b) in row.iter_mut().zip(layer.b) {
+                let z = *v + b;
+                *v = if relu { z.max(0.0) } else { z };
+            }
         }
         if keep && let Some(p) = prev.take() {
             outputs.push(p);
@@ -204,8 +265,7 @@ pub fn chain_backward(
         let x: &[f32] = if l == 0 { input } else { &outs[l - 1] };
         if wanted.params {
             // dW = x^T g, db = the column sums of g.
-            let mut dw = vec![0.0f32; fi * fo];
-            product((fi, fo, rows), &mut dw, false, (x, 1, fi), (&g, fo, 1));
+            let dw = product_new((fi, fo, rows), (x, 1, fi), (&g, fo, 1));
             let mut db = vec![0.0f32; fo];
             for row in g.chunks_exact(fo) {
                 db.iter_mut().zip(row).for_each(|(d, &v)| *d += v);
@@ -217,14 +277,7 @@ pub fn chain_backward(
             break;
         }
         // d x = g W^T, then through the ReLU of the layer below (its output > 0).
-        let mut d_in = vec![0.0f32; rows * fi];
-        product(
-            (rows, fi, fo),
-            &mut d_in,
-            false,
-            (&g, fo, 1),
-            (layer.w, 1, fo),
-        );
+        let mut d_in = product_new((rows, fi, fo), (&g, fo, 1), (layer.w, 1, fo));
         if l > 0 {
             d_in.iter_mut()
                 .zip(x)
@@ -430,5 +483,55 @@ mod tests {
             })
         };
         assert_eq!(run(1), run(2));
+    }
+
+    /// One product split over two threads gives the bits of the same product on one, at sizes
+    /// below and far above gemm's threading threshold, with transposed views (the backward's
+    /// `x^T d` and `d W^T`); and a fresh product plus the bias afterwards gives the bits of the
+    /// product accumulated onto the bias (the forward's two forms), for inner sizes up to 512.
+    #[test]
+    fn products_are_the_same_at_one_and_two_threads() {
+        let mut rng = seeded(11, 0);
+        let shapes = [
+            (40, 32, 12),
+            (1024, 128, 128),
+            (2560, 300, 300),
+            (300, 300, 2560),
+            (2560, 5, 300),
+            (7, 301, 512),
+            (1024, 1, 19),
+        ];
+        for (m, n, k) in shapes {
+            let lhs = normals(&mut rng, m * k);
+            let rhs = normals(&mut rng, k * n);
+            let bias = normals(&mut rng, n);
+            let run = |threads: usize| {
+                let pool = rayon::ThreadPoolBuilder::new()
+                    .num_threads(threads)
+                    .build()
+                    .expect("pool");
+                pool.install(|| {
+                    let mut onto_bias = bias.repeat(m);
+                    super::product((m, n, k), &mut onto_bias, true, (&lhs, k, 1), (&rhs, n, 1));
+                    let mut bias_after = super::product_new((m, n, k), (&lhs, k, 1), (&rhs, n, 1));
+                    for row in bias_after.chunks_exact_mut(n) {
+                        row.iter_mut().zip(&bias).for_each(|(v, &b)| *v += b);
+                    }
+                    // The same values read through a column-major view of `lhs`.
+                    let lhs_t: Vec<f32> = (0..k * m).map(|i| lhs[(i % m) * k + i / m]).collect();
+                    let strided = super::product_new((m, n, k), (&lhs_t, 1, m), (&rhs, n, 1));
+                    (onto_bias, bias_after, strided)
+                })
+            };
+            let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+            let (one, two) = (run(1), run(2));
+            assert_eq!(bits(&one.0), bits(&two.0), "{m}x{n}x{k}");
+            assert_eq!(bits(&one.1), bits(&two.1), "{m}x{n}x{k}, bias after");
+            assert_eq!(bits(&one.2), bits(&two.2), "{m}x{n}x{k}, column-major view");
+            // Above 512 gemm sums the inner terms in blocks, adding each to `dst` in turn.
+            if k <= 512 {
+                assert_eq!(bits(&one.0), bits(&one.1), "{m}x{n}x{k}, bias after");
+            }
+        }
     }
 }
