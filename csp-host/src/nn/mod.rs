@@ -325,6 +325,17 @@ pub fn cat_features(parts: Vec<Tensor<2>>) -> Tensor<2> {
     Tensor::cat(parts, 1)
 }
 
+/// Runs `f` on a worker of a new rayon pool of `threads` threads: the tests that compare
+/// thread counts.
+#[cfg(test)]
+pub(crate) fn in_pool<T: Send>(threads: usize, f: impl FnOnce() -> T + Send) -> T {
+    rayon::ThreadPoolBuilder::new()
+        .num_threads(threads)
+        .build()
+        .expect("a thread pool")
+        .install(f)
+}
+
 #[cfg(test)]
 mod grad_tests {
     use super::*;

@@ -467,11 +467,7 @@ mod tests {
         let x = normals(&mut rng, rows * sizes[0]);
         let c = normals(&mut rng, 2 * rows);
         let run = |threads: usize| {
-            let pool = rayon::ThreadPoolBuilder::new()
-                .num_threads(threads)
-                .build()
-                .expect("pool");
-            pool.install(|| {
+            crate::nn::in_pool(threads, || {
                 let tape = ens.forward_rows(x.clone(), rows, true);
                 let g = ens.backward_rows(&tape, &c, Wanted::ALL);
                 (
@@ -506,11 +502,7 @@ mod tests {
             let rhs = normals(&mut rng, k * n);
             let bias = normals(&mut rng, n);
             let run = |threads: usize| {
-                let pool = rayon::ThreadPoolBuilder::new()
-                    .num_threads(threads)
-                    .build()
-                    .expect("pool");
-                pool.install(|| {
+                crate::nn::in_pool(threads, || {
                     let mut onto_bias = bias.repeat(m);
                     super::product((m, n, k), &mut onto_bias, true, (&lhs, k, 1), (&rhs, n, 1));
                     let mut bias_after = super::product_new((m, n, k), (&lhs, k, 1), (&rhs, n, 1));

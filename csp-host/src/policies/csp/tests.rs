@@ -467,11 +467,7 @@ fn rows_target_matches_the_graph() {
 #[test]
 fn rows_are_the_same_at_one_and_two_threads() {
     let run = |threads: usize| {
-        let pool = rayon::ThreadPoolBuilder::new()
-            .num_threads(threads)
-            .build()
-            .expect("pool");
-        pool.install(|| {
+        crate::nn::in_pool(threads, || {
             let mut policy = rows_case(ArchKind::Arranged0, (5, 3), Selector::Path, false, 1);
             let (t, b) = (4, 9);
             let mut rng = seeded(2, 2);
