@@ -159,18 +159,17 @@ pub fn evaluate_bank(
     seed: u64,
 ) -> Result<BankEval, CheckError> {
     let spec = crate::envs::env_spec(env_id)?;
-    let mismatch = |why: String| CheckError::Mismatch {
-        env: env_id.to_string(),
-        why,
-    };
     if (bank.n_obs(), bank.n_actions()) != (spec.obs_dim, spec.action_dim) {
-        return Err(mismatch(format!(
-            "its policies read {} observation values and give {} actions, the env has {} and {}",
-            bank.n_obs(),
-            bank.n_actions(),
-            spec.obs_dim,
-            spec.action_dim
-        )));
+        return Err(mismatch(
+            env_id,
+            format!(
+                "its policies read {} observation values and give {} actions, the env has {} and {}",
+                bank.n_obs(),
+                bank.n_actions(),
+                spec.obs_dim,
+                spec.action_dim
+            ),
+        ));
     }
     let mut env = crate::envs::make_env(spec.id, seed)?;
     let episodes = episodes.max(1);
@@ -244,11 +243,16 @@ fn context_task(
                 names.join(", "),
                 ctx.id
             );
-            CheckError::Mismatch {
-                env: env_id.to_string(),
-                why,
-            }
+            mismatch(env_id, why)
         })
+}
+
+/// The error of a bank that does not fit env `env_id`, saying `why`.
+fn mismatch(env_id: &str, why: String) -> CheckError {
+    CheckError::Mismatch {
+        env: env_id.to_string(),
+        why,
+    }
 }
 
 /// The full agent of the run in `dir` on each test task with each test task's inferred z: z is

@@ -522,7 +522,11 @@ mod tests {
             assert_eq!(bits(&one.2), bits(&two.2), "{m}x{n}x{k}, column-major view");
             // Above 512 gemm sums the inner terms in blocks, adding each to `dst` in turn.
             if k <= 512 {
-                assert_eq!(bits(&one.0), bits(&one.1), "{m}x{n}x{k}, bias after");
+                assert_eq!(
+                    bits(&one.0),
+                    bits(&one.1),
+                    "{m}x{n}x{k}, bias after vs onto the bias"
+                );
             }
         }
     }
