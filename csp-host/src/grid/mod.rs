@@ -736,6 +736,40 @@ seeds = 2
 "csp.spls" = [0.01, 0.05]
 "#;
 
+    /// The grid files of `examples/` are what the README and the results tell users to plan, so
+    /// each must read and every run of it resolve, as `csp grid plan` checks before writing.
+    #[test]
+    fn every_example_grid_plans() {
+        let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("../examples");
+        let mut files: Vec<_> = std::fs::read_dir(&dir)
+            .unwrap()
+            .map(|e| e.unwrap().path())
+            .filter(|p| {
+                p.file_name()
+                    .is_some_and(|n| n.to_string_lossy().starts_with("grid-"))
+            })
+            .collect();
+        files.sort();
+        assert!(files.len() >= 4, "examples/grid-*.toml: {files:?}");
+        for f in files {
+            let g = Grid::read(&f).unwrap_or_else(|e| panic!("{}: {e}", f.display()));
+            let runs = g.runs();
+            assert!(!runs.is_empty(), "{}", f.display());
+            for r in runs {
+                // A build without `mujoco` cannot resolve the MuJoCo envs; the test script runs
+                // this test with the feature too.
+                if matches!(
+                    crate::envs::env_spec(&r.env),
+                    Err(crate::envs::EnvError::NeedsMujoco { .. })
+                ) {
+                    continue;
+                }
+                r.resolve()
+                    .unwrap_or_else(|e| panic!("{}: {}: {e}", f.display(), r.name));
+            }
+        }
+    }
+
     #[test]
     fn a_grid_expands_to_every_combination_with_its_overrides() {
         let g = Grid::parse(GRID).unwrap();
