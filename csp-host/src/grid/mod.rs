@@ -758,10 +758,7 @@ seeds = 2
             for r in runs {
                 // A build without `mujoco` cannot resolve the MuJoCo envs; the test script runs
                 // this test with the feature too.
-                if matches!(
-                    crate::envs::env_spec(&r.env),
-                    Err(crate::envs::EnvError::NeedsMujoco { .. })
-                ) {
+                if crate::envs::unavailable_env_ids().contains(&r.env.as_str()) {
                     continue;
                 }
                 r.resolve()
