@@ -401,6 +401,30 @@ fn random_baseline_matches_the_library_and_is_reproducible() {
     assert!(e.contains("unknown environment `nope`"), "{e}");
 }
 
+/// HalfCheetah's committed bank runs toward its out-of-distribution goals on its own: a random
+/// policy scores about -582 on these tasks and a standing cheetah about -550.
+#[cfg(feature = "mujoco")]
+#[test]
+fn eval_runs_the_committed_cheetah_bank_alone() {
+    let bank =
+        PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../docs/results/banks/cheetah-vel-ood.bin");
+    let o = csp(&[
+        "eval",
+        "--bank",
+        bank.to_str().unwrap(),
+        "--env",
+        "cheetah-vel-ood",
+        "--episodes",
+        "1",
+        "--json",
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let v: Value = serde_json::from_str(&stdout(&o)).unwrap();
+    assert_eq!(v["per_task"].as_array().unwrap().len(), 15);
+    // docs/results/README.md section 13.5: -237.0 over 10 episodes.
+    assert!(v["mean_return"].as_f64().unwrap() > -400.0, "{v}");
+}
+
 /// A bank keeps at most eight task values per context, and Hopper's tasks have 37: `eval --bank`
 /// finds each context's task in the env's fixed task list and checks it against the kept values.
 #[cfg(feature = "mujoco")]

@@ -301,7 +301,13 @@ pub fn summary_table(groups: &[GroupRow]) -> String {
     );
     for g in groups {
         let exported = match (g.exported_return, g.agent_return) {
-            (Some(e), Some(a)) if a != 0.0 => format!("{e:.1} ({:.1}%)", 100.0 * e / a),
+            (Some(e), Some(a)) if a > 0.0 => format!("{e:.1} ({:.1}%)", 100.0 * e / a),
+            // Costs (negative returns, e.g. HalfCheetah's): a ratio would read backwards, as
+            // `csp export` says too.
+            (Some(e), Some(a)) => {
+                let how = if e >= a { "better" } else { "worse" };
+                format!("{e:.1} ({:.1} {how})", (e - a).abs())
+            }
             (e, _) => show(e, 1),
         };
         let paths = match g.mostly_selected {
@@ -368,7 +374,7 @@ fn write_env_files(
     let mut md = summary_table(groups);
     if let Some(e) = &opts.export {
         md.push_str(&format!(
-            "\nExported banks: the test tasks of each CSP run, mask `{}`, {} episodes per return, seed {} (as `csp export --tasks test`); the percentage is of the full agent's return in the same export.\n",
+            "\nExported banks: the test tasks of each CSP run, mask `{}`, {} episodes per return, seed {} (as `csp export --tasks test`); the percentage is of the full agent's return in the same export (where that return is not positive, how much better or worse than it the bank does).\n",
             e.mask.name(),
             e.episodes,
             e.seed
@@ -404,4 +410,39 @@ fn write_index(root: &Path, reports: &[EnvReport]) -> Result<(), GridError> {
         ));
     }
     write(&root.join("README.md"), &md)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn group(exported: f64, agent: f64) -> GroupRow {
+        GroupRow {
+            group: "csp".into(),
+            seeds: 1,
+            final_return: (agent, 0.0),
+            selected_paths: Some(17.5),
+            exported_return: Some(exported),
+            agent_return: Some(agent),
+            mostly_selected: Some(17.5),
+            bank_gain: Some(0.8),
+            agent_gain: Some(-0.4),
+        }
+    }
+
+    #[test]
+    fn summary_shows_the_bank_as_a_share_of_a_positive_return() {
+        let md = summary_table(&[group(333.9, 331.8)]);
+        assert!(md.contains("| 333.9 (100.6%) | 331.8 |"), "{md}");
+    }
+
+    #[test]
+    fn summary_shows_the_bank_against_a_negative_return_as_better_or_worse() {
+        // HalfCheetah's standard run: the bank scores 5.5 more than its agent. A ratio of the
+        // two negative numbers (97.8%) would read as a loss.
+        let md = summary_table(&[group(-240.2, -245.7)]);
+        assert!(md.contains("| -240.2 (5.5 better) | -245.7 |"), "{md}");
+        let md = summary_table(&[group(-250.0, -245.7)]);
+        assert!(md.contains("| -250.0 (4.3 worse) | -245.7 |"), "{md}");
+    }
 }
