@@ -443,7 +443,7 @@ pub fn adapt_transitions(
 }
 
 /// The trainer's own path for the same transitions, for comparison with csp-core's: the
-/// encoder's batched posterior (its tensor forward), the generator at its mean and the 0.5
+/// encoder's batched posterior (its gemm forward), the generator at its mean and the 0.5
 /// threshold mask.
 pub fn trainer_reference(
     policy: &CspPolicy,

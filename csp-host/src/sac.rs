@@ -7,6 +7,7 @@
 //! The two critics are a two-member [`Ensemble`] on a shared input, run outside burn's graph by
 //! a hand-written kernel ([`Ensemble::forward_rows`], one critic per thread) whose gradients
 //! reach the encoder and the policy through surrogate terms (docs/design.md section 9.4); the
+//! encoder runs on plain buffers too ([`ContextEncoder::posterior_rows`]); the
 //! policy loss takes gradients only with respect to the action input of the frozen critics, and
 //! the critic target runs without autodiff.
 
@@ -17,7 +18,7 @@ use crate::nn::{
     RowsTape, Tensor, Wanted, soft_update, tensor2, to_scalar, to_vec,
 };
 use crate::pearl::buffer::Batch;
-use crate::pearl::encoder::{ContextEncoder, EncoderConfig, Posterior};
+use crate::pearl::encoder::{ContextEncoder, EncoderConfig, PosteriorRows};
 use crate::policies::{PolicyOutput, PolicySizes, RowsForward, TrainPolicy};
 
 /// Section `[sac]`: the critics and the SAC losses (the authors' values by default).
@@ -288,19 +289,19 @@ impl Sac {
 
     /// Steps 4-5: the critic loss `2 mean((Q - y)^2)` over both critics on the rows `x` (z not
     /// detached: it trains the encoder through `z`'s `latent` columns, which follow the first
-    /// `z_col` of each row, `rows_per_task` rows per task) plus the weighted KL of `post`; the
-    /// critic and encoder Adam steps and the soft target update. Returns the loss and the KL.
+    /// `z_col` of each row, `rows_per_task` rows per task) plus the weighted KL of `post`, whose
+    /// samples were drawn with `eps`; the critic and encoder Adam steps and the soft target
+    /// update. Returns the loss and the KL.
     fn update_critics(
         &mut self,
         nets: &mut ValueNets,
         x: Vec<f32>,
         y: &[f32],
-        (z, post): (&Tensor<2>, Option<Posterior>),
+        post: Option<(&PosteriorRows, &[f32])>,
         (z_col, rows_per_task): (usize, usize),
-        device: &Device,
     ) -> (f32, f32) {
         let rows = y.len();
-        let [tasks, latent] = z.dims();
+        let latent = nets.encoder.latent_dim();
         let tape = nets.qf.forward_rows(x, rows, true);
         let (q_loss, d_q) = critic_loss(&member_outputs(&tape), y);
         // The input's gradient feeds only the encoder (through the z columns).
@@ -313,11 +314,11 @@ impl Sac {
             },
         );
         drop(tape);
-        let kl = post.map_or(0.0, |p| {
+        let kl = post.map_or(0.0, |(p, eps)| {
             // dL/dz of each task: the z columns of the critics' input gradient, summed over the
             // task's rows.
             let cols = z_col + latent;
-            let mut d_z = vec![0.0f32; tasks * latent];
+            let mut d_z = vec![0.0f32; p.tasks() * latent];
             for (r, row) in q_grads.input.chunks_exact(cols).enumerate() {
                 let task = r / rows_per_task.max(1);
                 d_z[task * latent..(task + 1) * latent]
@@ -325,12 +326,13 @@ impl Sac {
                     .zip(&row[z_col..])
                     .for_each(|(d, &g)| *d += g);
             }
-            let kl = p.kl_to_prior();
-            let surrogate = (z.clone() * tensor2(d_z, tasks, latent, device)).sum()
-                + kl.clone().mul_scalar(self.kl_lambda);
-            let grads = surrogate.backward();
-            self.enc_opt.step(nets.encoder.params_mut(), &grads, None);
-            to_scalar(kl)
+            // The gradient of `sum(z * dL/dz) + kl_lambda KL`, by the encoder's own backward.
+            let d_post = p.surrogate_grads(eps, &d_z, self.kl_lambda);
+            let grads = nets.encoder.backward_rows(p, &d_post);
+            let grads = grads.into_iter().map(Some).collect();
+            self.enc_opt
+                .step_with(nets.encoder.params_mut(), grads, None);
+            p.kl_to_prior()
         });
         let q_param_grads = q_grads.params.unwrap_or_default();
         self.q_opt.step_with(
@@ -390,21 +392,23 @@ impl Sac {
         // the prior mean, so the encoder neither runs nor learns.
         let context_free = nets.encoder.is_context_free();
         let l = nets.encoder.latent_dim();
-        let (z, post) = if context_free {
-            (tensor2(vec![0.0; t * l], t, l, device), None)
+        let (z_values, post) = if context_free {
+            (vec![0.0; t * l], None)
         } else {
-            let post = posterior(&nets.encoder, batch, device);
-            (post.rsample(rng), Some(post))
+            let post = nets
+                .encoder
+                .posterior_rows(batch.context.clone(), t, batch.context_rows);
+            let (z, eps) = post.rsample(rng);
+            (z, Some((post, eps)))
         };
-        let z_values = to_vec(z.clone().detach());
 
         // 2. The next actions for the critic target (no gradients).
         let (next_a, next_lp) = match policy.forward_target_rows(&rl.next_obs, &z_values, t, rng) {
             Some(target) => target,
             None => {
                 let next_obs = tensor2(rl.next_obs.clone(), rows, n, &inner);
-                let (next_a, next_lp) =
-                    policy.forward_target(next_obs.reshape([t, b, n]), z.clone().inner(), rng);
+                let z = tensor2(z_values.clone(), t, l, &inner);
+                let (next_a, next_lp) = policy.forward_target(next_obs.reshape([t, b, n]), z, rng);
                 (to_vec(next_a), to_vec(next_lp))
             }
         };
@@ -423,13 +427,15 @@ impl Sac {
                     next_x,
                     &next_lp,
                 );
-                self.update_critics(nets, x, &y, (&z, post), (n + a, b), device)
+                let post = post.as_ref().map(|(p, eps)| (p, eps.as_slice()));
+                self.update_critics(nets, x, &y, post, (n + a, b))
             },
             || match policy.forward_train_rows(&rl.obs, &z_values, t, rng) {
                 Some(fwd) => PolicyPass::Rows(fwd),
                 None => {
                     let obs = tensor2(rl.obs.clone(), rows, n, device);
-                    let out = policy.forward_train(obs.reshape([t, b, n]), z.clone().detach(), rng);
+                    let z = tensor2(z_values.clone(), t, l, device);
+                    let out = policy.forward_train(obs.reshape([t, b, n]), z, rng);
                     let action = to_vec(out.action.clone());
                     PolicyPass::Graph(Box::new(out), action)
                 }
@@ -512,18 +518,6 @@ impl PolicyPass {
             Self::Graph(out, _) => out.extra_losses.len(),
         }
     }
-}
-
-/// Each task's posterior from the batch's context rows.
-fn posterior(encoder: &ContextEncoder, batch: &StepBatch, device: &Device) -> Posterior {
-    let ctx = ContextEncoder::context_tensor(
-        batch.context.clone(),
-        batch.tasks,
-        batch.context_rows,
-        encoder.input_dim(),
-        device,
-    );
-    encoder.posterior(ctx)
 }
 
 /// The critics' input rows `[s, a, z]`: one row per action row (`samples x T x B`, sample-major),
@@ -810,6 +804,7 @@ mod graph_reference {
     use super::*;
     use crate::nn::rng::seeded;
     use crate::nn::train_device;
+    use crate::pearl::encoder::Posterior;
     use crate::policies::csp::CspConfig;
     use crate::policies::pearl_mlp::PearlMlpConfig;
 
@@ -825,6 +820,18 @@ mod graph_reference {
         let [t, l] = z.dims();
         let z3: Tensor<3> = z.reshape([t, 1, l]).expand([t, rows, l]);
         z3.reshape([t * rows, l])
+    }
+
+    /// Each task's posterior from the batch's context rows, in burn's graph.
+    fn posterior(encoder: &ContextEncoder, batch: &StepBatch, device: &Device) -> Posterior {
+        let ctx = ContextEncoder::context_tensor(
+            batch.context.clone(),
+            batch.tasks,
+            batch.context_rows,
+            encoder.input_dim(),
+            device,
+        );
+        encoder.posterior(ctx)
     }
 
     /// The step with the critics in burn's graph; returns (q_loss, kl, policy loss).

@@ -406,23 +406,35 @@ fn random_baseline_matches_the_library_and_is_reproducible() {
 #[cfg(feature = "mujoco")]
 #[test]
 fn eval_runs_the_committed_cheetah_bank_alone() {
-    let bank =
-        PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../docs/results/banks/cheetah-vel-ood.bin");
-    let o = csp(&[
-        "eval",
-        "--bank",
-        bank.to_str().unwrap(),
-        "--env",
-        "cheetah-vel-ood",
-        "--episodes",
-        "1",
-        "--json",
-    ]);
-    assert!(o.status.success(), "{}", stderr(&o));
-    let v: Value = serde_json::from_str(&stdout(&o)).unwrap();
+    let (_, v) = eval_committed_bank("cheetah-vel-ood");
     assert_eq!(v["per_task"].as_array().unwrap().len(), 15);
     // docs/results/README.md section 13.5: -237.0 over 10 episodes.
     assert!(v["mean_return"].as_f64().unwrap() > -400.0, "{v}");
+}
+
+/// `csp eval --bank docs/results/banks/ENV.bin --env ENV --episodes 1 --json` must succeed:
+/// the bank's path and its parsed report.
+#[cfg(feature = "mujoco")]
+fn eval_committed_bank(env: &str) -> (String, Value) {
+    let bank = PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+        .join(format!("../docs/results/banks/{env}.bin"))
+        .to_str()
+        .unwrap()
+        .to_string();
+    let args = [
+        "eval",
+        "--bank",
+        &bank,
+        "--env",
+        env,
+        "--episodes",
+        "1",
+        "--json",
+    ];
+    let o = csp(&args);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let v = serde_json::from_str(&stdout(&o)).unwrap();
+    (bank, v)
 }
 
 /// A bank keeps at most eight task values per context, and Hopper's tasks have 37: `eval --bank`
@@ -430,21 +442,8 @@ fn eval_runs_the_committed_cheetah_bank_alone() {
 #[cfg(feature = "mujoco")]
 #[test]
 fn eval_runs_a_committed_mujoco_bank_alone() {
-    let bank =
-        PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../docs/results/banks/hopper-params.bin");
-    let bank = bank.to_str().unwrap();
-    let o = csp(&[
-        "eval",
-        "--bank",
-        bank,
-        "--env",
-        "hopper-params",
-        "--episodes",
-        "1",
-        "--json",
-    ]);
-    assert!(o.status.success(), "{}", stderr(&o));
-    let v: Value = serde_json::from_str(&stdout(&o)).unwrap();
+    let (bank, v) = eval_committed_bank("hopper-params");
+    let bank = bank.as_str();
     let per_task = v["per_task"].as_array().unwrap();
     assert_eq!(per_task.len(), 10);
     for t in per_task {

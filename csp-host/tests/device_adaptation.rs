@@ -86,7 +86,7 @@ fn trainer_and_device_adaptation_agree() {
         let dev = adapt_transitions(&bytes, &ts, 1, 3, &[]).unwrap();
         let (belief, g, mask) = trainer_reference(&policy, &encoder, &ts);
         assert_eq!(dev.transitions as usize, rows);
-        // z and the spread: burn's matrix products against csp-core's scalar loops.
+        // z and the spread: the host's gemm products against csp-core's scalar loops.
         for d in 0..5 {
             assert!(
                 close(dev.z[d], belief.mu[d], 1e-4),

@@ -1,7 +1,7 @@
 //! Multi-layer perceptrons with ReLU and the rlkit initialisation (docs/design.md section 10).
 
 use super::rng::Rng;
-use super::{Device, Param, Parameters, Tensor, activation};
+use super::{Dense, Device, Param, Parameters, Tensor, activation};
 use rand::Rng as _;
 
 /// How an MLP's weights start.
@@ -123,6 +123,26 @@ impl Mlp {
     /// adapter export writes them in this order).
     pub fn layer(&self, l: usize) -> (&[f32], &[f32]) {
         (self.weights[l].data(), self.biases[l].data())
+    }
+
+    /// Every layer as a [`Dense`] view, for the plain-buffer [`super::chain_forward`] and
+    /// [`super::chain_backward`] (the encoder's training pass).
+    ///
+    /// # Panics
+    /// If a ReLU follows the last layer: the chain puts none there.
+    pub fn dense_layers(&self) -> Vec<Dense<'_>> {
+        assert!(
+            !self.relu_last,
+            "the plain-buffer chain has no ReLU after its last layer"
+        );
+        (0..self.weights.len())
+            .map(|l| Dense {
+                w: self.weights[l].data(),
+                b: self.biases[l].data(),
+                fan_in: self.sizes[l],
+                fan_out: self.sizes[l + 1],
+            })
+            .collect()
     }
 
     /// Whether a ReLU follows the last layer too.

@@ -7,7 +7,8 @@
 
 use crate::nn::rng::{Rng, normals};
 use crate::nn::{
-    Device, Mlp, MlpInit, Param, Parameters, Tensor, activation, tensor2, tensor3, to_vec,
+    Device, Mlp, MlpInit, Param, Parameters, Tensor, Wanted, activation, chain_backward,
+    chain_forward, tensor2, tensor3,
 };
 
 /// Lower clamp of each factor's variance.
@@ -107,6 +108,80 @@ impl Posterior {
             .sum()
             .mul_scalar(0.5)
     }
+}
+
+/// A batch of posteriors on plain buffers (the training step's form of [`Posterior`]), with
+/// what [`ContextEncoder::backward_rows`] needs: the context rows and every layer's output.
+#[derive(Clone, Debug)]
+pub struct PosteriorRows {
+    tasks: usize,
+    per_task: usize,
+    context: Vec<f32>,
+    /// The encoder network's layer outputs (hidden ones after ReLU), the last `[T C, 2 L]`.
+    outputs: Vec<Vec<f32>>,
+    /// Means, `[T, L]` row-major.
+    pub mu: Vec<f32>,
+    /// Variances, `[T, L]` row-major.
+    pub var: Vec<f32>,
+}
+
+impl PosteriorRows {
+    /// Number of tasks.
+    pub fn tasks(&self) -> usize {
+        self.tasks
+    }
+
+    /// Reparameterised samples `z = mu + sqrt(var) * eps`, `[T, L]`, and the `eps ~ N(0, I)`
+    /// drawn from `rng` (the draws of [`Posterior::rsample`]).
+    pub fn rsample(&self, rng: &mut Rng) -> (Vec<f32>, Vec<f32>) {
+        let eps = normals(rng, self.mu.len());
+        let z = self
+            .mu
+            .iter()
+            .zip(&self.var)
+            .zip(&eps)
+            .map(|((m, v), e)| m + v.sqrt() * e)
+            .collect();
+        (z, eps)
+    }
+
+    /// `sum_tasks sum_dims KL(N(mu, var) || N(0, 1))`.
+    pub fn kl_to_prior(&self) -> f32 {
+        let sum: f64 = self
+            .mu
+            .iter()
+            .zip(&self.var)
+            .map(|(&m, &v)| f64::from(v + m * m - v.ln() - 1.0))
+            .sum();
+        (0.5 * sum) as f32
+    }
+
+    /// The gradients with respect to `mu` and `var` of the encoder's surrogate loss
+    /// `sum(z * d_z) + kl_weight * KL`, where `z` is the sample drawn with `eps` and `d_z` the
+    /// critic loss's gradient with respect to it.
+    pub fn surrogate_grads(&self, eps: &[f32], d_z: &[f32], kl_weight: f32) -> SurrogateGrads {
+        assert!(
+            eps.len() == self.mu.len() && d_z.len() == self.mu.len(),
+            "surrogate_grads: one eps and one d_z per latent value"
+        );
+        let mut d_mu = Vec::with_capacity(self.mu.len());
+        let mut d_var = Vec::with_capacity(self.mu.len());
+        for (((&m, &v), &e), &g) in self.mu.iter().zip(&self.var).zip(eps).zip(d_z) {
+            // z = mu + sqrt(var) eps; KL = (var + mu^2 - ln var - 1) / 2.
+            d_mu.push(g + kl_weight * m);
+            d_var.push(g * e * 0.5 / v.sqrt() + kl_weight * 0.5 * (1.0 - 1.0 / v));
+        }
+        SurrogateGrads { d_mu, d_var }
+    }
+}
+
+/// The gradients of a loss with respect to a [`PosteriorRows`]' means and variances.
+#[derive(Clone, Debug, PartialEq)]
+pub struct SurrogateGrads {
+    /// With respect to the means, `[T, L]`.
+    pub d_mu: Vec<f32>,
+    /// With respect to the variances, `[T, L]`.
+    pub d_var: Vec<f32>,
 }
 
 /// One posterior in plain numbers (rollouts and evaluation).
@@ -248,6 +323,90 @@ impl ContextEncoder {
         }
     }
 
+    /// The training forward of [`ContextEncoder::posterior`] on plain buffers: `context` holds
+    /// `tasks * per_task` rows (row-major, task-major) of [`ContextEncoder::input_dim`] values.
+    /// Every task's posterior is the same arithmetic as [`ContextEncoder::belief`] on its rows.
+    ///
+    /// # Panics
+    /// If `context` does not hold that many rows, or `per_task` is zero.
+    pub fn posterior_rows(
+        &self,
+        context: Vec<f32>,
+        tasks: usize,
+        per_task: usize,
+    ) -> PosteriorRows {
+        let rows = tasks * per_task;
+        assert!(
+            per_task > 0 && context.len() == rows * self.input_dim,
+            "context rows do not fit the encoder"
+        );
+        let outputs = chain_forward(&self.mlp.dense_layers(), &context, rows, true);
+        let l = self.latent_dim;
+        let (mut mu, mut var) = (Vec::with_capacity(tasks * l), Vec::with_capacity(tasks * l));
+        let last = outputs.last().map_or(&[][..], Vec::as_slice);
+        for task in last.chunks_exact(per_task * 2 * l) {
+            let b = posterior_of_outputs(task, l);
+            mu.extend(b.mu);
+            var.extend(b.var);
+        }
+        PosteriorRows {
+            tasks,
+            per_task,
+            context,
+            outputs,
+            mu,
+            var,
+        }
+    }
+
+    /// The backward of [`ContextEncoder::posterior_rows`] from the gradients of a loss with
+    /// respect to the posteriors' means and variances: one gradient per parameter, in
+    /// [`Parameters::params`] order.
+    ///
+    /// Per task and latent dimension, with factors `(m_i, v_i = max(softplus(r_i), 1e-7))`,
+    /// `P = sum 1/v_i`, `var = 1/P` and `mu = var sum m_i/v_i`: `dL/dS = dL/dmu var`,
+    /// `dL/dP = -var (dL/dvar var + dL/dmu mu)`, then `dL/dm_i = dL/dS / v_i`,
+    /// `dL/dv_i = -(dL/dP + dL/dS m_i) / v_i^2` and `dL/dr_i = dL/dv_i sigmoid(r_i)` where the
+    /// clamp does not hold.
+    pub fn backward_rows(&self, post: &PosteriorRows, grads: &SurrogateGrads) -> Vec<Vec<f32>> {
+        let l = self.latent_dim;
+        let rows = post.tasks * post.per_task;
+        let last = post.outputs.last().map_or(&[][..], Vec::as_slice);
+        let mut d_out = vec![0.0f32; rows * 2 * l];
+        for (t, (out, d)) in last
+            .chunks_exact(post.per_task * 2 * l)
+            .zip(d_out.chunks_exact_mut(post.per_task * 2 * l))
+            .enumerate()
+        {
+            for k in 0..l {
+                let (mu, var) = (post.mu[t * l + k], post.var[t * l + k]);
+                let (g_mu, g_var) = (grads.d_mu[t * l + k], grads.d_var[t * l + k]);
+                let g_s = g_mu * var;
+                let g_p = -var * (g_var * var + g_mu * mu);
+                for (row, d_row) in out.chunks_exact(2 * l).zip(d.chunks_exact_mut(2 * l)) {
+                    let (m, r) = (row[k], row[l + k]);
+                    let sp = softplus(r);
+                    let v = sp.max(MIN_VAR);
+                    let p = 1.0 / v;
+                    d_row[k] = g_s * p;
+                    if sp > MIN_VAR {
+                        let g_v = -(g_p + g_s * m) * p * p;
+                        d_row[l + k] = g_v * sigmoid(r);
+                    }
+                }
+            }
+        }
+        let layers = self.mlp.dense_layers();
+        let (layer_grads, _) = chain_backward(
+            &layers,
+            (&post.context, &post.outputs),
+            &d_out,
+            rows,
+            Wanted::PARAMS,
+        );
+        layer_grads.into_iter().flat_map(|(w, b)| [w, b]).collect()
+    }
+
     /// Inference on one task's context rows (row-major, `rows * input_dim` values) without
     /// gradients (the point mass at zero for the context-free control).
     pub fn belief(&self, rows: &[f32]) -> Belief {
@@ -259,17 +418,11 @@ impl ContextEncoder {
             n > 0 && n * self.input_dim == rows.len(),
             "context rows do not fit the encoder"
         );
-        let device = crate::nn::infer_device();
-        let x = tensor2(rows.to_vec(), n, self.input_dim, &device);
-        let out = to_vec(self.mlp.forward_const(x));
-        let l = self.latent_dim;
-        let mut mus = Vec::with_capacity(n * l);
-        let mut vars = Vec::with_capacity(n * l);
-        for r in out.chunks(2 * l) {
-            mus.extend_from_slice(&r[..l]);
-            vars.extend(r[l..].iter().map(|&x| softplus(x)));
-        }
-        product_of_gaussians(&mus, &vars, l)
+        let outputs = chain_forward(&self.mlp.dense_layers(), rows, n, false);
+        posterior_of_outputs(
+            outputs.last().map_or(&[][..], Vec::as_slice),
+            self.latent_dim,
+        )
     }
 
     /// Builds the training context tensor `[T, C, input]` from per-task rows.
@@ -284,9 +437,31 @@ impl ContextEncoder {
     }
 }
 
+/// The product of the factors in the encoder network's outputs `[rows, 2 L]` (each row the
+/// means, then the raw variances).
+fn posterior_of_outputs(out: &[f32], l: usize) -> Belief {
+    let rows = out.len() / (2 * l);
+    let mut mus = Vec::with_capacity(rows * l);
+    let mut vars = Vec::with_capacity(rows * l);
+    for r in out.chunks_exact(2 * l) {
+        mus.extend_from_slice(&r[..l]);
+        vars.extend(r[l..].iter().map(|&x| softplus(x)));
+    }
+    product_of_gaussians(&mus, &vars, l)
+}
+
 /// PyTorch's softplus (threshold 20).
 fn softplus(x: f32) -> f32 {
     if x > 20.0 { x } else { x.exp().ln_1p() }
+}
+
+/// The softplus's derivative (1 above its threshold, as PyTorch's backward).
+fn sigmoid(x: f32) -> f32 {
+    if x > 20.0 {
+        1.0
+    } else {
+        1.0 / (1.0 + (-x).exp())
+    }
 }
 
 impl Parameters for ContextEncoder {
@@ -336,6 +511,91 @@ mod tests {
             for d in 0..3 {
                 assert!((b.mu[d] - mu[t * 3 + d]).abs() < 1e-5);
                 assert!((b.var[d] - var[t * 3 + d]).abs() < 1e-5 * var[t * 3 + d].max(1.0));
+            }
+        }
+    }
+
+    /// The plain-buffer posterior, its sample, its KL and the encoder's gradients of the
+    /// step's surrogate `sum(z * d_z) + w KL` against burn's autodiff of the graph form, for
+    /// several shapes; one case has a factor whose variance sits at the clamp (no gradient).
+    #[test]
+    fn rows_posterior_and_backward_match_burns_autodiff() {
+        let dev = train_device();
+        let close = |a: f32, b: f32| (a - b).abs() <= 2e-4 * (1.0 + a.abs().max(b.abs()));
+        for (seed, input, hidden, latent, tasks, per_task, clamp) in [
+            (0u64, 6, vec![16, 16], 3, 2, 5, false),
+            (1, 4, vec![8], 2, 3, 1, false),
+            (2, 9, vec![32, 32, 32], 5, 4, 17, false),
+            (3, 5, vec![12, 12], 2, 2, 3, true),
+        ] {
+            let mut rng = seeded(seed, 0);
+            let mut enc = ContextEncoder::new(input, &hidden, latent, &mut rng, &dev);
+            // Spread the factors: the rlkit init puts every output near 0 (all variances 0.69).
+            let n = enc.params().len();
+            let mut params = enc.params_mut();
+            let (w, b) = params[n - 2..].split_at_mut(1);
+            w[0].data_mut().iter_mut().for_each(|v| *v *= 300.0);
+            let bias = normals(&mut rng, 2 * latent);
+            b[0].set_data(if clamp {
+                // Variance unit 0 at softplus(-40): clamped at MIN_VAR in every row.
+                (0..2 * latent)
+                    .map(|i| if i == latent { -40.0 } else { bias[i] })
+                    .collect()
+            } else {
+                bias
+            });
+            drop(params);
+            let rows: Vec<f32> = normals(&mut rng, tasks * per_task * input);
+            let d_z = normals(&mut rng, tasks * latent);
+            let kl_weight = 0.1;
+
+            let post = enc.posterior(ContextEncoder::context_tensor(
+                rows.clone(),
+                tasks,
+                per_task,
+                input,
+                &dev,
+            ));
+            let z = post.rsample(&mut seeded(seed, 1));
+            let kl = post.kl_to_prior();
+            let loss = (z.clone() * tensor2(d_z.clone(), tasks, latent, &dev)).sum()
+                + kl.clone().mul_scalar(kl_weight);
+            let grads = loss.backward();
+
+            let own = enc.posterior_rows(rows, tasks, per_task);
+            let (own_z, eps) = own.rsample(&mut seeded(seed, 1));
+            let pairs = [
+                ("mu", own.mu.clone(), to_vec(post.mu.clone())),
+                ("var", own.var.clone(), to_vec(post.var.clone())),
+                ("z", own_z, to_vec(z)),
+                ("kl", vec![own.kl_to_prior()], to_vec(kl)),
+            ];
+            for (what, a, b) in pairs {
+                assert_eq!(a.len(), b.len());
+                for (i, (x, y)) in a.iter().zip(&b).enumerate() {
+                    assert!(close(*x, *y), "seed {seed} {what}[{i}]: {x} vs {y}");
+                }
+            }
+            let d_post = own.surrogate_grads(&eps, &d_z, kl_weight);
+            let own_grads = enc.backward_rows(&own, &d_post);
+            assert_eq!(own_grads.len(), enc.params().len());
+            for (p, g) in enc.params().iter().zip(&own_grads) {
+                let want = p.grad(&grads).expect("parameter gradient");
+                assert_eq!(want.len(), g.len(), "{}", p.name());
+                let scale = want.iter().fold(0.0f32, |m, v| m.max(v.abs()));
+                for (i, (a, b)) in g.iter().zip(&want).enumerate() {
+                    assert!(
+                        (a - b).abs() <= 2e-4 * (1.0 + scale),
+                        "seed {seed} {} [{i}]: {a} vs {b}",
+                        p.name()
+                    );
+                }
+            }
+            if clamp {
+                // The clamped unit's raw output gets no gradient: its last-layer bias none.
+                let b_last = &own_grads[own_grads.len() - 1];
+                assert_eq!(b_last[latent], 0.0);
+                assert!(b_last.iter().any(|&v| v != 0.0));
             }
         }
     }
