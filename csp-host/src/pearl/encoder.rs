@@ -83,7 +83,8 @@ pub struct ContextEncoder {
     context_free: bool,
 }
 
-/// A batch of posteriors as tensors (training): `mu`, `var` of shape `[T, L]`.
+/// A batch of posteriors as tensors (the graph form of [`PosteriorRows`]): `mu`, `var` of shape
+/// `[T, L]`.
 #[derive(Clone, Debug)]
 pub struct Posterior {
     /// Means.
@@ -303,7 +304,9 @@ impl ContextEncoder {
         self.latent_dim
     }
 
-    /// Training forward: contexts `[T, C, input]` to one posterior per task, with gradients.
+    /// The training forward in burn's graph: contexts `[T, C, input]` to one posterior per
+    /// task, with gradients. The step runs [`ContextEncoder::posterior_rows`]; this form is the
+    /// reference its tests check values and gradients against.
     pub fn posterior(&self, context: Tensor<3>) -> Posterior {
         let [t, c, d] = context.dims();
         let out = self.mlp.forward(context.reshape([t * c, d]));
