@@ -16,6 +16,8 @@ echo "== format and lints"
 cargo fmt --all -- --check
 (cd csp-embedded && cargo fmt --all -- --check)
 cargo clippy --workspace --all-targets -- -D warnings
+# The API docs of the two libraries, with every intra-doc link resolved.
+RUSTDOCFLAGS="-D warnings" cargo doc -q --no-deps -p csp-core -p csp-host
 
 echo "== csp-core builds without std for Cortex-M0+, M3, M4F, M33 and RV32IMAC"
 for t in thumbv6m-none-eabi thumbv7m-none-eabi thumbv7em-none-eabihf thumbv8m.main-none-eabihf \

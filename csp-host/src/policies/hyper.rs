@@ -3,7 +3,7 @@
 //!
 //! A residual network of z generates every weight of a small primary policy network on the
 //! observation, `n -> H -> 2A` (ReLU; mean and log std heads), which is the only thing that runs
-//! at inference; its weights are regenerated only when z changes ([`Policy::set_rollout_z`]).
+//! at inference; its weights are regenerated only when z changes ([`Actor::set_rollout_z`]).
 //!
 //! Hypernetwork: `z -> Linear(L, R) -> ReLU -> K residual blocks (Linear-ReLU-Linear + skip,
 //! ReLU) -> one linear head per primary tensor`. Each head's output is scaled by

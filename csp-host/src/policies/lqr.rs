@@ -1,4 +1,4 @@
-//! The LQR oracle as a [`Policy`]: per task, it reads the true CartPole physics and applies
+//! The LQR oracle as a [`Actor`]: per task, it reads the true CartPole physics and applies
 //! [`crate::lqr::LqrPolicy`]. It is not trained; evaluation runs it with the same protocol as the
 //! learned policies (its latent is ignored).
 

@@ -6,13 +6,13 @@
 //! `x_l [N, B, D_l] @ W_l^T [N, D_l, U_l] + b_l [N, 1, U_l]`, followed by the safe operators on
 //! column slices. The operators and penalties are the forms of `csp_core::ops`.
 //!
-//! The operators of a layer run as one fused step ([`layer_ops`]): their values, their
+//! The operators of a layer run as one fused step (`layer_ops`): their values, their
 //! derivatives and their penalties' derivatives are computed row by row in plain Rust from
 //! csp-core's definitions, and enter the graph as `o + ((h - h') * D) S`, where `h'` is `h`
 //! detached, `D` holds each unit's derivative and `S` sends each unit to its operator. The
 //! correction is exactly zero in value, and its gradient is the chain rule through every
 //! operator, so the graph has a handful of nodes per layer instead of several per unit. The
-//! graph form built from burn's element-wise ops ([`forward_graph`], tests only) is the
+//! graph form built from burn's element-wise ops (`forward_graph`, tests only) is the
 //! reference it is checked against.
 
 #[cfg(test)]
