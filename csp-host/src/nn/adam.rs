@@ -1,5 +1,6 @@
 //! Adam with PyTorch's update rule, on the plain values of [`Param`]s.
 
+use super::simd::avx2_dispatch;
 use super::{Gradients, NnError, Param};
 use rayon::prelude::*;
 
@@ -109,7 +110,7 @@ impl Adam {
 
     /// Reads the gradients of `params` from `grads`, optionally clips their global L2 norm to
     /// `max_norm` (PyTorch's `clip_grad_norm_`) and applies one Adam update. Returns the global
-    /// gradient norm before clipping.
+    /// gradient norm before clipping when `max_norm` is given (it is not computed otherwise).
     ///
     /// # Panics
     /// If `params` does not match the layout the optimiser was built for.
@@ -118,7 +119,7 @@ impl Adam {
         params: Vec<&mut Param>,
         grads: &Gradients,
         max_norm: Option<f32>,
-    ) -> f32 {
+    ) -> Option<f32> {
         let g: Vec<Option<Vec<f32>>> = params.iter().map(|p| p.grad(grads)).collect();
         self.step_with(params, g, max_norm)
     }
@@ -129,22 +130,26 @@ impl Adam {
         params: Vec<&mut Param>,
         mut grads: Vec<Option<Vec<f32>>>,
         max_norm: Option<f32>,
-    ) -> f32 {
+    ) -> Option<f32> {
         assert_eq!(
             params.len(),
             self.state.slots.len(),
             "optimiser built for another network"
         );
         // Each parameter's sum of squares on its own task, then their sum in parameter order:
-        // the bits of one sequential pass, at any thread count.
-        let per_param: Vec<f64> = grads
-            .par_iter()
-            .flatten()
-            .map(|g| g.iter().map(|&x| f64::from(x) * f64::from(x)).sum::<f64>())
-            .collect();
-        let norm = per_param.iter().sum::<f64>().sqrt() as f32;
+        // the bits of one sequential pass, at any thread count. A sequential sum waits on each
+        // addition, so it is left out when nothing is clipped.
+        let norm = max_norm.map(|_| {
+            let per_param: Vec<f64> = grads
+                .par_iter()
+                .flatten()
+                .map(|g| g.iter().map(|&x| f64::from(x) * f64::from(x)).sum::<f64>())
+                .collect();
+            per_param.iter().sum::<f64>().sqrt() as f32
+        });
         let coef = max_norm
-            .map(|max| max / (norm + 1e-6))
+            .zip(norm)
+            .map(|(max, norm)| max / (norm + 1e-6))
             .filter(|&coef| coef < 1.0);
         let c = self.config;
         // Every parameter's update is independent of the others'.
@@ -156,22 +161,43 @@ impl Adam {
                 let Some(g) = g else { return };
                 assert_eq!(g.len(), slot.m.len(), "gradient size of `{}`", p.name());
                 if let Some(coef) = coef {
-                    g.iter_mut().for_each(|x| *x *= coef);
+                    scale(g, coef);
                 }
                 slot.step += 1;
                 let t = slot.step as i32;
                 let bc1 = 1.0 - c.beta1.powi(t);
                 let bc2_sqrt = (1.0 - c.beta2.powi(t)).sqrt();
                 let step_size = c.lr / bc1;
-                let data = p.data_mut();
-                // Zipped slices, no indices: the loop compiles to vector code (same IEEE results).
-                let moments = slot.m.iter_mut().zip(slot.v.iter_mut());
-                for ((x, &gi), (m, v)) in data.iter_mut().zip(g.iter()).zip(moments) {
-                    *m = c.beta1 * *m + (1.0 - c.beta1) * gi;
-                    *v = c.beta2 * *v + (1.0 - c.beta2) * gi * gi;
-                    *x -= step_size * *m / (v.sqrt() / bc2_sqrt + c.eps);
-                }
+                let moments = (&mut slot.m[..], &mut slot.v[..]);
+                update(p.data_mut(), g, moments, c, (step_size, bc2_sqrt));
             });
         norm
+    }
+}
+
+avx2_dispatch! {
+    /// `g *= coef`, element by element.
+    fn scale(g: &mut [f32], coef: f32) {
+        g.iter_mut().for_each(|x| *x *= coef);
+    }
+}
+
+avx2_dispatch! {
+    /// One Adam update of the values `x` from the gradient `g`, with the moments `(m, v)` and the
+    /// step's `(step size, sqrt of the second moment's bias correction)`.
+    fn update(
+        x: &mut [f32],
+        g: &[f32],
+        moments: (&mut [f32], &mut [f32]),
+        c: AdamConfig,
+        step: (f32, f32),
+    ) {
+        let ((m, v), (step_size, bc2_sqrt)) = (moments, step);
+        // Zipped slices, no indices: the loop compiles to vector code (same IEEE results).
+        for ((x, &gi), (m, v)) in x.iter_mut().zip(g).zip(m.iter_mut().zip(v.iter_mut())) {
+            *m = c.beta1 * *m + (1.0 - c.beta1) * gi;
+            *v = c.beta2 * *v + (1.0 - c.beta2) * gi * gi;
+            *x -= step_size * *m / (v.sqrt() / bc2_sqrt + c.eps);
+        }
     }
 }
