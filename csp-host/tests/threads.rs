@@ -2,8 +2,7 @@
 //! threads (the two critics run side by side, the critic update beside the policy's forward,
 //! and 1024 rows x 128 x 128 is above burn's threshold for a parallel product) give the same
 //! bytes on every repetition with 2 threads, and the same bytes as with 1 thread: work is split
-//! by output, never inside the sum of one element. The element-wise loops' AVX2 copies give the
-//! same bytes as their baseline copies.
+//! by output, never inside the sum of one element.
 
 use csp_host::nn::rng::seeded;
 use csp_host::nn::{NamedValues, Parameters, train_device};
@@ -87,36 +86,4 @@ fn two_threads_repeat_bit_for_bit_and_match_one_thread() {
         assert_eq!(l1, l2);
         assert!(l1.iter().all(|v| v.is_finite()));
     }
-}
-
-/// The AVX2 copies of the step's element-wise loops (`csp_host::nn::simd`) against their
-/// baseline copies: three steps of each policy give the same bytes. The only test of this
-/// binary that switches them, so the other test sees one setting or the other, both the same.
-#[test]
-fn avx2_loops_give_the_baseline_bits() {
-    use csp_host::nn::simd::set_avx2;
-    if !set_avx2(true) {
-        eprintln!("this CPU has no AVX2: only the baseline copies can run here");
-        return;
-    }
-    for policy in ["pearl", "csp"] {
-        set_avx2(true);
-        let wide = three_steps(policy, 2);
-        assert!(!set_avx2(false));
-        let narrow = three_steps(policy, 2);
-        for (what, a, b) in [
-            ("policy", &wide.0, &narrow.0),
-            ("critics and encoder", &wide.1, &narrow.1),
-        ] {
-            let (a, b) = (bits(a), bits(b));
-            let differ = a.iter().zip(&b).filter(|(x, y)| x != y).count();
-            assert!(
-                a.len() == b.len() && differ == 0,
-                "{policy}, {what}: {differ} of {} values differ",
-                a.len()
-            );
-        }
-        assert_eq!(wide.2, narrow.2, "{policy}: losses");
-    }
-    set_avx2(true);
 }

@@ -1,6 +1,5 @@
 //! Adam with PyTorch's update rule, on the plain values of [`Param`]s.
 
-use super::simd::avx2_dispatch;
 use super::{Gradients, NnError, Param};
 use rayon::prelude::*;
 
@@ -161,43 +160,22 @@ impl Adam {
                 let Some(g) = g else { return };
                 assert_eq!(g.len(), slot.m.len(), "gradient size of `{}`", p.name());
                 if let Some(coef) = coef {
-                    scale(g, coef);
+                    g.iter_mut().for_each(|x| *x *= coef);
                 }
                 slot.step += 1;
                 let t = slot.step as i32;
                 let bc1 = 1.0 - c.beta1.powi(t);
                 let bc2_sqrt = (1.0 - c.beta2.powi(t)).sqrt();
                 let step_size = c.lr / bc1;
-                let moments = (&mut slot.m[..], &mut slot.v[..]);
-                update(p.data_mut(), g, moments, c, (step_size, bc2_sqrt));
+                let data = p.data_mut();
+                // Zipped slices, no indices: the loop compiles to vector code (same IEEE results).
+                let moments = slot.m.iter_mut().zip(slot.v.iter_mut());
+                for ((x, &gi), (m, v)) in data.iter_mut().zip(g.iter()).zip(moments) {
+                    *m = c.beta1 * *m + (1.0 - c.beta1) * gi;
+                    *v = c.beta2 * *v + (1.0 - c.beta2) * gi * gi;
+                    *x -= step_size * *m / (v.sqrt() / bc2_sqrt + c.eps);
+                }
             });
         norm
-    }
-}
-
-avx2_dispatch! {
-    /// `g *= coef`, element by element.
-    fn scale(g: &mut [f32], coef: f32) {
-        g.iter_mut().for_each(|x| *x *= coef);
-    }
-}
-
-avx2_dispatch! {
-    /// One Adam update of the values `x` from the gradient `g`, with the moments `(m, v)` and the
-    /// step's `(step size, sqrt of the second moment's bias correction)`.
-    fn update(
-        x: &mut [f32],
-        g: &[f32],
-        moments: (&mut [f32], &mut [f32]),
-        c: AdamConfig,
-        step: (f32, f32),
-    ) {
-        let ((m, v), (step_size, bc2_sqrt)) = (moments, step);
-        // Zipped slices, no indices: the loop compiles to vector code (same IEEE results).
-        for ((x, &gi), (m, v)) in x.iter_mut().zip(g).zip(m.iter_mut().zip(v.iter_mut())) {
-            *m = c.beta1 * *m + (1.0 - c.beta1) * gi;
-            *v = c.beta2 * *v + (1.0 - c.beta2) * gi * gi;
-            *x -= step_size * *m / (v.sqrt() / bc2_sqrt + c.eps);
-        }
     }
 }

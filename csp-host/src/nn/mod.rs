@@ -22,7 +22,6 @@ mod adam;
 mod ensemble;
 mod mlp;
 pub mod rng;
-pub mod simd;
 
 pub use adam::{Adam, AdamConfig, AdamState};
 pub use ensemble::{
@@ -310,14 +309,7 @@ pub fn soft_update(target: &mut dyn Parameters, source: &dyn Parameters, tau: f3
     );
     for (d, s) in dst.iter_mut().zip(src) {
         assert_eq!(d.len(), s.len(), "soft update between different networks");
-        polyak(d.data_mut(), s.data(), tau);
-    }
-}
-
-simd::avx2_dispatch! {
-    /// `x = (1 - tau) x + tau y`, element by element.
-    fn polyak(x: &mut [f32], y: &[f32], tau: f32) {
-        for (x, y) in x.iter_mut().zip(y) {
+        for (x, y) in d.data_mut().iter_mut().zip(s.data()) {
             *x = (1.0 - tau) * *x + tau * y;
         }
     }

@@ -15,7 +15,6 @@
 //! checks them against burn's autodiff on random inputs.
 
 use super::Ensemble;
-use crate::nn::simd::{add_into, avx2_dispatch};
 use rayon::prelude::*;
 
 /// What a forward keeps for its backward: the shared input and every member's layer outputs
@@ -220,37 +219,6 @@ pub struct Dense<'a> {
     pub fan_out: usize,
 }
 
-avx2_dispatch! {
-    /// Adds the biases `b` to every row of `h: [rows, b.len()]`, then the ReLU when `relu`.
-    fn add_bias(h: &mut [f32], b: &[f32], relu: bool) {
-        for row in h.chunks_exact_mut(b.len()) {
-            for (v, &b) in row.iter_mut().zip(b) {
-                let z = *v + b;
-                *v = if relu { z.max(0.0) } else { z };
-            }
-        }
-    }
-}
-
-avx2_dispatch! {
-    /// Adds the column sums of `g: [rows, sums.len()]` to `sums`, row after row.
-    fn add_column_sums(sums: &mut [f32], g: &[f32]) {
-        for row in g.chunks_exact(sums.len()) {
-            sums.iter_mut().zip(row).for_each(|(d, &v)| *d += v);
-        }
-    }
-}
-
-avx2_dispatch! {
-    /// The ReLU's backward: zeroes the gradient `d` where the layer's output `out` is not
-    /// positive.
-    fn relu_backward(d: &mut [f32], out: &[f32]) {
-        d.iter_mut()
-            .zip(out)
-            .for_each(|(d, &a)| *d = if a > 0.0 { *d } else { 0.0 });
-    }
-}
-
 /// The forward of `relu(x W + b)` layers (no ReLU after the last) on `x: [rows, in]`: every
 /// layer's output when `keep`, else the last.
 pub fn chain_forward(layers: &[Dense], x: &[f32], rows: usize, keep: bool) -> Vec<Vec<f32>> {
@@ -264,7 +232,13 @@ pub fn chain_forward(layers: &[Dense], x: &[f32], rows: usize, keep: bool) -> Ve
         // The bias is added after the product, in the ReLU's pass: `x W + b` is one rounding
         // either way (gemm sums the `k <= 512` inner terms in one block, then adds them to
         // what `dst` held), so this gives the bits of starting `dst` from the biases.
-        add_bias(&mut h, layer.b, l + 1 < n);
+        let relu = l + 1 < n;
+        for row in h.chunks_exact_mut(fo) {
+            for (v, &b) in row.iter_mut().zip(layer.b) {
+                let z = *v + b;
+                *v = if relu { z.max(0.0) } else { z };
+            }
+        }
         if keep && let Some(p) = prev.take() {
             outputs.push(p);
         }
@@ -293,7 +267,9 @@ pub fn chain_backward(
             // dW = x^T g, db = the column sums of g.
             let dw = product_new((fi, fo, rows), (x, 1, fi), (&g, fo, 1));
             let mut db = vec![0.0f32; fo];
-            add_column_sums(&mut db, &g);
+            for row in g.chunks_exact(fo) {
+                db.iter_mut().zip(row).for_each(|(d, &v)| *d += v);
+            }
             grads.push((dw, db));
         }
         if l == 0 && !wanted.input {
@@ -303,7 +279,9 @@ pub fn chain_backward(
         // d x = g W^T, then through the ReLU of the layer below (its output > 0).
         let mut d_in = product_new((rows, fi, fo), (&g, fo, 1), (layer.w, 1, fo));
         if l > 0 {
-            relu_backward(&mut d_in, x);
+            d_in.iter_mut()
+                .zip(x)
+                .for_each(|(d, &a)| *d = if a > 0.0 { *d } else { 0.0 });
         }
         g = d_in;
     }
@@ -384,7 +362,7 @@ impl Ensemble {
             }
         ];
         for (_, d_in) in &members {
-            add_into(&mut input, d_in);
+            input.iter_mut().zip(d_in).for_each(|(a, &b)| *a += b);
         }
         let params = wanted.params.then(|| {
             let layers = self.weights.len();

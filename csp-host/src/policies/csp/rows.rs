@@ -25,7 +25,6 @@
 use super::{CspPolicy, GUMBEL_EPS, LOG_STD_MAX, LOG_STD_MIN, Selector, target_ratio, temperature};
 use crate::nn::Parameters;
 use crate::nn::rng::{Rng, normals, uniforms};
-use crate::nn::simd::avx2_dispatch;
 use crate::nn::{RowsTape, Wanted};
 use crate::policies::{
     RowsForward, state_latent_rows, tanh_gaussian_rows, tanh_gaussian_rows_backward,
@@ -85,13 +84,11 @@ impl Layout {
 }
 
 /// `y += a x`, element-wise (vectorises: no reduction).
-#[inline(always)]
 fn axpy(y: &mut [f32], a: f32, x: &[f32]) {
     y.iter_mut().zip(x).for_each(|(y, x)| *y += a * x);
 }
 
 /// `sum x y` in eight interleaved partial sums (vectorises; a fixed order, whatever the thread).
-#[inline(always)]
 fn dot(x: &[f32], y: &[f32]) -> f32 {
     let mut acc = [0.0f32; 8];
     let (xc, yc) = (x.chunks_exact(8), y.chunks_exact(8));
@@ -107,7 +104,6 @@ fn dot(x: &[f32], y: &[f32]) -> f32 {
 
 /// Unit `k` of `layer` over every row: `sum_j W[row(k)][j] v[input j] + b[k]`, with `v`
 /// column-major.
-#[inline(always)]
 fn unit_column(layer: &Layer, k: usize, (w, b): (&[f32], &[f32]), v: &[f32], out: &mut [f32]) {
     let rows = out.len();
     out.fill(0.0);
@@ -125,7 +121,6 @@ fn unit_column(layer: &Layer, k: usize, (w, b): (&[f32], &[f32]), v: &[f32], out
 /// `out` gets its output column. With `records` (the units' derivative and penalty-derivative
 /// columns) it also records what the backward needs and returns the sum over rows of the
 /// penalty, in row order; without, 0.
-#[inline(always)]
 fn node_rows(
     op: Op,
     args: &[f32],
@@ -178,63 +173,59 @@ fn op_rows<const OP: u8>(
     penalty
 }
 
-avx2_dispatch! {
-    /// One network on `obs: [rows, n]` (row-major) with effective weights `w` and biases `b`: its
-    /// outputs, the sum over rows and operators of the penalties, and its tape when `keep`.
-    fn net_forward(
-        layout: &Layout,
-        obs: &[f32],
-        wb: (&[f32], &[f32]),
-        keep: bool,
-    ) -> (Vec<f32>, f64, NetTape) {
-        let (w, b) = wb;
-        let n = layout.inputs;
-        let rows = obs.len() / n.max(1);
-        let mut v = vec![0.0f32; layout.slots * rows];
-        for (r, x) in obs.chunks_exact(n).enumerate() {
-            for (i, &x) in x.iter().enumerate() {
-                v[i * rows + r] = x;
-            }
+/// One network on `obs: [rows, n]` (row-major) with effective weights `w` and biases `b`: its
+/// outputs, the sum over rows and operators of the penalties, and its tape when `keep`.
+fn net_forward(
+    layout: &Layout,
+    obs: &[f32],
+    (w, b): (&[f32], &[f32]),
+    keep: bool,
+) -> (Vec<f32>, f64, NetTape) {
+    let n = layout.inputs;
+    let rows = obs.len() / n.max(1);
+    let mut v = vec![0.0f32; layout.slots * rows];
+    for (r, x) in obs.chunks_exact(n).enumerate() {
+        for (i, &x) in x.iter().enumerate() {
+            v[i * rows + r] = x;
         }
-        let mut tape = NetTape::default();
-        if keep {
-            tape.deriv = vec![0.0; layout.units * rows];
-            tape.penalty_grad = vec![0.0; layout.units * rows];
-        }
-        let mut h = Vec::new();
-        let mut penalty = 0.0f64;
-        let (op_layers, output) = layout.split();
-        for (layer, offset) in op_layers {
-            h.resize(layer.units * rows, 0.0);
-            for (k, col) in h.chunks_exact_mut(rows).enumerate() {
-                unit_column(layer, k, (w, b), &v, col);
-            }
-            for node in layer.nodes() {
-                let units = node.units();
-                let args = &h[units.start * rows..units.end * rows];
-                let out = &mut v[node.output_slot * rows..(node.output_slot + 1) * rows];
-                let records = (offset + units.start) * rows..(offset + units.end) * rows;
-                let records = keep.then(|| {
-                    (
-                        &mut tape.deriv[records.clone()],
-                        &mut tape.penalty_grad[records],
-                    )
-                });
-                penalty += node_rows(node.op, args, out, records);
-            }
-        }
-        let mut out = vec![0.0f32; rows];
-        unit_column(output, 0, (w, b), &v, &mut out);
-        if keep {
-            tape.slots = v;
-        }
-        (out, penalty, tape)
     }
+    let mut tape = NetTape::default();
+    if keep {
+        tape.deriv = vec![0.0; layout.units * rows];
+        tape.penalty_grad = vec![0.0; layout.units * rows];
+    }
+    let mut h = Vec::new();
+    let mut penalty = 0.0f64;
+    let (op_layers, output) = layout.split();
+    for (layer, offset) in op_layers {
+        h.resize(layer.units * rows, 0.0);
+        for (k, col) in h.chunks_exact_mut(rows).enumerate() {
+            unit_column(layer, k, (w, b), &v, col);
+        }
+        for node in layer.nodes() {
+            let units = node.units();
+            let args = &h[units.start * rows..units.end * rows];
+            let out = &mut v[node.output_slot * rows..(node.output_slot + 1) * rows];
+            let records = (offset + units.start) * rows..(offset + units.end) * rows;
+            let records = keep.then(|| {
+                (
+                    &mut tape.deriv[records.clone()],
+                    &mut tape.penalty_grad[records],
+                )
+            });
+            penalty += node_rows(node.op, args, out, records);
+        }
+    }
+    let mut out = vec![0.0f32; rows];
+    unit_column(output, 0, (w, b), &v, &mut out);
+    if keep {
+        tape.slots = v;
+    }
+    (out, penalty, tape)
 }
 
 /// Adds unit `k`'s gradient column `g` to its weights' and bias's gradients and to its input
 /// slots' columns.
-#[inline(always)]
 fn unit_backward(
     layer: &Layer,
     k: usize,
@@ -256,48 +247,45 @@ fn unit_backward(
     db[layer.bias_index(k)] += g.iter().sum::<f32>();
 }
 
-avx2_dispatch! {
-    /// The backward of [`net_forward`] from `d_out: [rows]`, with `penalty_weight` the gradient of
-    /// the loss with respect to each row's penalty sum: the gradients of the effective weights and
-    /// biases.
-    fn net_backward(
-        layout: &Layout,
-        tape: &NetTape,
-        w: &[f32],
-        d_out: &[f32],
-        penalty_weight: f32,
-        sizes: (usize, usize),
-    ) -> (Vec<f32>, Vec<f32>) {
-        let (n_weights, n_biases) = sizes;
-        let rows = d_out.len();
-        let mut dw = vec![0.0f32; n_weights];
-        let mut db = vec![0.0f32; n_biases];
-        let mut dv = vec![0.0f32; layout.slots * rows];
-        let mut dh = vec![0.0f32; layout.units * rows];
-        let (v, n) = (&tape.slots, layout.inputs);
-        let (op_layers, output) = layout.split();
-        unit_backward(output, 0, d_out, (v, w, n), (&mut dw, &mut db, &mut dv));
-        for (layer, offset) in op_layers.rev() {
-            let dh = &mut dh[..layer.units * rows];
-            for node in layer.nodes() {
-                let d_o = &dv[node.output_slot * rows..(node.output_slot + 1) * rows];
-                for u in node.units() {
-                    let at = (offset + u) * rows;
-                    let (deriv, pg) = (
-                        &tape.deriv[at..at + rows],
-                        &tape.penalty_grad[at..at + rows],
-                    );
-                    for (r, d) in dh[u * rows..(u + 1) * rows].iter_mut().enumerate() {
-                        *d = d_o[r] * deriv[r] + penalty_weight * pg[r];
-                    }
+/// The backward of [`net_forward`] from `d_out: [rows]`, with `penalty_weight` the gradient of
+/// the loss with respect to each row's penalty sum: the gradients of the effective weights and
+/// biases.
+fn net_backward(
+    layout: &Layout,
+    tape: &NetTape,
+    w: &[f32],
+    d_out: &[f32],
+    penalty_weight: f32,
+    (n_weights, n_biases): (usize, usize),
+) -> (Vec<f32>, Vec<f32>) {
+    let rows = d_out.len();
+    let mut dw = vec![0.0f32; n_weights];
+    let mut db = vec![0.0f32; n_biases];
+    let mut dv = vec![0.0f32; layout.slots * rows];
+    let mut dh = vec![0.0f32; layout.units * rows];
+    let (v, n) = (&tape.slots, layout.inputs);
+    let (op_layers, output) = layout.split();
+    unit_backward(output, 0, d_out, (v, w, n), (&mut dw, &mut db, &mut dv));
+    for (layer, offset) in op_layers.rev() {
+        let dh = &mut dh[..layer.units * rows];
+        for node in layer.nodes() {
+            let d_o = &dv[node.output_slot * rows..(node.output_slot + 1) * rows];
+            for u in node.units() {
+                let at = (offset + u) * rows;
+                let (deriv, pg) = (
+                    &tape.deriv[at..at + rows],
+                    &tape.penalty_grad[at..at + rows],
+                );
+                for (r, d) in dh[u * rows..(u + 1) * rows].iter_mut().enumerate() {
+                    *d = d_o[r] * deriv[r] + penalty_weight * pg[r];
                 }
             }
-            for (k, g) in dh.chunks_exact(rows).enumerate() {
-                unit_backward(layer, k, g, (v, w, n), (&mut dw, &mut db, &mut dv));
-            }
         }
-        (dw, db)
+        for (k, g) in dh.chunks_exact(rows).enumerate() {
+            unit_backward(layer, k, g, (v, w, n), (&mut dw, &mut db, &mut dv));
+        }
     }
+    (dw, db)
 }
 
 /// How the masks of one forward were made, and what their backward needs.
