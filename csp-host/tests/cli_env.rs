@@ -459,3 +459,34 @@ fn eval_runs_a_committed_mujoco_bank_alone() {
         "{e}"
     );
 }
+
+/// Every grid file in `examples/` plans: its envs, policies, presets and settings exist, so the
+/// commands that docs/results/README.md gives with them work.
+#[cfg(feature = "mujoco")]
+#[test]
+fn every_example_grid_plans() {
+    let scratch = Scratch::new("example-grids");
+    let examples = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../examples");
+    let mut planned = Vec::new();
+    for entry in std::fs::read_dir(&examples).unwrap() {
+        let path = entry.unwrap().path();
+        let name = path.file_name().unwrap().to_string_lossy().into_owned();
+        if !(name.starts_with("grid-") && name.ends_with(".toml")) {
+            continue;
+        }
+        let o = Command::new(env!("CARGO_BIN_EXE_csp"))
+            .args(["grid", "plan"])
+            .arg(&path)
+            .arg("--out")
+            .arg(scratch.0.join(&name))
+            .output()
+            .unwrap();
+        assert!(o.status.success(), "{name}: {}", stderr(&o));
+        assert!(stdout(&o).contains("next: csp grid run"), "{name}");
+        planned.push(name);
+    }
+    assert!(
+        planned.iter().any(|n| n == "grid-figure3-cheetah.toml") && planned.len() >= 5,
+        "{planned:?}"
+    );
+}
