@@ -474,13 +474,14 @@ fn every_example_grid_plans() {
         if !(name.starts_with("grid-") && name.ends_with(".toml")) {
             continue;
         }
-        let o = Command::new(env!("CARGO_BIN_EXE_csp"))
-            .args(["grid", "plan"])
-            .arg(&path)
-            .arg("--out")
-            .arg(scratch.0.join(&name))
-            .output()
-            .unwrap();
+        let out = scratch.0.join(&name);
+        let o = csp(&[
+            "grid",
+            "plan",
+            path.to_str().unwrap(),
+            "--out",
+            out.to_str().unwrap(),
+        ]);
         assert!(o.status.success(), "{name}: {}", stderr(&o));
         assert!(stdout(&o).contains("next: csp grid run"), "{name}");
         planned.push(name);
