@@ -418,6 +418,7 @@ impl Sac {
         // update, and the policy's forward on [s, z] (z detached, so its graph shares nothing
         // with the encoder's, and the forward reads neither the critics nor their optimiser).
         let x = critic_rows((&rl.obs, n), (&rl.actions, a), (&z_values, l), b);
+        let dims = StepDims { t, b, n, a, l };
         let ((q_loss, kl), pass) = rayon::join(
             || {
                 let y = self.critic_target(
@@ -430,26 +431,84 @@ impl Sac {
                 let post = post.as_ref().map(|(p, eps)| (p, eps.as_slice()));
                 self.update_critics(nets, x, &y, post, (n + a, b))
             },
-            || match policy.forward_train_rows(&rl.obs, &z_values, t, rng) {
-                Some(fwd) => PolicyPass::Rows(fwd),
-                None => {
-                    let obs = tensor2(rl.obs.clone(), rows, n, device);
-                    let z = tensor2(z_values.clone(), t, l, device);
-                    let out = policy.forward_train(obs.reshape([t, b, n]), z, rng);
-                    let action = to_vec(out.action.clone());
-                    PolicyPass::Graph(Box::new(out), action)
-                }
-            },
+            || policy_pass(policy, &rl.obs, &z_values, dims, rng, device),
         );
 
         // 6. Policy loss `mean(alpha log pi - min Q)` through the updated critics, frozen
         // (gradients reach the action only).
+        let (policy_loss, log_pi, q_pi, extra) =
+            self.update_policy(policy, nets, pass, (&rl.obs, &z_values), dims, device);
+
+        let values = [q_loss, kl, policy_loss, log_pi, q_pi];
+        let terms = step_terms(policy)
+            .into_iter()
+            .zip(values.into_iter().chain(extra))
+            .collect();
+        StepStats { terms }
+    }
+
+    /// A policy-only step against frozen critics and encoder (`csp probe`): the posterior of
+    /// each task's context and its reparameterised z (no gradient reaches the encoder), then
+    /// step 6 of [`Sac::step`]. `nets` is read, never written, so a finished run's critics can
+    /// train a fresh policy. The terms are [`SAC_TERMS`] after `kl`, then the policy's own.
+    pub fn policy_step(
+        &mut self,
+        policy: &mut dyn TrainPolicy,
+        nets: &ValueNets,
+        batch: &StepBatch,
+        rng: &mut Rng,
+        device: &Device,
+    ) -> StepStats {
+        let (t, b) = (batch.tasks, batch.rows);
+        let rl = &batch.rl;
+        let rows = t * b;
+        let dims = StepDims {
+            t,
+            b,
+            n: rl.obs.len() / rows.max(1),
+            a: rl.actions.len() / rows.max(1),
+            l: nets.encoder.latent_dim(),
+        };
+        let z_values = if nets.encoder.is_context_free() {
+            vec![0.0; t * dims.l]
+        } else {
+            let post = nets
+                .encoder
+                .posterior_rows(batch.context.clone(), t, batch.context_rows);
+            post.rsample(rng).0
+        };
+        let pass = policy_pass(policy, &rl.obs, &z_values, dims, rng, device);
+        let (policy_loss, log_pi, q_pi, extra) =
+            self.update_policy(policy, nets, pass, (&rl.obs, &z_values), dims, device);
+        let terms = step_terms(policy)
+            .into_iter()
+            .skip(2)
+            .zip([policy_loss, log_pi, q_pi].into_iter().chain(extra))
+            .collect();
+        StepStats { terms }
+    }
+
+    /// Step 6: the policy loss `mean(alpha log pi - min Q)` of `pass` through the critics of
+    /// `nets`, frozen (gradients reach the action only), and one clipped Adam step of the
+    /// policy, on the observations `obs` whose tasks' latents are `z_values`. Returns the policy
+    /// loss with its extras, mean `log pi`, mean `min Q` and the policy's extra terms.
+    fn update_policy(
+        &mut self,
+        policy: &mut dyn TrainPolicy,
+        nets: &ValueNets,
+        pass: PolicyPass,
+        (obs, z_values): (&[f32], &[f32]),
+        dims: StepDims,
+        device: &Device,
+    ) -> (f32, f32, f32, Vec<f32>) {
+        let StepDims { t, b, n, a, l } = dims;
+        let rows = t * b;
         let (s, act_values) = match &pass {
             PolicyPass::Rows(fwd) => (fwd.samples, fwd.action.as_slice()),
             PolicyPass::Graph(out, action) => (out.samples, action.as_slice()),
         };
         let pi_rows = s * rows;
-        let x_pi = critic_rows((&rl.obs, n), (act_values, a), (&z_values, l), b);
+        let x_pi = critic_rows((obs, n), (act_values, a), (z_values, l), b);
         let tape = nets.qf.forward_rows(x_pi, pi_rows, true);
         let (q_pi, d_q) = min_q(&member_outputs(&tape));
         let d_x = nets.qf.backward_rows(&tape, &d_q, Wanted::INPUT).input;
@@ -494,12 +553,40 @@ impl Sac {
             .iter()
             .fold(log_pi * self.cfg.alpha - q_pi, |acc, v| acc + v);
 
-        let values = [q_loss, kl, policy_loss, log_pi, q_pi];
-        let terms = step_terms(policy)
-            .into_iter()
-            .zip(values.into_iter().chain(extra))
-            .collect();
-        StepStats { terms }
+        (policy_loss, log_pi, q_pi, extra)
+    }
+}
+
+/// A step's sizes: `t` tasks of `b` rows, observations of `n`, actions of `a`, latents of `l`.
+#[derive(Clone, Copy, Debug)]
+struct StepDims {
+    t: usize,
+    b: usize,
+    n: usize,
+    a: usize,
+    l: usize,
+}
+
+/// The policy's training forward on the observations `obs` (z detached): on plain buffers when
+/// the policy has them, otherwise in burn's graph.
+fn policy_pass(
+    policy: &mut dyn TrainPolicy,
+    obs: &[f32],
+    z_values: &[f32],
+    dims: StepDims,
+    rng: &mut Rng,
+    device: &Device,
+) -> PolicyPass {
+    let StepDims { t, b, n, l, .. } = dims;
+    match policy.forward_train_rows(obs, z_values, t, rng) {
+        Some(fwd) => PolicyPass::Rows(fwd),
+        None => {
+            let obs = tensor2(obs.to_vec(), t * b, n, device);
+            let z = tensor2(z_values.to_vec(), t, l, device);
+            let out = policy.forward_train(obs.reshape([t, b, n]), z, rng);
+            let action = to_vec(out.action.clone());
+            PolicyPass::Graph(Box::new(out), action)
+        }
     }
 }
 
@@ -644,6 +731,73 @@ mod tests {
         assert!((y[0] - expect0).abs() < 1e-5, "{} vs {expect0}", y[0]);
         // Terminal row: only the scaled reward.
         assert!((y[1] - 10.0).abs() < 1e-6);
+    }
+
+    #[test]
+    fn a_policy_step_trains_a_fresh_policy_against_frozen_critics() {
+        let (_, mut nets, mut trained) = tiny();
+        let cfg = SacConfig {
+            q_hidden: vec![8],
+            qf_lr: 1e-2,
+            policy_lr: 1e-2,
+            ..Default::default()
+        };
+        let enc = EncoderConfig {
+            hidden: vec![8],
+            ..Default::default()
+        };
+        let dev = train_device();
+        let mut rng = seeded(3, 0);
+        // Critics that know the reward grows with the action: full steps on transitions whose
+        // reward is 3a.
+        let mut batch = StepBatch::synthetic(2, 32, 3, 2, 1, 9);
+        batch.rl.rewards = batch.rl.actions.iter().map(|a| 3.0 * a).collect();
+        let mut sac = Sac::new(&cfg, &enc, &nets, &trained);
+        for _ in 0..150 {
+            sac.step(&mut trained, &mut nets, &batch, &mut rng, &dev);
+        }
+        // A fresh policy against them, the critics frozen.
+        let sizes = PolicySizes {
+            obs_dim: 2,
+            action_dim: 1,
+            latent_dim: 2,
+        };
+        let pcfg = PearlMlpConfig {
+            hidden: vec![8],
+            ..Default::default()
+        };
+        let mut fresh = pcfg.init(sizes, &mut seeded(11, 0), &dev);
+        let p0 = fresh.snapshot();
+        let (q0, qt0, e0) = (
+            nets.qf.snapshot(),
+            nets.qf_target.snapshot(),
+            nets.encoder.snapshot(),
+        );
+        let mut sac = Sac::new(&cfg, &enc, &nets, &fresh);
+        let q_pi: Vec<f32> = (0..60)
+            .map(|_| {
+                let stats = sac.policy_step(&mut fresh, &nets, &batch, &mut rng, &dev);
+                let names: Vec<&str> = stats.terms.iter().map(|(n, _)| *n).collect();
+                assert_eq!(
+                    names,
+                    [
+                        "policy_loss",
+                        "log_pi",
+                        "q_pi",
+                        "policy_mean_reg",
+                        "policy_std_reg"
+                    ]
+                );
+                stats.get("q_pi").unwrap()
+            })
+            .collect();
+        assert_eq!(nets.qf.snapshot(), q0);
+        assert_eq!(nets.qf_target.snapshot(), qt0);
+        assert_eq!(nets.encoder.snapshot(), e0);
+        assert_ne!(fresh.snapshot(), p0);
+        let mean = |v: &[f32]| v.iter().sum::<f32>() / v.len() as f32;
+        let (first, last) = (mean(&q_pi[..10]), mean(&q_pi[50..]));
+        assert!(last > first + 0.1, "q_pi {first} -> {last}: {q_pi:?}");
     }
 
     #[test]

@@ -24,6 +24,7 @@ mod adapt;
 mod bank;
 mod env;
 mod grid;
+mod probe;
 mod train;
 
 /// Train contextual symbolic policies (CSP) and their neural baselines with PEARL + SAC, and
@@ -63,6 +64,9 @@ enum Command {
     Compare(bank::CompareArgs),
     /// The paper's Table 1: FLOPs and wall time per step for 5000 robots, CSP vs PEARL vs Hyper.
     Bench(bank::BenchArgs),
+    /// Train a fresh policy against a finished run's frozen critics and replay data, to tell
+    /// an exploration failure (the critics never saw the skill) from an optimisation one.
+    Probe(probe::ProbeArgs),
     /// Sweep a CSP run over one or two task parameters and plot the formula's coefficients and
     /// return against them (the paper's Figure 5).
     Sweep(bank::SweepArgs),
@@ -88,6 +92,7 @@ pub fn run() -> ExitCode {
         Command::Codegen(args) => bank::codegen_cmd(args),
         Command::Compare(args) => bank::compare(args),
         Command::Bench(args) => bank::bench(args),
+        Command::Probe(args) => probe::probe(args),
         Command::Sweep(args) => bank::sweep(args),
         Command::Grid(cmd) => grid::run(cmd),
     };

@@ -17,6 +17,7 @@
 mod agent;
 pub mod memory;
 mod metrics;
+pub mod probe;
 mod run_dir;
 mod state;
 
@@ -34,6 +35,7 @@ use crate::config::{ConfigError, RunConfig, TrainConfig};
 use crate::envs::{EnvError, MetaEnv, make_env};
 use crate::nn::rng::seeded;
 use crate::nn::{Device, NnError, train_device};
+use crate::pearl::buffer::MultiTaskBuffer;
 use crate::pearl::protocol::{EvalError, TaskEval, evaluate_tasks};
 use crate::pearl::sampler::{CollectSizes, CollectSpec, collect};
 use crate::policies::{AnyPolicy, PolicyError, PolicyKind};
@@ -134,6 +136,9 @@ pub enum TrainError {
     /// Plotting failure.
     #[error(transparent)]
     Plot(#[from] crate::plot::PlotError),
+    /// A probe that cannot run (`csp probe`).
+    #[error("probe: {0}")]
+    Probe(String),
 }
 
 /// What the progress callback sees after each iteration.
@@ -368,8 +373,9 @@ impl Trainer {
         let mut sums: Vec<(&'static str, f64)> =
             step_terms(policy).into_iter().map(|n| (n, 0.0)).collect();
         for _ in 0..steps {
-            let batch = sample_batch(&self.cfg.train, &mut self.state, ntrain);
             let s = &mut self.state;
+            let buffers = (&s.rl_buffer, &s.enc_buffer);
+            let batch = sample_batch(&self.cfg.train, buffers, &mut s.rng_train, ntrain);
             let sac = s.sac.as_mut().expect("trained policy has optimisers");
             let stats = sac.step(policy, nets, &batch, &mut s.rng_train, &self.device);
             for ((_, acc), (_, v)) in sums.iter_mut().zip(&stats.terms) {
@@ -621,13 +627,17 @@ fn check_memory(cfg: &RunConfig, n: usize, a: usize, tasks: usize) -> Result<(),
 
 /// One gradient step's minibatch: `meta_batch` random train tasks, a context minibatch of each
 /// from its encoder buffer, then an RL minibatch of each from its RL buffer.
-fn sample_batch(t: &TrainConfig, s: &mut TrainState, ntrain: usize) -> StepBatch {
+fn sample_batch(
+    t: &TrainConfig,
+    (rl_buffer, enc_buffer): (&MultiTaskBuffer, &MultiTaskBuffer),
+    rng: &mut crate::nn::rng::Rng,
+    ntrain: usize,
+) -> StepBatch {
     let (tasks, rows, context_rows) = (
         t.schedule.meta_batch,
         t.schedule.batch_size,
         t.encoder.embedding_batch_size,
     );
-    let rng = &mut s.rng_train;
     let picked: Vec<usize> = (0..tasks).map(|_| rng.random_range(0..ntrain)).collect();
     let mut b = StepBatch {
         tasks,
@@ -636,12 +646,12 @@ fn sample_batch(t: &TrainConfig, s: &mut TrainState, ntrain: usize) -> StepBatch
         ..Default::default()
     };
     for &k in &picked {
-        let ctx = s.enc_buffer.sample(k, context_rows, rng);
+        let ctx = enc_buffer.sample(k, context_rows, rng);
         b.context
             .extend(ctx.context_rows(t.encoder.use_next_obs_in_context));
     }
     for &k in &picked {
-        b.rl.extend(&s.rl_buffer.sample(k, rows, rng));
+        b.rl.extend(&rl_buffer.sample(k, rows, rng));
     }
     b
 }

@@ -254,6 +254,25 @@ impl CspPolicy {
         p
     }
 
+    /// Replaces the settings that leave the parameters' shapes alone (losses, schedules, clip,
+    /// mask sampling), for `csp probe --warm`; refuses a `cfg` of another layout or selector.
+    pub fn set_config(&mut self, cfg: CspConfig) -> Result<(), String> {
+        let c = &self.cfg;
+        if cfg.arch != c.arch
+            || cfg.context_hidden != c.context_hidden
+            || cfg.std_hidden != c.std_hidden
+            || cfg.selector != c.selector
+        {
+            return Err(
+                "csp.arch, csp.context_hidden, csp.std_hidden and csp.selector shape the \
+                 trained parameters and cannot change"
+                    .into(),
+            );
+        }
+        self.cfg = cfg;
+        Ok(())
+    }
+
     /// The configuration.
     pub fn config(&self) -> &CspConfig {
         &self.cfg
