@@ -212,6 +212,10 @@ fn csp_probe_writes_its_files_and_leaves_the_donor_alone() {
     ));
     let toml = std::fs::read_to_string(out.join("probe.toml")).unwrap();
     assert!(toml.contains("policy = \"csp\""), "{toml}");
+    assert!(
+        toml.starts_with("# csp probe ") && toml.lines().next().unwrap().contains("--steps 40"),
+        "{toml}"
+    );
     assert_eq!(listing(&run), before, "the donor's folder is unchanged");
 
     // An existing output folder is refused, and so is the donor's own folder.

@@ -31,7 +31,8 @@ Files written into --out: probe.csv (per evaluation: step, the schedule's iterat
 return, train return, CSP's selected paths per action dimension, then policy_loss, log_pi, q_pi
 and the policy's own terms averaged since the previous row), probe-return.{png,svg} (test and
 train return against policy steps), probe-q.{png,svg} (mean min Q of the policy's actions) and
-probe.toml (the configuration: the donor's, with the probe's policy, seed and --set values).
+probe.toml (the configuration: the donor's, with the probe's policy, seed and --set values,
+under a comment line with the donor and the probe's options).
 The probe runs on the donor's thread count and is deterministic for a seed.";
 
 /// Arguments of `csp probe`.
@@ -95,7 +96,19 @@ pub fn probe(args: ProbeArgs) -> CliResult {
     };
     let mut probe = Probe::new(donor, opts)?;
     let out = RunDir::create(&args.out, args.force)?;
-    out.write("probe.toml", probe.config().to_toml().as_bytes())?;
+    // The header records what the configuration alone does not: the donor and the probe's
+    // own options.
+    let header = format!(
+        "# csp probe {} --policy {}{} --steps {} --eval-every {} --seed {}\n",
+        args.donor.display(),
+        args.policy,
+        if args.warm { " --warm" } else { "" },
+        args.steps,
+        args.eval_every,
+        args.seed
+    );
+    let toml = header + &probe.config().to_toml();
+    out.write("probe.toml", toml.as_bytes())?;
 
     let bar = if args.quiet {
         ProgressBar::hidden()
