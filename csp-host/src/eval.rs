@@ -202,8 +202,9 @@ pub fn evaluate_bank(
 
 /// The task a bank context was made for. A context with a value per parameter is rebuilt from
 /// them. A bank keeps at most [`csp_core::bank::MAX_CONTEXT_VALUES`] values, and the MuJoCo envs
-/// have 30 and more parameters; their task lists are fixed, so such a context's task is the env's
-/// own task of the context's id, accepted only where it starts with the values the bank kept.
+/// have 30 and more parameters; their task lists are drawn from the seed, so such a context's
+/// task is the env's own task of the context's id (in the list of the seed the bank is
+/// evaluated with), accepted only where it starts with the values the bank kept.
 fn context_task(
     env_id: &str,
     spec: &crate::envs::EnvSpec,
@@ -236,7 +237,8 @@ fn context_task(
             let names: Vec<&str> = spec.params.iter().map(|p| p.name).collect();
             let why = format!(
                 "context {} carries {} task values, the env's tasks have {} ({}), and the env's \
-                 task {} does not start with them",
+                 task {} does not start with them; this env's task list is drawn from the seed, \
+                 so pass the seed of the run that made the bank (--seed)",
                 ctx.id,
                 ctx.values.len(),
                 spec.params.len(),

@@ -685,19 +685,26 @@ mod tests {
     use crate::nn::train_device;
     use crate::policies::pearl_mlp::{PearlMlpConfig, PearlMlpPolicy};
 
-    fn tiny() -> (Sac, ValueNets, PearlMlpPolicy) {
-        let dev = train_device();
-        let mut rng = seeded(0, 0);
-        let sizes = PolicySizes {
-            obs_dim: 2,
-            action_dim: 1,
-            latent_dim: 2,
-        };
+    const TINY_SIZES: PolicySizes = PolicySizes {
+        obs_dim: 2,
+        action_dim: 1,
+        latent_dim: 2,
+    };
+
+    /// A PEARL policy of [`TINY_SIZES`] with one hidden layer of 8, initialised from `rng`.
+    fn tiny_policy(rng: &mut Rng) -> PearlMlpPolicy {
         let pcfg = PearlMlpConfig {
             hidden: vec![8],
             ..Default::default()
         };
-        let policy = pcfg.init(sizes, &mut rng, &dev);
+        pcfg.init(TINY_SIZES, rng, &train_device())
+    }
+
+    fn tiny() -> (Sac, ValueNets, PearlMlpPolicy) {
+        let dev = train_device();
+        let mut rng = seeded(0, 0);
+        let sizes = TINY_SIZES;
+        let policy = tiny_policy(&mut rng);
         let sac_cfg = SacConfig {
             q_hidden: vec![8],
             ..Default::default()
@@ -757,16 +764,7 @@ mod tests {
             sac.step(&mut trained, &mut nets, &batch, &mut rng, &dev);
         }
         // A fresh policy against them, the critics frozen.
-        let sizes = PolicySizes {
-            obs_dim: 2,
-            action_dim: 1,
-            latent_dim: 2,
-        };
-        let pcfg = PearlMlpConfig {
-            hidden: vec![8],
-            ..Default::default()
-        };
-        let mut fresh = pcfg.init(sizes, &mut seeded(11, 0), &dev);
+        let mut fresh = tiny_policy(&mut seeded(11, 0));
         let p0 = fresh.snapshot();
         let (q0, qt0, e0) = (
             nets.qf.snapshot(),

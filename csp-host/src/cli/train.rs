@@ -177,7 +177,9 @@ pub struct EvalArgs {
     /// Episodes per context (with --bank) or per cell of the cross matrix (with --cross).
     #[arg(long, default_value_t = 3)]
     episodes: usize,
-    /// Seed of the episodes' resets (with --bank or --cross).
+    /// Seed of the episodes' resets (with --bank or --cross). With --bank on an env whose task
+    /// list is drawn from the seed and has more parameters than a bank keeps (the MuJoCo envs):
+    /// the seed of the run that made the bank, so that its contexts find their tasks.
     #[arg(long, default_value_t = 0)]
     seed: u64,
     /// Print the result as one JSON object instead of a table.
