@@ -381,17 +381,15 @@ impl Sac {
         rng: &mut Rng,
         device: &Device,
     ) -> StepStats {
-        let (t, b) = (batch.tasks, batch.rows);
+        let dims = StepDims::of(batch, nets.encoder.latent_dim());
+        let StepDims { t, b, n, a, l } = dims;
         let rl = &batch.rl;
         let rows = t * b;
-        let n = rl.obs.len() / rows.max(1);
-        let a = rl.actions.len() / rows.max(1);
         let inner = device.clone().inner();
 
         // 1. Posterior and reparameterised z for every task; the context-free control holds z at
         // the prior mean, so the encoder neither runs nor learns.
         let context_free = nets.encoder.is_context_free();
-        let l = nets.encoder.latent_dim();
         let (z_values, post) = if context_free {
             (vec![0.0; t * l], None)
         } else {
@@ -418,7 +416,6 @@ impl Sac {
         // update, and the policy's forward on [s, z] (z detached, so its graph shares nothing
         // with the encoder's, and the forward reads neither the critics nor their optimiser).
         let x = critic_rows((&rl.obs, n), (&rl.actions, a), (&z_values, l), b);
-        let dims = StepDims { t, b, n, a, l };
         let ((q_loss, kl), pass) = rayon::join(
             || {
                 let y = self.critic_target(
@@ -459,16 +456,8 @@ impl Sac {
         rng: &mut Rng,
         device: &Device,
     ) -> StepStats {
-        let (t, b) = (batch.tasks, batch.rows);
-        let rl = &batch.rl;
-        let rows = t * b;
-        let dims = StepDims {
-            t,
-            b,
-            n: rl.obs.len() / rows.max(1),
-            a: rl.actions.len() / rows.max(1),
-            l: nets.encoder.latent_dim(),
-        };
+        let dims = StepDims::of(batch, nets.encoder.latent_dim());
+        let (t, rl) = (dims.t, &batch.rl);
         let z_values = if nets.encoder.is_context_free() {
             vec![0.0; t * dims.l]
         } else {
@@ -565,6 +554,21 @@ struct StepDims {
     n: usize,
     a: usize,
     l: usize,
+}
+
+impl StepDims {
+    /// The sizes of `batch` with latents of `l`.
+    fn of(batch: &StepBatch, l: usize) -> Self {
+        let (t, b) = (batch.tasks, batch.rows);
+        let rows = (t * b).max(1);
+        Self {
+            t,
+            b,
+            n: batch.rl.obs.len() / rows,
+            a: batch.rl.actions.len() / rows,
+            l,
+        }
+    }
 }
 
 /// The policy's training forward on the observations `obs` (z detached): on plain buffers when
