@@ -3,7 +3,7 @@
 
 mod common;
 
-use common::TINY;
+use common::{TINY, tiny_train};
 use csp_host::policies::PolicyKind;
 use csp_host::train::probe::{Probe, ProbeOptions};
 use csp_host::train::{TrainOptions, Trainer, run_config};
@@ -147,21 +147,10 @@ fn the_probe_refuses_what_it_cannot_train() {
 #[test]
 fn csp_probe_writes_its_files_and_leaves_the_donor_alone() {
     let run = tmp("donor");
-    let mut c = Command::new(env!("CARGO_BIN_EXE_csp"));
-    c.args([
-        "train",
-        "--env",
-        "cartpole-fl-ood",
-        "--policy",
-        "pearl",
-        "--seed",
-        "2",
-    ]);
-    c.args(["--quiet", "--threads", "1", "--out"]).arg(&run);
-    for s in TINY {
-        c.args(["--set", s]);
-    }
-    let o = c.output().unwrap();
+    let o = tiny_train("pearl", 2, &run)
+        .args(["--threads", "1"])
+        .output()
+        .unwrap();
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     let listing = |dir: &PathBuf| {
         let mut v: Vec<(String, Vec<u8>)> = std::fs::read_dir(dir)

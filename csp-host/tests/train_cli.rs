@@ -2,7 +2,7 @@
 
 mod common;
 
-use common::{TINY, metrics_without_wall};
+use common::{TINY, metrics_without_wall, tiny_train};
 use csp_host::envs::make_env;
 use csp_host::nn::rng::seeded;
 use csp_host::train::{RunDir, Trainer};
@@ -21,20 +21,8 @@ fn tmp(name: &str) -> PathBuf {
 }
 
 fn train(out: &Path, extra: &[&str]) -> std::process::Output {
-    let mut c = csp();
-    c.args([
-        "train",
-        "--env",
-        "cartpole-fl-ood",
-        "--policy",
-        "pearl",
-        "--seed",
-        "3",
-        "--quiet",
-        "--out",
-    ])
-    .arg(out);
-    for s in TINY.iter().chain(extra) {
+    let mut c = tiny_train("pearl", 3, out);
+    for s in extra {
         c.args(["--set", s]);
     }
     c.output().expect("csp runs")

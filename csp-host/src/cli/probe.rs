@@ -7,7 +7,7 @@ use crate::train::probe::{Probe, ProbeOptions, ProbeRow, csv};
 use crate::train::{RunDir, Trainer};
 use clap::Args;
 use indicatif::{ProgressBar, ProgressStyle};
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 
 const PROBE_HELP: &str = "\
 Examples:
@@ -81,8 +81,7 @@ pub fn probe(args: ProbeArgs) -> CliResult {
             args.policy
         )
     })?;
-    let same = |a: &std::path::Path, b: &std::path::Path| matches!((a.canonicalize(), b.canonicalize()), (Ok(x), Ok(y)) if x == y);
-    if same(&args.donor, &args.out) {
+    if same_folder(&args.donor, &args.out) {
         return Err("--out is the donor's folder; the probe never writes there".into());
     }
     let donor = Trainer::load(&RunDir::open(&args.donor))?;
@@ -122,7 +121,7 @@ pub fn probe(args: ProbeArgs) -> CliResult {
     let show = |v: Option<f64>| v.map_or_else(|| "-".into(), |x| format!("{x:.1}"));
     let rows = probe.run(|r: &ProbeRow| {
         bar.set_position(r.step as u64);
-        let q = r.terms.iter().find(|(n, _)| *n == "q_pi").map(|(_, v)| *v);
+        let q = r.term("q_pi");
         bar.set_message(format!(
             "test return {} | q_pi {}",
             show(r.test_return),
@@ -164,9 +163,7 @@ pub fn probe(args: ProbeArgs) -> CliResult {
         ("policy steps", "return"),
         &returns,
     )?;
-    let q = line("mean min Q of the policy's actions", &|r| {
-        r.terms.iter().find(|(n, _)| *n == "q_pi").map(|(_, v)| *v)
-    });
+    let q = line("mean min Q of the policy's actions", &|r| r.term("q_pi"));
     write_lines(
         out.path(),
         "probe-q",
@@ -183,4 +180,9 @@ pub fn probe(args: ProbeArgs) -> CliResult {
         args.out.display()
     )?;
     Ok(())
+}
+
+/// Do `a` and `b` name the same existing folder?
+fn same_folder(a: &Path, b: &Path) -> bool {
+    matches!((a.canonicalize(), b.canonicalize()), (Ok(x), Ok(y)) if x == y)
 }

@@ -64,6 +64,13 @@ pub struct ProbeRow {
     pub selected_paths: Option<f64>,
 }
 
+impl ProbeRow {
+    /// The block's mean of the term `name` (none in the row before the first step).
+    pub fn term(&self, name: &str) -> Option<f64> {
+        self.terms.iter().find(|(n, _)| *n == name).map(|(_, v)| *v)
+    }
+}
+
 /// A donor run with a fresh policy in place of its own.
 pub struct Probe {
     donor: Trainer,
@@ -287,8 +294,7 @@ pub fn csv(rows: &[ProbeRow]) -> String {
         ));
         for n in &names {
             out.push(',');
-            let v = r.terms.iter().find(|(m, _)| m == n).map(|(_, v)| *v);
-            out.push_str(&opt(v));
+            out.push_str(&opt(r.term(n)));
         }
         out.push('\n');
     }

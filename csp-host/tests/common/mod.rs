@@ -21,6 +21,25 @@ pub const TINY: &[&str] = &[
     "schedule.checkpoint_every=2",
 ];
 
+/// `csp train --quiet` of a [`TINY`] run of `policy` on cartpole-fl-ood with `seed` into `out`;
+/// more arguments can follow.
+pub fn tiny_train(policy: &str, seed: u64, out: &Path) -> std::process::Command {
+    let mut c = std::process::Command::new(env!("CARGO_BIN_EXE_csp"));
+    c.args([
+        "train",
+        "--env",
+        "cartpole-fl-ood",
+        "--policy",
+        policy,
+        "--quiet",
+    ]);
+    c.args(["--seed", &seed.to_string(), "--out"]).arg(out);
+    for s in TINY {
+        c.args(["--set", s]);
+    }
+    c
+}
+
 /// metrics.csv without the wall-clock column (the only one that depends on timing), one string
 /// per line.
 pub fn metrics_without_wall(dir: &Path) -> Vec<String> {
