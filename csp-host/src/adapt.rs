@@ -29,6 +29,10 @@ pub struct CrossMatrix {
     pub names: Vec<String>,
     /// `returns[i][j]`: mean return on task `tasks[i]` of the policy made for task `tasks[j]`.
     pub returns: Vec<Vec<f64>>,
+    /// Where the tasks form a one-parameter family (HalfCheetah's goal velocity, LunarLander's
+    /// gravity): the parameter's name and each row's value. The heatmap orders its rows and
+    /// columns by it, so that a policy that adapts shows as a band along the diagonal.
+    pub axis: Option<(String, Vec<f64>)>,
 }
 
 impl CrossMatrix {
@@ -87,6 +91,16 @@ impl CrossMatrix {
         s
     }
 
+    /// The rows (and columns) in the heatmap's order: by the family's parameter where
+    /// [`CrossMatrix::axis`] has one, else as run.
+    pub fn display_order(&self) -> Vec<usize> {
+        let mut order: Vec<usize> = (0..self.tasks.len()).collect();
+        if let Some((_, values)) = &self.axis {
+            order.sort_by(|&a, &b| values[a].total_cmp(&values[b]));
+        }
+        order
+    }
+
     /// Writes `<stem>.csv` and a heatmap `<stem>.png` / `<stem>.svg` (columns: the policy's
     /// task, rows: the task run; positions in [`CrossMatrix::tasks`]) into `dir`.
     pub fn write(&self, dir: &Path, stem: &str, title: &str) -> Result<(), AdaptError> {
@@ -97,18 +111,41 @@ impl CrossMatrix {
                 source,
             }
         })?;
-        let axis: Vec<f64> = (0..self.tasks.len()).map(|i| i as f64).collect();
+        let n = self.tasks.len();
+        let positions: Vec<f64> = (0..n).map(|i| i as f64).collect();
         let gain = self
             .mean_gain()
             .map_or(String::new(), |g| format!(", gain {g:.1}"));
+        let order = self.display_order();
+        let (axes, by) = match &self.axis {
+            Some((name, values)) if n > 0 => (
+                (
+                    format!("policy made for task, ranked by {name}"),
+                    format!("task run, ranked by {name}"),
+                ),
+                format!(
+                    ", {name} {:.2} to {:.2}",
+                    values[order[0]],
+                    values[order[n - 1]]
+                ),
+            ),
+            _ => (
+                ("policy made for task #".into(), "task run #".into()),
+                String::new(),
+            ),
+        };
+        let cells: Vec<Vec<f64>> = order
+            .iter()
+            .map(|&i| order.iter().map(|&j| self.returns[i][j]).collect())
+            .collect();
         write_heatmap(
             dir,
             stem,
-            &format!("{title}{gain}"),
-            ("policy made for task #", "task run #"),
-            &axis,
-            &axis,
-            &self.returns,
+            &format!("{title}{gain}{by}"),
+            (&axes.0, &axes.1),
+            &positions,
+            &positions,
+            &cells,
         )?;
         Ok(())
     }
@@ -228,6 +265,7 @@ fn cross_matrix(
     let episodes = episodes.max(1);
     let mut returns = Vec::with_capacity(tasks.len());
     let mut names = Vec::with_capacity(tasks.len());
+    let mut axis = one_parameter(env.tasks(), tasks);
     for (i, &task) in tasks.iter().enumerate() {
         env.set_task(task)?;
         names.push(env.tasks()[task].to_string());
@@ -242,11 +280,32 @@ fn cross_matrix(
         }
         returns.push(row);
     }
+    if tasks.is_empty() {
+        axis = None;
+    }
     Ok(CrossMatrix {
         tasks: tasks.to_vec(),
         names,
         returns,
+        axis,
     })
+}
+
+/// The name and the per-row values of the one parameter that `tasks` share, if each of them has
+/// exactly one and it is the same.
+fn one_parameter(all: &[crate::envs::Task], tasks: &[usize]) -> Option<(String, Vec<f64>)> {
+    let name = match all.get(*tasks.first()?)?.params.as_slice() {
+        [(name, _)] => name.clone(),
+        _ => return None,
+    };
+    let values = tasks
+        .iter()
+        .map(|&t| match all.get(t)?.params.as_slice() {
+            [(n, v)] if *n == name => Some(*v),
+            _ => None,
+        })
+        .collect::<Option<Vec<f64>>>()?;
+    Some((name, values))
 }
 
 /// Runs each of `tasks` with each of the bank's policies (`bank.policy(j)` was made for
@@ -315,6 +374,7 @@ mod tests {
                 vec![5.0, 1.0, 3.0],
                 vec![6.0, 6.0, 6.0],
             ],
+            axis: None,
         }
     }
 
@@ -332,8 +392,41 @@ mod tests {
             tasks: vec![1],
             names: vec!["x".into()],
             returns: vec![vec![3.0]],
+            axis: None,
         };
         assert_eq!((one.gain(0), one.mean_gain()), (None, None));
+    }
+
+    #[test]
+    fn a_one_parameter_family_orders_the_heatmap_by_its_parameter() {
+        let task = |id, params: &[(&str, f64)]| crate::envs::Task {
+            id,
+            params: params.iter().map(|(n, v)| (n.to_string(), *v)).collect(),
+        };
+        let goals = [
+            task(0, &[("goal_velocity", 2.0)]),
+            task(1, &[("goal_velocity", 0.5)]),
+            task(2, &[("goal_velocity", 1.0)]),
+        ];
+        let axis = one_parameter(&goals, &[0, 1, 2]);
+        assert_eq!(axis, Some(("goal_velocity".into(), vec![2.0, 0.5, 1.0])));
+        let m = CrossMatrix { axis, ..matrix() };
+        assert_eq!(m.display_order(), vec![1, 2, 0]);
+        // Several parameters, or not the same one: the tasks keep their order.
+        let two = [task(0, &[("force", 1.0), ("length", 0.5)])];
+        assert_eq!(one_parameter(&two, &[0]), None);
+        let mixed = [task(0, &[("a", 1.0)]), task(1, &[("b", 1.0)])];
+        assert_eq!(one_parameter(&mixed, &[0, 1]), None);
+        assert_eq!(matrix().display_order(), vec![0, 1, 2]);
+        // The CSV keeps the run's order either way.
+        assert_eq!(m.csv(), matrix().csv());
+        let dir = std::env::temp_dir().join(format!("csp-adapt-axis-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        m.write(&dir, "cross", "sorted").unwrap();
+        let svg = std::fs::read_to_string(dir.join("cross.svg")).unwrap();
+        assert!(svg.contains("by goal_velocity"), "{svg}");
+        assert!(svg.contains("goal_velocity 0.50 to 2.00"), "{svg}");
+        let _ = std::fs::remove_dir_all(dir);
     }
 
     #[test]

@@ -146,8 +146,18 @@ pub fn write_lines(
 /// One heatmap cell: x range, y range, value.
 type Cell = ((f64, f64), (f64, f64), f64);
 
+/// The heatmap's colour of a value at fraction `t` of the range: blue (low) to red (high).
+fn heat(t: f64) -> RGBColor {
+    RGBColor(
+        (255.0 * t) as u8,
+        (80.0 * (1.0 - (2.0 * t - 1.0).abs())) as u8,
+        (255.0 * (1.0 - t)) as u8,
+    )
+}
+
 /// A heatmap of `values[j][i]` over the grid `xs[i]` x `ys[j]`, written as `<stem>.svg` and
-/// `<stem>.png` into `dir` (blue = low, red = high; the colour bar's ends are printed in the title).
+/// `<stem>.png` into `dir`: blue is low and red is high, with a colour bar beside the cells; the
+/// range's ends are also printed in the title.
 pub fn write_heatmap(
     dir: &Path,
     stem: &str,
@@ -182,8 +192,51 @@ pub fn write_heatmap(
     {
         let e = |x: &dyn std::fmt::Display| PlotError::Draw(x.to_string());
         root.fill(&WHITE).map_err(|x| e(&x))?;
+        let (lo, hi) = lohi;
+        let (root, bar) = root.split_horizontally(root.dim_in_pixel().0 - 90);
+        // The colour scale: which colour is a high value and which a low one.
+        let mut scale = ChartBuilder::on(&bar)
+            .margin_top(40)
+            .margin_bottom(50)
+            .margin_right(10)
+            .y_label_area_size(55)
+            .build_cartesian_2d(0.0..1.0, lo..hi.max(lo + f64::EPSILON))
+            .map_err(|x| e(&x))?;
+        scale
+            .configure_mesh()
+            .disable_x_axis()
+            .disable_mesh()
+            .y_labels(6)
+            .y_label_style(("sans-serif", 12))
+            .y_label_formatter(&|v| {
+                // As many decimals as the range needs to tell its labels apart.
+                let span = (hi - lo).abs();
+                let decimals = if span >= 50.0 {
+                    0
+                } else if span >= 5.0 {
+                    1
+                } else {
+                    3
+                };
+                format!("{v:.decimals$}")
+            })
+            .draw()
+            .map_err(|x| e(&x))?;
+        const STEPS: usize = 64;
+        scale
+            .draw_series((0..STEPS).map(|k| {
+                let (a, b) = (k as f64 / STEPS as f64, (k + 1) as f64 / STEPS as f64);
+                let y = |t: f64| lo + t * (hi - lo);
+                Rectangle::new([(0.0, y(a)), (1.0, y(b))], heat((a + b) / 2.0).filled())
+            }))
+            .map_err(|x| e(&x))?;
         let mut chart = ChartBuilder::on(&root)
-            .caption(title, ("sans-serif", 18))
+            // A long title (a matrix's gain and its parameter's range) in a smaller font, so
+            // that it fits above the cells.
+            .caption(
+                title,
+                ("sans-serif", if title.len() > 64 { 14 } else { 18 }),
+            )
             .margin(10)
             .x_label_area_size(40)
             .y_label_area_size(60)
@@ -196,7 +249,6 @@ pub fn write_heatmap(
             .disable_mesh()
             .draw()
             .map_err(|x| e(&x))?;
-        let (lo, hi) = lohi;
         chart
             .draw_series(cells.iter().map(|&((x0, x1), (y0, y1), v)| {
                 let t = if hi > lo && v.is_finite() {
@@ -204,12 +256,7 @@ pub fn write_heatmap(
                 } else {
                     0.5
                 };
-                let c = RGBColor(
-                    (255.0 * t) as u8,
-                    (80.0 * (1.0 - (2.0 * t - 1.0).abs())) as u8,
-                    (255.0 * (1.0 - t)) as u8,
-                );
-                Rectangle::new([(x0, y0), (x1, y1)], c.filled())
+                Rectangle::new([(x0, y0), (x1, y1)], heat(t).filled())
             }))
             .map_err(|x| e(&x))?;
         root.present().map_err(|x| e(&x))?;
@@ -229,7 +276,7 @@ pub fn write_heatmap(
     );
     let mut svg = String::new();
     {
-        let root = SVGBackend::with_string(&mut svg, (640, 520)).into_drawing_area();
+        let root = SVGBackend::with_string(&mut svg, (730, 520)).into_drawing_area();
         paint(root, &title, axes, &cells, range, (lo, hi))?;
     }
     let svg_path = dir.join(format!("{stem}.svg"));
@@ -241,7 +288,7 @@ pub fn write_heatmap(
     let png_path = dir.join(format!("{stem}.png"));
     let tmp = crate::io::temporary_path(&png_path, Some("png"));
     {
-        let root = BitMapBackend::new(&tmp, (640, 520)).into_drawing_area();
+        let root = BitMapBackend::new(&tmp, (730, 520)).into_drawing_area();
         paint(root, &title, axes, &cells, range, (lo, hi))?;
     }
     std::fs::rename(&tmp, &png_path).map_err(|source| PlotError::Io {

@@ -175,6 +175,18 @@ fn a_contextual_run_crosses_its_contexts_and_its_bank_evaluates_alone() {
         s.contains("rollout-best-of-3: ") && s.contains("threshold: "),
         "{s}"
     );
+    // `--compare none` measures the chosen mask alone.
+    let s = ok(&csp()
+        .arg("export")
+        .arg(&run)
+        .args(["--compare", "none", "--episodes", "1", "--out"])
+        .arg(dir.join("alone.bin"))
+        .output()
+        .unwrap());
+    assert!(
+        s.contains("threshold: ") && !s.contains("bernoulli: ") && !s.contains("best-of-8: "),
+        "{s}"
+    );
     // The context reaches the formula: z differs per task, and so do the coefficients.
     let f = formulas(&bank);
     assert!(f.iter().any(|x| *x != f[0]), "{f:?}");

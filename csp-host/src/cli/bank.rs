@@ -65,7 +65,8 @@ pub struct ExportArgs {
     /// best return wins, and the reported returns come from other episodes).
     #[arg(long, default_value = "threshold")]
     mask: String,
-    /// Other mask choices to measure beside it (comma separated), for the report only.
+    /// Other mask choices to measure beside it (comma separated), for the report only; `none`
+    /// measures the chosen mask alone.
     #[arg(long, value_delimiter = ',', default_value = "bernoulli,best-of-8")]
     compare: Vec<String>,
     /// Episodes per return (agent and each compiled policy).
@@ -130,7 +131,11 @@ pub fn export(args: ExportArgs) -> CliResult {
         return Ok(());
     };
     let mut choices = vec![parse_choice(&args.mask)?];
-    for c in &args.compare {
+    for c in args
+        .compare
+        .iter()
+        .filter(|c| !c.is_empty() && c.as_str() != "none")
+    {
         let c = parse_choice(c)?;
         if !choices.contains(&c) {
             choices.push(c);
