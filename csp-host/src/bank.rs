@@ -35,6 +35,19 @@ pub enum BankError {
         /// A hint at what the file is instead.
         hint: String,
     },
+    /// The bank is full: its policies or its shared pools ([`HostBank`]'s capacity) hold no
+    /// more.
+    #[error(
+        "the bank is full at context {id}, after {policies} policies (a bank holds up to 128 \
+         policies sharing 8192 entries per pool): export fewer tasks (for example `--tasks test`) \
+         or a sparser policy (a smaller `csp.target_ratio`)"
+    )]
+    Full {
+        /// The context that did not fit.
+        id: u32,
+        /// How many policies the bank holds.
+        policies: usize,
+    },
     /// A policy could not be compiled into the bank.
     #[error("compiling context {id}: {source}")]
     Compile {
@@ -85,7 +98,15 @@ pub fn build_bank(
             let _ = values.push(*v);
         }
         bank.push_compiled(arch, Context { id: e.id, values }, &nets, action_maps)
-            .map_err(|source| BankError::Compile { id: e.id, source })?;
+            .map_err(|source| match source {
+                csp_core::CompileError::Capacity(
+                    csp_core::CapacityError::Pool | csp_core::CapacityError::Policies,
+                ) => BankError::Full {
+                    id: e.id,
+                    policies: bank.len(),
+                },
+                source => BankError::Compile { id: e.id, source },
+            })?;
     }
     Ok(bank)
 }
@@ -203,4 +224,45 @@ pub fn codegen(bank: &HostBank, lang: Lang) -> String {
     let mut out = String::new();
     csp_core::codegen::write(bank, lang, &mut out).expect("writing to a String cannot fail");
     out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use csp_core::ArchKind;
+
+    #[test]
+    fn a_full_bank_says_so_and_what_to_do() {
+        let arch = Arch::new(ArchKind::Arranged0, 17).unwrap();
+        let maps = [ActionMap::UNIT; 6];
+        let (w, b) = (arch.num_weights(), arch.num_biases());
+        let weights = vec![0.25f32; 6 * w];
+        // Every fifth weight: a HalfCheetah-sized policy with many paths.
+        let mask: Vec<bool> = (0..6 * w).map(|i| i % 5 == 0).collect();
+        let biases = vec![0.1f32; 6 * b];
+        let entries: Vec<BankEntry<'_>> = (0..128)
+            .map(|id| BankEntry {
+                id,
+                values: &[],
+                weights: &weights,
+                mask: &mask,
+                biases: &biases,
+            })
+            .collect();
+        // They fill the pools long before the 128 policies.
+        let Err(BankError::Full { id, policies }) = build_bank(&arch, &maps, &entries) else {
+            panic!("dense policies should fill the bank");
+        };
+        assert_eq!(id as usize, policies);
+        assert!(policies > 0 && policies < 128, "{policies}");
+        let message = BankError::Full { id, policies }.to_string();
+        assert!(message.contains("--tasks test"), "{message}");
+        // Fewer of them fit.
+        assert_eq!(
+            build_bank(&arch, &maps, &entries[..policies])
+                .unwrap()
+                .len(),
+            policies
+        );
+    }
 }
