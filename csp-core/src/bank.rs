@@ -218,6 +218,11 @@ pub struct PolicyBank<const P: usize, const N: usize> {
 pub type HostBank = PolicyBank<128, 8192>;
 
 impl<const P: usize, const N: usize> PolicyBank<P, N> {
+    /// How many policies the bank holds at most.
+    pub const POLICY_CAPACITY: usize = P;
+    /// How many entries each shared pool (programs, nodes, units, terms) holds at most.
+    pub const POOL_CAPACITY: usize = N;
+
     /// An empty bank for policies of `arch` with `n_actions` action dimensions.
     pub fn new(arch: Arch, n_actions: usize) -> Result<Self, CapacityError> {
         if n_actions == 0 || n_actions > MAX_ACTIONS {

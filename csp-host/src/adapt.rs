@@ -265,7 +265,7 @@ fn cross_matrix(
     let episodes = episodes.max(1);
     let mut returns = Vec::with_capacity(tasks.len());
     let mut names = Vec::with_capacity(tasks.len());
-    let mut axis = one_parameter(env.tasks(), tasks);
+    let axis = one_parameter(env.tasks(), tasks);
     for (i, &task) in tasks.iter().enumerate() {
         env.set_task(task)?;
         names.push(env.tasks()[task].to_string());
@@ -279,9 +279,6 @@ fn cross_matrix(
             row.push(r / episodes as f64);
         }
         returns.push(row);
-    }
-    if tasks.is_empty() {
-        axis = None;
     }
     Ok(CrossMatrix {
         tasks: tasks.to_vec(),

@@ -38,9 +38,11 @@ pub enum BankError {
     /// The bank is full: its policies or its shared pools ([`HostBank`]'s capacity) hold no
     /// more.
     #[error(
-        "the bank is full at context {id}, after {policies} policies (a bank holds up to 128 \
-         policies sharing 8192 entries per pool): export fewer tasks (for example `--tasks test`) \
-         or a sparser policy (a smaller `csp.target_ratio`)"
+        "the bank is full at context {id}, after {policies} policies (a bank holds up to {} \
+         policies sharing {} entries per pool): export fewer tasks (for example `--tasks test`) \
+         or a sparser policy (a smaller `csp.target_ratio`)",
+        HostBank::POLICY_CAPACITY,
+        HostBank::POOL_CAPACITY
     )]
     Full {
         /// The context that did not fit.
@@ -240,7 +242,7 @@ mod tests {
         // Every fifth weight: a HalfCheetah-sized policy with many paths.
         let mask: Vec<bool> = (0..6 * w).map(|i| i % 5 == 0).collect();
         let biases = vec![0.1f32; 6 * b];
-        let entries: Vec<BankEntry<'_>> = (0..128)
+        let entries: Vec<BankEntry<'_>> = (0..HostBank::POLICY_CAPACITY as u32)
             .map(|id| BankEntry {
                 id,
                 values: &[],
@@ -254,9 +256,16 @@ mod tests {
             panic!("dense policies should fill the bank");
         };
         assert_eq!(id as usize, policies);
-        assert!(policies > 0 && policies < 128, "{policies}");
+        assert!(
+            policies > 0 && policies < HostBank::POLICY_CAPACITY,
+            "{policies}"
+        );
         let message = BankError::Full { id, policies }.to_string();
         assert!(message.contains("--tasks test"), "{message}");
+        assert!(
+            message.contains("up to 128 policies sharing 8192 entries per pool"),
+            "{message}"
+        );
         // Fewer of them fit.
         assert_eq!(
             build_bank(&arch, &maps, &entries[..policies])
