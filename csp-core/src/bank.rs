@@ -217,6 +217,10 @@ pub struct PolicyBank<const P: usize, const N: usize> {
 /// exports with.
 pub type HostBank = PolicyBank<128, 8192>;
 
+/// A view of one policy of a [`HostBank`].
+pub type HostPolicyRef<'a> =
+    PolicyRef<'a, { HostBank::POLICY_CAPACITY }, { HostBank::POOL_CAPACITY }>;
+
 impl<const P: usize, const N: usize> PolicyBank<P, N> {
     /// How many policies the bank holds at most.
     pub const POLICY_CAPACITY: usize = P;

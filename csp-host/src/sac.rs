@@ -128,6 +128,22 @@ impl StepBatch {
             context,
         }
     }
+
+    /// Whether every value of the batch (observations, actions, rewards, terminals and context
+    /// rows) is finite.
+    pub fn is_finite(&self) -> bool {
+        let rl = &self.rl;
+        [
+            &rl.obs,
+            &rl.actions,
+            &rl.rewards,
+            &rl.next_obs,
+            &rl.terminals,
+            &self.context,
+        ]
+        .iter()
+        .all(|v| v.iter().all(|x| x.is_finite()))
+    }
 }
 
 /// The names of the loss terms every SAC step reports, in column order; the policy's own terms
@@ -156,6 +172,11 @@ impl StepStats {
     /// The value of the term `name`.
     pub fn get(&self, name: &str) -> Option<f32> {
         self.terms.iter().find(|(n, _)| *n == name).map(|(_, v)| *v)
+    }
+
+    /// The first term that is not finite, with its value: the networks have diverged.
+    pub fn first_non_finite(&self) -> Option<(&'static str, f32)> {
+        self.terms.iter().copied().find(|(_, v)| !v.is_finite())
     }
 }
 

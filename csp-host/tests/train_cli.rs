@@ -5,7 +5,7 @@ mod common;
 use common::{TINY, metrics_without_wall, tiny_train};
 use csp_host::envs::make_env;
 use csp_host::nn::rng::seeded;
-use csp_host::train::{RunDir, Trainer};
+use csp_host::train::{RunDir, TrainError, Trainer};
 use rand::Rng as _;
 use std::path::{Path, PathBuf};
 use std::process::Command;
@@ -263,6 +263,77 @@ fn errors_name_the_problem() {
         .output()
         .unwrap());
     let _ = std::fs::remove_dir_all(out);
+}
+
+/// A run whose networks diverge stops at the first non-finite loss, names it, and keeps the
+/// checkpoint it had: the NaN never reaches a saved file.
+#[test]
+fn a_diverging_run_stops_at_the_first_non_finite_loss_and_keeps_its_checkpoint() {
+    // Through the library: a finished tiny run (checkpoint at iteration 4), extended by two
+    // iterations, with the critics' output biases set to NaN.
+    let out = tmp("diverge");
+    ok(&train(&out, &[]));
+    let dir = RunDir::open(&out);
+    let mut t = Trainer::resume(&dir).unwrap();
+    t.extend(&dir, 6).unwrap();
+    let nets = t.agent.nets.as_mut().unwrap();
+    let mut poisoned = nets.state();
+    // The output layer's: a NaN in a hidden layer would be swallowed by the ReLU.
+    let output = poisoned.qf.last_mut().unwrap();
+    assert!(output.name.ends_with(".b2"), "{}", output.name);
+    output.values.fill(f32::NAN);
+    nets.load_state(&poisoned).unwrap();
+    let checkpoint = std::fs::read(out.join("checkpoint.bin")).unwrap();
+    let metrics = std::fs::read_to_string(out.join("metrics.csv")).unwrap();
+    let err = t.run(&dir, None, &mut |_| {}).unwrap_err();
+    let message = err.to_string();
+    match err {
+        TrainError::Diverged {
+            iteration,
+            step,
+            term,
+            value,
+            finite_batch,
+            checkpoint,
+        } => {
+            assert_eq!((iteration, step, term), (4, 0, "q_loss"), "{message}");
+            assert!(value.is_nan() && finite_batch, "{message}");
+            assert_eq!(checkpoint, Some(4), "{message}");
+        }
+        e => panic!("not a divergence: {e}"),
+    }
+    assert!(
+        message.starts_with("training diverged at iteration 4, gradient step 0: `q_loss` is NaN")
+            && message.contains("every value of its minibatch was finite")
+            && message.contains("keeps its checkpoint of iteration 4"),
+        "{message}"
+    );
+    assert_eq!(
+        std::fs::read(out.join("checkpoint.bin")).unwrap(),
+        checkpoint
+    );
+    assert_eq!(
+        std::fs::read_to_string(out.join("metrics.csv")).unwrap(),
+        metrics
+    );
+    // The checkpoint still resumes, at the iteration it was saved.
+    assert_eq!(Trainer::resume(&dir).unwrap().state.iteration, 4);
+
+    // Through the binary: a critic learning rate that throws the weights to 1e38 in one step.
+    let out2 = tmp("diverge-cli");
+    let o = train(&out2, &["sac.qf_lr=1e38"]);
+    assert!(!o.status.success());
+    let e = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(e.lines().count(), 1, "{e}");
+    assert!(
+        e.starts_with("error: training diverged at iteration 0, gradient step ")
+            && e.contains("the run folder has no checkpoint yet")
+            && e.contains("sac.qf_lr"),
+        "{e}"
+    );
+    assert!(!out2.join("checkpoint.bin").exists());
+    let _ = std::fs::remove_dir_all(out);
+    let _ = std::fs::remove_dir_all(out2);
 }
 
 #[test]

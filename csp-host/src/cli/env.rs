@@ -410,7 +410,7 @@ fn step_line(step: &envs::Step) -> String {
 fn play_policy(
     env: &mut dyn MetaEnv,
     mut obs: Vec<f32>,
-    policy: &csp_core::PolicyRef<'_, 128, 8192>,
+    policy: &csp_core::bank::HostPolicyRef<'_>,
     steps: usize,
     seed: u64,
     stop_on_done: bool,

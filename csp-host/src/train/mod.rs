@@ -139,6 +139,46 @@ pub enum TrainError {
     /// A probe that cannot run (`csp probe`).
     #[error("probe: {0}")]
     Probe(String),
+    /// A gradient step gave a non-finite loss: the networks have diverged. Nothing of the
+    /// iteration is recorded or saved.
+    #[error(
+        "training diverged at iteration {iteration}, gradient step {step}: `{term}` is {value} ({}); {}",
+        batch_note(*.finite_batch),
+        kept_note(*iteration, *.checkpoint)
+    )]
+    Diverged {
+        /// The iteration (from 0).
+        iteration: usize,
+        /// The gradient step within it (from 0).
+        step: usize,
+        /// The first non-finite loss term.
+        term: &'static str,
+        /// Its value.
+        value: f32,
+        /// Whether every value of the step's minibatch was finite (if not, the env's data).
+        finite_batch: bool,
+        /// The iteration of the run folder's checkpoint, if it has one.
+        checkpoint: Option<usize>,
+    },
+}
+
+fn batch_note(finite_batch: bool) -> &'static str {
+    if finite_batch {
+        "every value of its minibatch was finite"
+    } else {
+        "its minibatch holds non-finite values: the env's data"
+    }
+}
+
+fn kept_note(iteration: usize, checkpoint: Option<usize>) -> String {
+    let kept = match checkpoint {
+        Some(c) => format!("the run folder keeps its checkpoint of iteration {c}"),
+        None => "the run folder has no checkpoint yet".into(),
+    };
+    format!(
+        "nothing of iteration {iteration} is saved and {kept}; a smaller `sac.reward_scale`, \
+         `sac.qf_lr` or `sac.policy_lr` trains more gently"
+    )
 }
 
 /// What the progress callback sees after each iteration.
@@ -282,7 +322,7 @@ impl Trainer {
             // Schedules first: CSP's L1 ablation prunes its rollout policies from this point.
             policy.begin_iteration(it);
             self.collect()?;
-            metrics = self.train_steps();
+            metrics = self.train_steps()?;
         }
         let every = self.cfg.train.eval.every;
         let evaluated = (it + 1).is_multiple_of(every) || it + 1 == self.total_iterations();
@@ -362,8 +402,10 @@ impl Trainer {
         Ok(())
     }
 
-    /// The iteration's gradient steps; returns each loss term averaged over them, by name.
-    fn train_steps(&mut self) -> Vec<Metric> {
+    /// The iteration's gradient steps; returns each loss term averaged over them, by name, or
+    /// [`TrainError::Diverged`] at the first step whose loss is not finite (its `checkpoint` is
+    /// filled in by [`Trainer::run`]).
+    fn train_steps(&mut self) -> Result<Vec<Metric>, TrainError> {
         let steps = self.cfg.train.schedule.num_train_steps_per_itr;
         let policy = self.agent.policy.trainable_mut().expect("trained policy");
         let nets = self.agent.nets.as_mut().expect("trained policy has nets");
@@ -372,23 +414,36 @@ impl Trainer {
         // keeps them, with zeros.
         let mut sums: Vec<(&'static str, f64)> =
             step_terms(policy).into_iter().map(|n| (n, 0.0)).collect();
-        for _ in 0..steps {
+        for step in 0..steps {
             let s = &mut self.state;
             let buffers = (&s.rl_buffer, &s.enc_buffer);
             let batch = sample_batch(&self.cfg.train, buffers, &mut s.rng_train, ntrain);
             let sac = s.sac.as_mut().expect("trained policy has optimisers");
             let stats = sac.step(policy, nets, &batch, &mut s.rng_train, &self.device);
+            // A NaN spreads through every network within a step or two and then reaches the
+            // env as a NaN action; stopping here names the loss and keeps the checkpoint clean.
+            if let Some((term, value)) = stats.first_non_finite() {
+                return Err(TrainError::Diverged {
+                    iteration: s.iteration,
+                    step,
+                    term,
+                    value,
+                    finite_batch: batch.is_finite(),
+                    checkpoint: None,
+                });
+            }
             for ((_, acc), (_, v)) in sums.iter_mut().zip(&stats.terms) {
                 *acc += f64::from(*v);
             }
         }
         let n = steps.max(1) as f64;
-        sums.into_iter()
+        Ok(sums
+            .into_iter()
             .map(|(name, s)| Metric {
                 name: name.into(),
                 value: (s / n) as f32,
             })
-            .collect()
+            .collect())
     }
 
     /// Appends the iteration's row: losses, then the rollout policy's own report (CSP: its
@@ -574,13 +629,19 @@ impl Trainer {
         let total = self.total_iterations();
         let every = self.cfg.train.schedule.checkpoint_every;
         let mut done_here = 0;
+        let mut saved_at = dir.has(CHECKPOINT_FILE).then_some(self.state.iteration);
         while self.state.iteration < total {
-            let row = self.run_iteration(started)?;
+            let mut result = self.run_iteration(started);
+            if let Err(TrainError::Diverged { checkpoint, .. }) = &mut result {
+                *checkpoint = saved_at;
+            }
+            let row = result?;
             done_here += 1;
             let it = self.state.iteration;
             let last = it == total || stop_after == Some(done_here);
             dir.write_metrics(&self.state.metrics)?;
             if it.is_multiple_of(every) || last {
+                saved_at = Some(it);
                 self.save(dir, row.wall_seconds)?;
                 self.write_outputs(dir)?;
             }

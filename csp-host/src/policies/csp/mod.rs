@@ -37,6 +37,21 @@ pub use super::{LOG_STD_MAX, LOG_STD_MIN};
 /// The authors' epsilon inside the gumbel-sigmoid logs.
 const GUMBEL_EPS: f32 = 1e-20;
 
+/// The selector's log-odds inside the relaxed mask, `log(p + eps) - log(1 - p + eps)` of
+/// `p = sigmoid(x)`, and its derivative in `x`.
+///
+/// `1 - p` is formed before `eps` is added, in the authors' order. Where `p` rounds to 1 in
+/// `f32` (a logit above about 16.6) that keeps the log-odds finite (46.1) and the derivative 0;
+/// `(1 + eps) - p` would be 0 there, the log-odds infinite and the derivative `0 * inf = NaN`,
+/// which reached every network within a step. Elsewhere the two orders give the same bits.
+pub(crate) fn relaxed_log_odds(x: f32) -> (f32, f32) {
+    let p = 1.0 / (1.0 + (-x).exp());
+    let q = (1.0 - p) + GUMBEL_EPS;
+    let log_odds = (p + GUMBEL_EPS).ln() - q.ln();
+    let d = p * (1.0 - p) * (1.0 / (p + GUMBEL_EPS) + 1.0 / q);
+    (log_odds, d)
+}
+
 /// How paths are selected.
 #[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
 #[serde(rename_all = "lowercase")]
@@ -546,8 +561,9 @@ impl TrainPolicy for CspPolicy {
                 let kappa =
                     1.0 / temperature(self.iteration, self.cfg.hard_epoch, self.cfg.final_temp);
                 let p = activation::sigmoid(logits.clone());
+                // `(1 - p) + eps`, in this order: see `relaxed_log_odds`.
                 let logit_p = p.clone().add_scalar(GUMBEL_EPS).log()
-                    - p.neg().add_scalar(1.0 + GUMBEL_EPS).log();
+                    - p.neg().add_scalar(1.0).add_scalar(GUMBEL_EPS).log();
                 let samples: Vec<Tensor<3>> = (0..s)
                     .map(|_| {
                         let count = a * t * w;

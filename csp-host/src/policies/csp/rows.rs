@@ -22,7 +22,10 @@
 //! [`Op::apply_grad`]: csp_core::ops::Op::apply_grad
 //! [`Op::penalty_grad`]: csp_core::ops::Op::penalty_grad
 
-use super::{CspPolicy, GUMBEL_EPS, LOG_STD_MAX, LOG_STD_MIN, Selector, target_ratio, temperature};
+use super::{
+    CspPolicy, GUMBEL_EPS, LOG_STD_MAX, LOG_STD_MIN, Selector, relaxed_log_odds, target_ratio,
+    temperature,
+};
 use crate::nn::Parameters;
 use crate::nn::rng::{Rng, normals, uniforms};
 use crate::nn::{RowsTape, Wanted};
@@ -412,7 +415,12 @@ impl CspPolicy {
 
     /// Generated weights, biases and (path selector) logits for `z: [T, L]`, member-major
     /// `[A, T, ..]`, with the nets' tapes when `keep`.
-    fn generate_rows(&self, z: &[f32], tasks: usize, keep: bool) -> (Vec<RowsTape>, [Vec<f32>; 3]) {
+    pub(super) fn generate_rows(
+        &self,
+        z: &[f32],
+        tasks: usize,
+        keep: bool,
+    ) -> (Vec<RowsTape>, [Vec<f32>; 3]) {
         let with_score = self.cfg.selector == Selector::Path;
         let nets: Vec<_> = if with_score {
             vec![&self.constw, &self.constb, &self.score]
@@ -469,13 +477,7 @@ impl CspPolicy {
                 Selector::Path => {
                     let kappa =
                         1.0 / temperature(self.iteration, self.cfg.hard_epoch, self.cfg.final_temp);
-                    let logit_p: Vec<f32> = logits
-                        .iter()
-                        .map(|&x| {
-                            let p = sigmoid(x);
-                            (p + GUMBEL_EPS).ln() - (1.0 + GUMBEL_EPS - p).ln()
-                        })
-                        .collect();
+                    let logit_p: Vec<f32> = logits.iter().map(|&x| relaxed_log_odds(x).0).collect();
                     let mut soft = Vec::with_capacity(s * count);
                     for _ in 0..s {
                         let (u0, u1) = (uniforms(rng, count), uniforms(rng, count));
@@ -686,8 +688,7 @@ impl CspPolicy {
                         let x = tape.logits[i];
                         let p = sigmoid(x);
                         let dp_dx = p * (1.0 - p);
-                        let d_logit_p =
-                            dp_dx * (1.0 / (p + GUMBEL_EPS) + 1.0 / (1.0 + GUMBEL_EPS - p));
+                        let d_logit_p = relaxed_log_odds(x).1;
                         let mut g = 0.0f32;
                         for sample in 0..s {
                             // d mask = d w_eff * w_g.

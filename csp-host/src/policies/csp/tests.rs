@@ -301,10 +301,22 @@ fn fused_layers_match_burns_autodiff() {
 /// A policy of `arch` and sizes with the given selector settings, at iteration `iteration`.
 fn rows_case(
     arch: ArchKind,
+    dims: (usize, usize),
+    selector: Selector,
+    straight_through: bool,
+    iteration: usize,
+) -> CspPolicy {
+    rows_case_with_logits(arch, dims, selector, straight_through, iteration, 16.0)
+}
+
+/// [`rows_case`] with the selector's last-layer bias drawn from `±logit_bias / 2`.
+fn rows_case_with_logits(
+    arch: ArchKind,
     (obs_dim, action_dim): (usize, usize),
     selector: Selector,
     straight_through: bool,
     iteration: usize,
+    logit_bias: f32,
 ) -> CspPolicy {
     let cfg = CspConfig {
         arch,
@@ -327,10 +339,9 @@ fn rows_case(
     // Spread the selector's logits past the box bounds and the generated weights around the
     // L1 ablation's pruning threshold.
     for param in p.params_mut() {
-        // Logits around both box bounds (past about 17 the authors' log(p) saturates to NaN
-        // gradients, in the graph form too).
+        // Logits around both box bounds by default.
         let scale = if param.name() == "csp.score.b2" {
-            16.0
+            logit_bias
         } else {
             1.0
         };
@@ -423,6 +434,79 @@ fn rows_forward_and_backward_match_the_graph() {
                     p.name()
                 );
             }
+        }
+    }
+}
+
+/// Logits far past the box bounds, where `sigmoid` rounds to exactly 0 or 1 in f32: the relaxed
+/// mask's log-odds stay finite and so does every gradient, on plain buffers and in the graph.
+/// (With `(1 + eps) - p` instead of `(1 - p) + eps` a logit above about 16.6 gave an infinite
+/// log-odds and a NaN gradient, and a run at reward scale 5 on InvertedDoublePendulum diverged.)
+#[test]
+fn saturated_selector_logits_keep_every_gradient_finite() {
+    for (x, want) in [
+        (0.0f32, 0.0f32),
+        (17.0, 46.0517),
+        (40.0, 46.0517),
+        (-40.0, -40.0),
+    ] {
+        let (log_odds, d) = relaxed_log_odds(x);
+        assert!(
+            (log_odds - want).abs() <= 1e-3 * (1.0 + want.abs()) && d.is_finite(),
+            "log-odds at {x}: {log_odds} (want {want}), derivative {d}"
+        );
+    }
+    assert_eq!(relaxed_log_odds(40.0).1, 0.0, "p is exactly 1: no gradient");
+
+    let dev = train_device();
+    let (n, a, t, b) = (4, 2, 3, 5);
+    let mut policy =
+        rows_case_with_logits(ArchKind::Arranged0, (n, a), Selector::Path, false, 2, 80.0);
+    let mut rng = seeded(11, 1);
+    let obs: Vec<f32> = (0..t * b * n)
+        .map(|_| rng.random_range(-2.0..2.0))
+        .collect();
+    let z: Vec<f32> = (0..t * 5).map(|_| rng.random_range(-1.0..1.0)).collect();
+    let fwd = policy
+        .forward_train_rows(&obs, &z, t, &mut seeded(41, 0))
+        .expect("CSP has a rows forward");
+    let logits = policy.generate_rows(&z, t, false).1[2].clone();
+    assert!(
+        logits.iter().filter(|x| x.abs() > 20.0).count() > logits.len() / 2,
+        "most logits saturate"
+    );
+    let c: Vec<f32> = (0..fwd.action.len())
+        .map(|_| rng.random_range(-1.0..1.0))
+        .collect();
+    for g in policy
+        .backward_train_rows(&fwd, &c, 0.37)
+        .into_iter()
+        .flatten()
+    {
+        assert!(
+            g.iter().all(|v| v.is_finite()),
+            "a non-finite rows gradient"
+        );
+    }
+    let out = policy.forward_train(
+        tensor2(obs, t * b, n, &dev).reshape([t, b, n]),
+        tensor2(z, t, 5, &dev),
+        &mut seeded(41, 0),
+    );
+    let s = out.samples;
+    let mut loss = (out.action * crate::nn::tensor3(c, [s * t, b, a], &dev)).sum()
+        + out.log_prob.sum().mul_scalar(0.37);
+    for e in out.extra_losses {
+        loss = loss + e;
+    }
+    let grads = loss.backward();
+    for p in policy.params() {
+        if let Some(g) = p.grad(&grads) {
+            assert!(
+                g.iter().all(|v| v.is_finite()),
+                "graph gradient of {}",
+                p.name()
+            );
         }
     }
 }
