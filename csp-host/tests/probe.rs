@@ -144,6 +144,22 @@ fn the_probe_refuses_what_it_cannot_train() {
     assert!(err.to_string().contains("csp.grad_norm"), "{err}");
 }
 
+/// A fresh policy that diverges stops the probe at its first non-finite loss, named.
+#[test]
+fn a_diverging_probe_stops_with_an_error_that_names_the_step() {
+    let mut wild = options(PolicyKind::Pearl);
+    wild.overrides.push("sac.policy_lr=1e38".into());
+    let err = Probe::new(donor(), wild)
+        .unwrap()
+        .run(|_| {})
+        .expect_err("a learning rate of 1e38 diverges");
+    let e = err.to_string();
+    assert!(
+        e.starts_with("probe: the fresh policy diverged at step ") && e.contains("sac.policy_lr"),
+        "{e}"
+    );
+}
+
 #[test]
 fn csp_probe_writes_its_files_and_leaves_the_donor_alone() {
     let run = tmp("donor");

@@ -196,7 +196,7 @@ impl Probe {
             let mut done = 0;
             while done < self.opts.steps {
                 let block = self.opts.eval_every.min(self.opts.steps - done);
-                let terms = self.steps(done, block);
+                let terms = self.steps(done, block)?;
                 done += block;
                 let row = self.evaluate(done, terms)?;
                 progress(&row);
@@ -206,8 +206,13 @@ impl Probe {
         })
     }
 
-    /// `block` policy steps from step `first`; each term averaged over them.
-    fn steps(&mut self, first: usize, block: usize) -> Vec<(&'static str, f64)> {
+    /// `block` policy steps from step `first`; each term averaged over them, or an error at the
+    /// first step whose loss is not finite (the fresh policy diverged).
+    fn steps(
+        &mut self,
+        first: usize,
+        block: usize,
+    ) -> Result<Vec<(&'static str, f64)>, TrainError> {
         let per_itr = self.cfg.train.schedule.num_train_steps_per_itr.max(1);
         let ntrain = self.donor.env.num_train_tasks();
         let nets = self.agent.nets.as_ref().expect("the donor's critics");
@@ -225,6 +230,13 @@ impl Probe {
             let stats =
                 self.sac
                     .policy_step(policy, nets, &batch, &mut self.rng, &self.donor.device);
+            if let Some((term, value)) = stats.first_non_finite() {
+                return Err(TrainError::Probe(format!(
+                    "the fresh policy diverged at step {k}: `{term}` is {value} (every value of \
+                     its minibatch was {}finite); a smaller `sac.policy_lr` trains more gently",
+                    if batch.is_finite() { "" } else { "not " }
+                )));
+            }
             if sums.is_empty() {
                 sums = stats.terms.iter().map(|(n, _)| (*n, 0.0)).collect();
             }
@@ -233,7 +245,7 @@ impl Probe {
             }
         }
         let n = block.max(1) as f64;
-        sums.into_iter().map(|(name, s)| (name, s / n)).collect()
+        Ok(sums.into_iter().map(|(name, s)| (name, s / n)).collect())
     }
 
     /// The evaluation row at `step`.
