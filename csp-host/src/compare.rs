@@ -1,5 +1,6 @@
 //! `csp compare`: learning curves of several runs in one plot (mean and min-max band over the
-//! seeds of each policy), with reference lines, and a table of final returns and wall times.
+//! seeds of each policy and setting), with reference lines, and a table of final returns and
+//! wall times.
 
 use crate::config::RunConfig;
 use crate::plot::{PlotError, Series, write_curve};
@@ -36,6 +37,8 @@ pub enum CompareError {
 #[derive(Clone, Debug)]
 struct Run {
     policy: String,
+    /// The resolved training configuration, `section.key` and value.
+    settings: Vec<(String, String)>,
     seed: u64,
     /// `(iteration, env steps, test return)` of the evaluated iterations.
     points: Vec<(usize, f64, f64)>,
@@ -74,6 +77,7 @@ fn read_run(dir: &Path) -> Result<Run, CompareError> {
     };
     Ok(Run {
         policy,
+        settings: cfg.train.flat_values(),
         seed: cfg.seed,
         points,
         wall_seconds: wall,
@@ -111,7 +115,45 @@ pub fn compare(
         let r = read_run(dir)?;
         by_policy.entry(r.policy.clone()).or_default().push(r);
     }
-    compare_runs(&by_policy, references, title, out, stem)
+    compare_runs(&by_setting(by_policy), references, title, out, stem)
+}
+
+/// Splits each policy's runs by their resolved configurations: runs of one policy that differ
+/// in some keys (`sac.reward_scale` 1 against 5, say) become one group per setting, labelled
+/// `policy (key=value, ...)` with the keys that differ. Runs that differ only in their seed
+/// keep the policy's name. The context-free control is told apart by its name already.
+fn by_setting(by_policy: BTreeMap<String, Vec<Run>>) -> BTreeMap<String, Vec<Run>> {
+    const NAMED: &str = "encoder.context_free";
+    let mut out: BTreeMap<String, Vec<Run>> = BTreeMap::new();
+    for (policy, runs) in by_policy {
+        let differing: Vec<&str> = runs[0]
+            .settings
+            .iter()
+            .filter(|(k, v)| {
+                k != NAMED
+                    && runs.iter().any(|r| {
+                        r.settings.iter().find(|(k2, _)| k2 == k).map(|(_, v2)| v2) != Some(v)
+                    })
+            })
+            .map(|(k, _)| k.as_str())
+            .collect();
+        if differing.is_empty() {
+            out.insert(policy, runs);
+            continue;
+        }
+        let differing: Vec<String> = differing.into_iter().map(str::to_string).collect();
+        for mut r in runs {
+            let values: Vec<String> = differing
+                .iter()
+                .filter_map(|k| r.settings.iter().find(|(k2, _)| k2 == k))
+                .map(|(k, v)| format!("{k}={v}"))
+                .collect();
+            let label = format!("{policy} ({})", values.join(", "));
+            r.policy = label.clone();
+            out.entry(label).or_default().push(r);
+        }
+    }
+    out
 }
 
 /// [`compare`] with the groups given: each `(label, run folders)` is one curve with its band and

@@ -321,6 +321,25 @@ impl TrainConfig {
         Self::from_toml(preset_toml(env, preset)?)?.with_overrides(overrides)
     }
 
+    /// Every key, `section.key`, with its value as TOML writes it (`5.0`, `[128, 128]`, `true`),
+    /// in declaration order.
+    pub fn flat_values(&self) -> Vec<(String, String)> {
+        to_table(self)
+            .iter()
+            .flat_map(|(section, v)| {
+                let pairs: Vec<(String, String)> = v
+                    .as_table()
+                    .map(|t| {
+                        t.iter()
+                            .map(|(k, v)| (format!("{section}.{k}"), v.to_string()))
+                            .collect()
+                    })
+                    .unwrap_or_default();
+                pairs
+            })
+            .collect()
+    }
+
     /// The valid keys, `section.key`, in declaration order.
     pub fn keys() -> Vec<String> {
         to_table(&Self::default())

@@ -336,6 +336,39 @@ fn a_diverging_run_stops_at_the_first_non_finite_loss_and_keeps_its_checkpoint()
     let _ = std::fs::remove_dir_all(out2);
 }
 
+/// `csp compare` averages the seeds of one setting and gives runs of one policy with different
+/// settings a curve each, named by the keys that differ.
+#[test]
+fn compare_keeps_the_settings_of_one_policy_apart() {
+    let d = tmp("compare-settings");
+    let runs = [("s1", 1, "1"), ("s2", 2, "1"), ("r5", 1, "5")];
+    for (name, seed, scale) in runs {
+        let mut c = tiny_train("pearl", seed, &d.join(name));
+        c.args(["--set", &format!("sac.reward_scale={scale}")]);
+        ok(&c.output().unwrap());
+    }
+    let o = csp()
+        .arg("compare")
+        .args(runs.map(|(name, _, _)| d.join(name)))
+        .arg("--out")
+        .arg(d.join("out"))
+        .output()
+        .unwrap();
+    ok(&o);
+    let table = std::fs::read_to_string(d.join("out/compare.md")).unwrap();
+    let rows: Vec<&str> = table.lines().skip(2).collect();
+    assert_eq!(rows.len(), 2, "{table}");
+    assert!(
+        rows[0].starts_with("| pearl (sac.reward_scale=1.0) | 1, 2 |"),
+        "{table}"
+    );
+    assert!(
+        rows[1].starts_with("| pearl (sac.reward_scale=5.0) | 1 |"),
+        "{table}"
+    );
+    let _ = std::fs::remove_dir_all(d);
+}
+
 #[test]
 fn lqr_is_evaluated_with_the_protocol_and_eval_prints_per_task_returns() {
     let out = tmp("lqr");

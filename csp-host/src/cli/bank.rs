@@ -371,7 +371,9 @@ seeds with a min-max band, and the reference lines), <stem>.csv and <stem>.md (f
 per policy, mean ± std over seeds, and the mean wall time of a run)."
 )]
 pub struct CompareArgs {
-    /// Run folders (any mix of policies; seeds of the same policy are averaged).
+    /// Run folders (any mix of policies; seeds of the same policy and setting are averaged, and
+    /// runs of one policy whose settings differ get a curve per setting, named by the keys that
+    /// differ).
     #[arg(required = true)]
     runs: Vec<PathBuf>,
     /// A horizontal reference line, `LABEL=VALUE` (repeatable), e.g. `LQR=200`.
