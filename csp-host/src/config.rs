@@ -302,6 +302,15 @@ fn to_table<T: Serialize>(v: &T) -> toml::Table {
     }
 }
 
+/// A value as a person writes it: TOML's text, except that a float that came from an `f32`
+/// is written at `f32` precision (`0.05`, not `0.05000000074505806`).
+fn value_text(v: &toml::Value) -> String {
+    match v {
+        toml::Value::Float(f) if f64::from(*f as f32) == *f => format!("{:?}", *f as f32),
+        v => v.to_string(),
+    }
+}
+
 fn from_table<T: serde::de::DeserializeOwned>(t: toml::Table) -> Result<T, ConfigError> {
     toml::Value::Table(t)
         .try_into()
@@ -331,7 +340,7 @@ impl TrainConfig {
                     .as_table()
                     .map(|t| {
                         t.iter()
-                            .map(|(k, v)| (format!("{section}.{k}"), v.to_string()))
+                            .map(|(k, v)| (format!("{section}.{k}"), value_text(v)))
                             .collect()
                     })
                     .unwrap_or_default();

@@ -201,3 +201,22 @@ fn every_flat_key_maps_to_a_key() {
     }
     assert_eq!(keys.len(), FLAT_KEYS.len(), "every key has a flat name");
 }
+
+#[test]
+fn flat_values_list_every_key_with_its_value_as_written() {
+    let cfg = TrainConfig::resolve(
+        "hopper-params",
+        "standard",
+        &["csp.spls=0.05".into(), "sac.q_hidden=32,32".into()],
+    )
+    .unwrap();
+    let values = cfg.flat_values();
+    let keys: Vec<&str> = values.iter().map(|(k, _)| k.as_str()).collect();
+    assert_eq!(keys, TrainConfig::keys());
+    let get = |key: &str| &values.iter().find(|(k, _)| k == key).unwrap().1;
+    assert_eq!(get("csp.spls"), "0.05");
+    assert_eq!(get("sac.reward_scale"), "5.0");
+    assert_eq!(get("sac.q_hidden"), "[32, 32]");
+    assert_eq!(get("schedule.num_iterations"), "80");
+    assert_eq!(get("encoder.context_free"), "false");
+}
