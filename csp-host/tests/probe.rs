@@ -236,4 +236,7 @@ fn csp_probe_writes_its_files_and_leaves_the_donor_alone() {
         err.starts_with("error:") && err.contains("unknown policy"),
         "{err}"
     );
+    for d in [run, out] {
+        let _ = std::fs::remove_dir_all(d);
+    }
 }

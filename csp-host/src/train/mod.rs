@@ -162,7 +162,8 @@ pub enum TrainError {
     },
 }
 
-fn batch_note(finite_batch: bool) -> &'static str {
+/// Where a divergence came from, as the error lines say it: the networks or the env's data.
+pub(crate) fn batch_note(finite_batch: bool) -> &'static str {
     if finite_batch {
         "every value of its minibatch was finite"
     } else {

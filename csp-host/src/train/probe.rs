@@ -232,9 +232,9 @@ impl Probe {
                     .policy_step(policy, nets, &batch, &mut self.rng, &self.donor.device);
             if let Some((term, value)) = stats.first_non_finite() {
                 return Err(TrainError::Probe(format!(
-                    "the fresh policy diverged at step {k}: `{term}` is {value} (every value of \
-                     its minibatch was {}finite); a smaller `sac.policy_lr` trains more gently",
-                    if batch.is_finite() { "" } else { "not " }
+                    "the fresh policy diverged at step {k}: `{term}` is {value} ({}); a smaller \
+                     `sac.policy_lr` trains more gently",
+                    super::batch_note(batch.is_finite())
                 )));
             }
             if sums.is_empty() {

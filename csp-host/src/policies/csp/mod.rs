@@ -37,19 +37,25 @@ pub use super::{LOG_STD_MAX, LOG_STD_MIN};
 /// The authors' epsilon inside the gumbel-sigmoid logs.
 const GUMBEL_EPS: f32 = 1e-20;
 
-/// The selector's log-odds inside the relaxed mask, `log(p + eps) - log(1 - p + eps)` of
-/// `p = sigmoid(x)`, and its derivative in `x`.
+/// The logistic function, `1 / (1 + exp(-x))`: the selector's probability of a path.
+pub(crate) fn sigmoid(x: f32) -> f32 {
+    1.0 / (1.0 + (-x).exp())
+}
+
+/// The selector's log-odds inside the relaxed mask, `log(p + eps) - log(1 - p + eps)`, of a
+/// path's probability `p = sigmoid(x)`.
 ///
 /// `1 - p` is formed before `eps` is added, in the authors' order. Where `p` rounds to 1 in
-/// `f32` (a logit above about 16.6) that keeps the log-odds finite (46.1) and the derivative 0;
-/// `(1 + eps) - p` would be 0 there, the log-odds infinite and the derivative `0 * inf = NaN`,
+/// `f32` (a logit above about 16.6) that keeps the log-odds finite (46.1) and its slope 0;
+/// `(1 + eps) - p` would be 0 there, the log-odds infinite and the slope `0 * inf = NaN`,
 /// which reached every network within a step. Elsewhere the two orders give the same bits.
-pub(crate) fn relaxed_log_odds(x: f32) -> (f32, f32) {
-    let p = 1.0 / (1.0 + (-x).exp());
-    let q = (1.0 - p) + GUMBEL_EPS;
-    let log_odds = (p + GUMBEL_EPS).ln() - q.ln();
-    let d = p * (1.0 - p) * (1.0 / (p + GUMBEL_EPS) + 1.0 / q);
-    (log_odds, d)
+pub(crate) fn relaxed_log_odds(p: f32) -> f32 {
+    (p + GUMBEL_EPS).ln() - ((1.0 - p) + GUMBEL_EPS).ln()
+}
+
+/// The derivative of [`relaxed_log_odds`]`(sigmoid(x))` in the logit `x`, from `p = sigmoid(x)`.
+pub(crate) fn relaxed_log_odds_slope(p: f32) -> f32 {
+    p * (1.0 - p) * (1.0 / (p + GUMBEL_EPS) + 1.0 / ((1.0 - p) + GUMBEL_EPS))
 }
 
 /// How paths are selected.

@@ -23,8 +23,8 @@
 //! [`Op::penalty_grad`]: csp_core::ops::Op::penalty_grad
 
 use super::{
-    CspPolicy, GUMBEL_EPS, LOG_STD_MAX, LOG_STD_MIN, Selector, relaxed_log_odds, target_ratio,
-    temperature,
+    CspPolicy, GUMBEL_EPS, LOG_STD_MAX, LOG_STD_MIN, Selector, relaxed_log_odds,
+    relaxed_log_odds_slope, sigmoid, target_ratio, temperature,
 };
 use crate::nn::Parameters;
 use crate::nn::rng::{Rng, normals, uniforms};
@@ -35,10 +35,6 @@ use crate::policies::{
 use csp_core::arch::{Arch, Layer};
 use csp_core::ops::Op;
 use rayon::prelude::*;
-
-fn sigmoid(x: f32) -> f32 {
-    1.0 / (1.0 + (-x).exp())
-}
 
 /// What one symbolic network's forward keeps, column-major (one column of `rows` values each):
 /// every value slot, and per linear unit the derivative of its operator's output and of the
@@ -477,7 +473,10 @@ impl CspPolicy {
                 Selector::Path => {
                     let kappa =
                         1.0 / temperature(self.iteration, self.cfg.hard_epoch, self.cfg.final_temp);
-                    let logit_p: Vec<f32> = logits.iter().map(|&x| relaxed_log_odds(x).0).collect();
+                    let logit_p: Vec<f32> = logits
+                        .iter()
+                        .map(|&x| relaxed_log_odds(sigmoid(x)))
+                        .collect();
                     let mut soft = Vec::with_capacity(s * count);
                     for _ in 0..s {
                         let (u0, u1) = (uniforms(rng, count), uniforms(rng, count));
@@ -688,7 +687,7 @@ impl CspPolicy {
                         let x = tape.logits[i];
                         let p = sigmoid(x);
                         let dp_dx = p * (1.0 - p);
-                        let d_logit_p = relaxed_log_odds(x).1;
+                        let d_logit_p = relaxed_log_odds_slope(p);
                         let mut g = 0.0f32;
                         for sample in 0..s {
                             // d mask = d w_eff * w_g.

@@ -450,13 +450,20 @@ fn saturated_selector_logits_keep_every_gradient_finite() {
         (40.0, 46.0517),
         (-40.0, -40.0),
     ] {
-        let (log_odds, d) = relaxed_log_odds(x);
+        let (log_odds, d) = (
+            relaxed_log_odds(sigmoid(x)),
+            relaxed_log_odds_slope(sigmoid(x)),
+        );
         assert!(
             (log_odds - want).abs() <= 1e-3 * (1.0 + want.abs()) && d.is_finite(),
             "log-odds at {x}: {log_odds} (want {want}), derivative {d}"
         );
     }
-    assert_eq!(relaxed_log_odds(40.0).1, 0.0, "p is exactly 1: no gradient");
+    assert_eq!(
+        relaxed_log_odds_slope(sigmoid(40.0)),
+        0.0,
+        "p is exactly 1: no gradient"
+    );
 
     let dev = train_device();
     let (n, a, t, b) = (4, 2, 3, 5);
