@@ -258,14 +258,15 @@ fn mismatch(env_id: &str, why: String) -> CheckError {
 }
 
 /// The full agent of the run in `dir` on each test task with each test task's inferred z: z is
-/// inferred per task as `csp export` does (context collected with the protocol, one posterior
-/// sample), then every task runs `episodes` deterministic episodes on every task's z. The LQR
+/// inferred per task as `csp export` does (context collected with the protocol as `source` says,
+/// one posterior sample), then every task runs `episodes` deterministic episodes on every task's z. The LQR
 /// oracle, which reads the task instead of inferring it, runs every task with every task's
 /// controller.
 pub fn cross_run(
     dir: &Path,
     episodes: usize,
     seed: u64,
+    source: crate::export::ContextSource,
 ) -> Result<(crate::adapt::CrossMatrix, Option<crate::adapt::Posteriors>), CheckError> {
     use crate::adapt::{CrossBy, Posteriors, agent_cross};
     let LoadedAgent {
@@ -303,8 +304,14 @@ pub fn cross_run(
     for &task in &tasks {
         env.set_task(task)?;
         names.push(env.tasks()[task].to_string());
-        let (z, _, belief) =
-            crate::export::posterior_sample(env.as_mut(), actor, &nets.encoder, t, &mut rng)?;
+        let (z, _, belief) = crate::export::posterior_sample(
+            env.as_mut(),
+            actor,
+            &nets.encoder,
+            t,
+            source,
+            &mut rng,
+        )?;
         zs.push(z);
         beliefs.push(belief);
     }

@@ -41,6 +41,21 @@ pub enum TaskSet {
     All,
 }
 
+/// Which online context a task's posterior is inferred from before its policy is made.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+#[non_exhaustive]
+pub enum ContextSource {
+    /// The evaluation protocol's exploration alone: `eval.num_exp_traj_eval` trajectories, each
+    /// on a fresh prior sample of z.
+    #[default]
+    Exploration,
+    /// The evaluation protocol's whole online context: the exploration trajectories, then
+    /// trajectories on posterior samples (the posterior inferred again after each) until
+    /// `eval.num_steps_per_eval` steps (and at least the exploration), as `csp eval` and the
+    /// trainer's evaluation collect it.
+    Protocol,
+}
+
 /// How the exported mask is chosen (see the module docs).
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum MaskChoice {
@@ -201,6 +216,7 @@ pub fn export_run(
     episodes: usize,
     seed: u64,
     agent_cross: bool,
+    source: ContextSource,
 ) -> Result<(Box<HostBank>, ExportReport), ExportError> {
     let CspAgent {
         cfg,
@@ -229,7 +245,8 @@ pub fn export_run(
         env.set_task(task)?;
         let task_def = env.tasks()[task].clone();
         // Collect context as the protocol does, with the agent itself.
-        let (z, context, belief) = posterior_sample(env.as_mut(), &mut csp, encoder, &t, &mut rng)?;
+        let (z, context, belief) =
+            posterior_sample(env.as_mut(), &mut csp, encoder, &t, source, &mut rng)?;
         beliefs.push(belief);
         // The full agent on the posterior z.
         let mut agent = 0.0;
@@ -343,26 +360,41 @@ pub fn export_run(
 }
 
 /// Collects context on the env's current task as the evaluation protocol does (trajectories with
-/// deterministic actions, z resampled from the prior after each, `num_exp_traj_eval` of them),
-/// infers the posterior from the whole online context and samples z from it. Returns z, the
-/// context and the posterior.
+/// deterministic actions; `source` says how many and on which z), infers the posterior from the
+/// whole online context and samples z from it. Returns z, the context and the posterior.
 pub(crate) fn posterior_sample(
     env: &mut dyn MetaEnv,
     policy: &mut dyn Actor,
     encoder: &crate::pearl::encoder::ContextEncoder,
     t: &crate::config::TrainConfig,
+    source: ContextSource,
     rng: &mut Rng,
 ) -> Result<(Vec<f32>, Batch, Belief), TrainError> {
-    let prior = encoder.prior();
-    policy.set_rollout_z(&prior.sample(rng), rng);
+    let rows = |c: &Batch| c.context_rows(t.encoder.use_next_obs_in_context);
+    let mut belief = encoder.prior();
+    policy.set_rollout_z(&belief.sample(rng), rng);
     let mut context = Batch::default();
-    for _ in 0..t.eval.num_exp_traj_eval {
+    let (mut trajectories, mut steps) = (0, 0);
+    loop {
         let path =
             rollout(env, policy, t.collect.max_path_length, true, rng).map_err(TrainError::from)?;
         path.transitions.iter().for_each(|tr| context.push(tr));
-        policy.set_rollout_z(&prior.sample(rng), rng);
+        (trajectories, steps) = (trajectories + 1, steps + path.len());
+        let explored = trajectories >= t.eval.num_exp_traj_eval;
+        // The protocol's order: a sample of the current belief after every trajectory, then,
+        // once the exploration is done, the posterior of everything so far.
+        policy.set_rollout_z(&belief.sample(rng), rng);
+        match source {
+            ContextSource::Exploration if explored => break,
+            ContextSource::Protocol if explored && steps >= t.eval.num_steps_per_eval => break,
+            _ => {}
+        }
+        if explored {
+            belief = encoder.belief(&rows(&context));
+            policy.set_rollout_z(&belief.sample(rng), rng);
+        }
     }
-    let posterior = encoder.belief(&context.context_rows(t.encoder.use_next_obs_in_context));
+    let posterior = encoder.belief(&rows(&context));
     Ok((posterior.sample(rng), context, posterior))
 }
 
@@ -621,6 +653,8 @@ pub struct SweepSpec {
     pub episodes: usize,
     /// Seed of the context collection, masks and episodes.
     pub seed: u64,
+    /// Which online context each point's posterior is inferred from.
+    pub context: ContextSource,
 }
 
 /// Sweeps a CSP run over a grid of one or two task parameters: at each point the task is made,
@@ -669,7 +703,8 @@ pub fn sweep(dir: &Path, spec: &SweepSpec) -> Result<Vec<SweepPoint>, ExportErro
             .collect();
         let task = env_spec.task_from_json(&serde_json::Value::Object(obj))?;
         env.set_task_params(&task)?;
-        let (z, context, _) = posterior_sample(env.as_mut(), &mut csp, encoder, &t, &mut rng)?;
+        let (z, context, _) =
+            posterior_sample(env.as_mut(), &mut csp, encoder, &t, spec.context, &mut rng)?;
         let g = csp.generate(&z);
         let judge = MaskJudge {
             states: &context.obs,

@@ -72,6 +72,25 @@ fn cross_rows(path: &Path) -> Vec<(usize, Vec<f64>, f64, f64, f64)> {
         .collect()
 }
 
+/// Each task's posterior variances from a `posteriors.csv` (columns `var_0`, `var_1`, ...).
+fn posterior_variances(path: &Path) -> Vec<Vec<f64>> {
+    let text = std::fs::read_to_string(path).unwrap();
+    let mut lines = text.lines();
+    let header: Vec<&str> = lines.next().unwrap().split(',').collect();
+    let vars = header.iter().filter(|h| h.starts_with("var_")).count();
+    assert!(vars > 0, "{header:?}");
+    lines
+        .map(|l| {
+            // The parameters column is quoted and holds no comma.
+            let f: Vec<&str> = l.split(',').collect();
+            f[f.len() - vars..]
+                .iter()
+                .map(|v| v.parse::<f64>().unwrap())
+                .collect()
+        })
+        .collect()
+}
+
 /// The formula lines of `csp show`, per context.
 fn formulas(bank: &Path) -> Vec<String> {
     let s = ok(&csp()
@@ -187,6 +206,48 @@ fn a_contextual_run_crosses_its_contexts_and_its_bank_evaluates_alone() {
         s.contains("threshold: ") && !s.contains("bernoulli: ") && !s.contains("best-of-8: "),
         "{s}"
     );
+    // With the protocol's whole online context (the exploration, then trajectories on posterior
+    // samples up to `eval.num_steps_per_eval` steps) each posterior is inferred from more
+    // transitions than from the exploration alone. The encoder's posterior is a product of one
+    // Gaussian factor per transition, so it is narrower. The first task's exploration
+    // trajectories are the same in both (the same seed, nothing drawn before them), so there
+    // every dimension's variance is strictly smaller; later tasks start from other random states.
+    let protocol = dir.join("cross-protocol");
+    let s = ok(&csp()
+        .arg("export")
+        .arg(&run)
+        .args([
+            "--context",
+            "protocol",
+            "--compare",
+            "none",
+            "--episodes",
+            "1",
+        ])
+        .arg("--out")
+        .arg(dir.join("protocol.bin"))
+        .arg("--cross")
+        .arg(&protocol)
+        .output()
+        .unwrap());
+    assert!(s.contains("threshold: "), "{s}");
+    let (explored, whole) = (
+        posterior_variances(&cross.join("posteriors.csv")),
+        posterior_variances(&protocol.join("posteriors.csv")),
+    );
+    assert_eq!((explored.len(), whole.len()), (10, 10));
+    assert!(
+        whole[0].iter().zip(&explored[0]).all(|(w, e)| w < e),
+        "first task: {:?} against {:?}",
+        whole[0],
+        explored[0]
+    );
+    let mean = |v: &[Vec<f64>]| v.iter().flatten().sum::<f64>() / v.len() as f64;
+    assert!(
+        mean(&whole) < mean(&explored),
+        "{whole:?} against {explored:?}"
+    );
+
     // The context reaches the formula: z differs per task, and so do the coefficients.
     let f = formulas(&bank);
     assert!(f.iter().any(|x| *x != f[0]), "{f:?}");

@@ -14,6 +14,7 @@ Examples:
   csp export runs/csp-s0 --tasks test --out bank.bin
   csp export runs/csp-s0 --mask best-of-8 --compare threshold,rollout-best-of-8 --out bank.bin
   csp export runs/csp-s0 --out bank.bin --cross results/cross
+  csp export runs/csp-s0 --context protocol --episodes 10 --out bank.bin
   csp export runs/csp-s0 --adapter adapter.bin
 
 For each task the agent collects context as the evaluation protocol does, infers z, and the
@@ -21,8 +22,10 @@ generator and selector give the coefficients and the mask; csp-core compiles the
 paths. Each compiled policy then runs on its own task beside the full agent, and the table shows
 both returns. Every task is also run with every other task's exported policy: the `gain` column
 is the own policy's return minus the mean of the others' on that task (the adaptation gain; near
-zero means the context changes nothing that matters). The bank file is written atomically; an
-existing file is only replaced on success.
+zero means the context changes nothing that matters). With `--context protocol` the context
+goes on past the exploration with trajectories on posterior samples (the posterior inferred again
+after each) until `eval.num_steps_per_eval` steps, as `csp eval` and the trainer's evaluation
+collect it. The bank file is written atomically; an existing file is only replaced on success.
 
 --adapter writes the agent's context encoder, parameter generator and path selector instead (or
 as well, with --out): what a device needs to infer a new task from its own transitions and build
@@ -37,6 +40,28 @@ pub enum TasksArg {
     Train,
     /// All tasks.
     All,
+}
+
+/// Which online context `--context` infers each task's posterior from.
+#[derive(Clone, Copy, Debug, Default, ValueEnum)]
+pub enum ContextArg {
+    /// The protocol's exploration trajectories alone (`eval.num_exp_traj_eval`, each on a fresh
+    /// prior sample of z).
+    #[default]
+    Exploration,
+    /// The protocol's whole online context: the exploration, then trajectories on posterior
+    /// samples (inferred again after each) until `eval.num_steps_per_eval` steps, as `csp eval`
+    /// scores a run.
+    Protocol,
+}
+
+impl From<ContextArg> for crate::export::ContextSource {
+    fn from(c: ContextArg) -> Self {
+        match c {
+            ContextArg::Exploration => Self::Exploration,
+            ContextArg::Protocol => Self::Protocol,
+        }
+    }
 }
 
 /// How `csp export --adapter` stores the weights.
@@ -75,6 +100,12 @@ pub struct ExportArgs {
     /// Seed of the export's context collection, mask samples and episodes.
     #[arg(long, default_value_t = 0)]
     seed: u64,
+    /// Which online context each task's posterior is inferred from: `exploration` (the
+    /// protocol's exploration trajectories on prior samples of z) or `protocol` (then also
+    /// trajectories on posterior samples until `eval.num_steps_per_eval` steps, as `csp eval`
+    /// scores a run).
+    #[arg(long, value_enum, default_value = "exploration")]
+    context: ContextArg,
     /// Output bank file.
     #[arg(long, value_name = "FILE")]
     out: Option<PathBuf>,
@@ -153,6 +184,7 @@ pub fn export(args: ExportArgs) -> CliResult {
         args.episodes,
         args.seed,
         args.cross.is_some(),
+        args.context.into(),
     )?;
     write_bank(&out, &bank)?;
     let names: Vec<String> = choices.iter().map(MaskChoice::name).collect();
@@ -551,6 +583,10 @@ pub struct SweepArgs {
     /// Seed of the context collection, masks and episodes.
     #[arg(long, default_value_t = 0)]
     seed: u64,
+    /// Which online context each point's posterior is inferred from (as `csp export
+    /// --context`).
+    #[arg(long, value_enum, default_value = "exploration")]
+    context: ContextArg,
     /// Output folder.
     #[arg(long, value_name = "DIR")]
     out: PathBuf,
@@ -588,6 +624,7 @@ pub fn sweep(args: SweepArgs) -> CliResult {
         action_dim: args.action_dim,
         episodes: args.episodes.max(1),
         seed: args.seed,
+        context: args.context.into(),
     };
     let points = crate::export::sweep(&args.run, &spec)?;
     std::fs::create_dir_all(&args.out)?;

@@ -215,6 +215,10 @@ pub struct ReportArgs {
     /// Episodes per return of the exports, and per cell of the cross matrices.
     #[arg(long, default_value_t = 3, value_parser = clap::value_parser!(u64).range(1..))]
     episodes: u64,
+    /// Which online context each task's z is inferred from, in the exports and the full
+    /// agent's cross matrices (as `csp export --context`).
+    #[arg(long, value_enum, default_value = "exploration")]
+    context: crate::cli::bank::ContextArg,
 }
 
 /// Runs `csp grid ...`.
@@ -590,6 +594,7 @@ fn report_cmd(a: ReportArgs) -> CliResult {
             episodes: a.episodes as usize,
             seed: 0,
         }),
+        context: a.context.into(),
         cross_episodes: (!a.no_cross).then_some(a.episodes as usize),
     };
     let mut write_err = None;

@@ -182,6 +182,10 @@ pub struct EvalArgs {
     /// the seed of the run that made the bank, so that its contexts find their tasks.
     #[arg(long, default_value_t = 0)]
     seed: u64,
+    /// With --cross: which online context each task's z is inferred from (as `csp export
+    /// --context`).
+    #[arg(long, value_enum, default_value = "exploration", requires = "cross")]
+    context: crate::cli::bank::ContextArg,
     /// Print the result as one JSON object instead of a table.
     #[arg(long)]
     json: bool,
@@ -286,7 +290,8 @@ pub fn eval(args: EvalArgs) -> CliResult {
     let r = evaluate_run(dir, args.num_evals)?;
     let cross = match &args.cross {
         Some(out) => {
-            let (m, posteriors) = crate::eval::cross_run(dir, args.episodes, args.seed)?;
+            let (m, posteriors) =
+                crate::eval::cross_run(dir, args.episodes, args.seed, args.context.into())?;
             std::fs::create_dir_all(out)?;
             m.write(out, "cross-agent", "full agent, z of the task: return")?;
             if let Some(p) = &posteriors {

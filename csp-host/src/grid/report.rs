@@ -26,6 +26,8 @@ pub struct ReportOptions {
     /// per cell (`None`: no cross). The full agent's matrix is made for every policy with a
     /// context; an exported CSP bank's matrix comes with its export.
     pub cross_episodes: Option<usize>,
+    /// Which online context each task's z is inferred from, in the exports and the crosses.
+    pub context: crate::export::ContextSource,
 }
 
 /// The export of the report's CSP runs (as `csp export --tasks test`).
@@ -213,6 +215,7 @@ pub fn report(
                     e.episodes,
                     e.seed,
                     opts.cross_episodes.is_some(),
+                    opts.context,
                 )
                 .map_err(|source| GridError::Export {
                     run: s.name.clone(),
@@ -244,13 +247,16 @@ pub fn report(
                 (opts.cross_episodes, exported, s.policy == "lqr")
             {
                 on_run(&s.name);
-                let (m, posteriors) =
-                    crate::eval::cross_run(&run_dir, episodes, 0).map_err(|source| {
-                        GridError::Cross {
-                            run: s.name.clone(),
-                            source: Box::new(source),
-                        }
-                    })?;
+                let (m, posteriors) = crate::eval::cross_run(
+                    &run_dir,
+                    episodes,
+                    0,
+                    crate::export::ContextSource::default(),
+                )
+                .map_err(|source| GridError::Cross {
+                    run: s.name.clone(),
+                    source: Box::new(source),
+                })?;
                 row.agent_gain = m.mean_gain();
                 row.posterior_separation = posteriors.and_then(|p| p.separation());
                 write_cross(&m, "agent", &format!("{}: full agent", s.name))?;
