@@ -14,8 +14,8 @@
 use crate::config::{ConfigError, check};
 use crate::nn::rng::Rng;
 use crate::nn::{
-    Adam, AdamConfig, AdamState, Device, Ensemble, MlpInit, NamedValues, NnError, Parameters,
-    RowsTape, Tensor, Wanted, soft_update, tensor2, to_scalar, to_vec,
+    Adam, AdamConfig, AdamSlot, AdamState, Device, Ensemble, MlpInit, NamedValues, NnError,
+    Parameters, RowsTape, Tensor, Wanted, soft_update, tensor2, to_scalar, to_vec,
 };
 use crate::pearl::buffer::Batch;
 use crate::pearl::encoder::{ContextEncoder, EncoderConfig, PosteriorRows};
@@ -31,8 +31,15 @@ pub struct SacConfig {
     pub discount: f32,
     /// Rewards are multiplied by this in the critic target.
     pub reward_scale: f32,
-    /// Fixed entropy weight alpha.
+    /// Entropy weight alpha: fixed, or the starting value when `learn_alpha` is set.
     pub alpha: f32,
+    /// Learn alpha by automatic entropy tuning (rlkit's SAC, which PEARL builds on, has it; the
+    /// authors keep alpha fixed): Adam at `policy_lr` on `log alpha` so that the policy's mean
+    /// `log pi` approaches `-target_entropy_per_action * action_dim`.
+    pub learn_alpha: bool,
+    /// The entropy `learn_alpha` steers the policy to, per action dimension (SAC's usual
+    /// target, minus the action dimension, is `-1`).
+    pub target_entropy_per_action: f32,
     /// Polyak rate of the target critics.
     pub soft_target_tau: f32,
     /// Learning rate of the policy.
@@ -49,6 +56,8 @@ impl Default for SacConfig {
             discount: 0.99,
             reward_scale: 5.0,
             alpha: 0.2,
+            learn_alpha: false,
+            target_entropy_per_action: -1.0,
             soft_target_tau: 0.005,
             policy_lr: 3e-4,
             qf_lr: 3e-4,
@@ -65,6 +74,17 @@ impl SacConfig {
         let r = self.reward_scale;
         check::real("sac.reward_scale", r, "> 0", r > 0.0)?;
         check::real("sac.alpha", self.alpha, ">= 0", self.alpha >= 0.0)?;
+        if self.learn_alpha {
+            // A learned alpha moves its logarithm, so it must start above zero.
+            check::real(
+                "sac.alpha",
+                self.alpha,
+                "> 0 when sac.learn_alpha is set",
+                self.alpha > 0.0,
+            )?;
+        }
+        let h = self.target_entropy_per_action;
+        check::real("sac.target_entropy_per_action", h, "finite", h.is_finite())?;
         let tau = self.soft_target_tau;
         check::real(
             "sac.soft_target_tau",
@@ -257,6 +277,16 @@ pub struct Sac {
     q_opt: Adam,
     enc_opt: Adam,
     policy_opt: Adam,
+    alpha: Option<AlphaState>,
+}
+
+/// A learned entropy weight (`sac.learn_alpha`): its logarithm and that value's Adam moments.
+#[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct AlphaState {
+    /// `ln alpha`.
+    pub log_alpha: f32,
+    /// Adam's moments of `log_alpha`.
+    pub opt: AdamSlot,
 }
 
 /// The optimiser states of [`Sac`] a checkpoint keeps.
@@ -268,6 +298,8 @@ pub struct SacState {
     pub enc_opt: AdamState,
     /// Policy optimiser.
     pub policy_opt: AdamState,
+    /// The learned entropy weight (`None` when alpha is fixed).
+    pub alpha: Option<AlphaState>,
 }
 
 impl Sac {
@@ -284,6 +316,10 @@ impl Sac {
             q_opt: Adam::for_params(AdamConfig::new(cfg.qf_lr), &nets.qf.params()),
             enc_opt: Adam::for_params(AdamConfig::new(enc.lr), &nets.encoder.params()),
             policy_opt: Adam::for_params(AdamConfig::new(cfg.policy_lr), &policy.params()),
+            alpha: cfg.learn_alpha.then(|| AlphaState {
+                log_alpha: cfg.alpha.ln(),
+                opt: AdamSlot::new(1),
+            }),
         }
     }
 
@@ -292,12 +328,52 @@ impl Sac {
         &self.cfg
     }
 
+    /// The entropy weight of the next step: `sac.alpha`, or the learned value.
+    pub fn alpha(&self) -> f32 {
+        self.alpha
+            .as_ref()
+            .map_or(self.cfg.alpha, |a| a.log_alpha.exp())
+    }
+
+    /// Takes the learned entropy weight of `donor` (same configuration), for `csp probe`: a
+    /// fresh policy meets a finished run's critics at the alpha they were trained with. A
+    /// policy-only step ([`Sac::policy_step`]) leaves it where it is.
+    pub fn adopt_alpha(&mut self, donor: &Sac) {
+        if self.alpha.is_some() && donor.alpha.is_some() {
+            self.alpha.clone_from(&donor.alpha);
+        }
+    }
+
+    /// The column names of this learner's [`StepStats`] for `policy`: [`step_terms`], then
+    /// `alpha` when it is learned.
+    pub fn terms(&self, policy: &dyn TrainPolicy) -> Vec<&'static str> {
+        let mut terms = step_terms(policy);
+        if self.alpha.is_some() {
+            terms.push("alpha");
+        }
+        terms
+    }
+
+    /// One Adam step of a learned `log alpha` on rlkit's loss
+    /// `-log_alpha (mean log pi + target)`, whose gradient is `-(mean log pi + target)`: alpha
+    /// falls while the policy is more random than the target and rises once it is sharper.
+    fn update_alpha(&mut self, log_pi: f32, action_dim: usize) {
+        let lr = self.cfg.policy_lr;
+        let target = self.cfg.target_entropy_per_action * action_dim as f32;
+        if let Some(a) = &mut self.alpha {
+            let grad = -(log_pi + target);
+            let data = std::slice::from_mut(&mut a.log_alpha);
+            a.opt.update(AdamConfig::new(lr), data, &[grad]);
+        }
+    }
+
     /// A snapshot for checkpoints.
     pub fn state(&self) -> SacState {
         SacState {
             q_opt: self.q_opt.state().clone(),
             enc_opt: self.enc_opt.state().clone(),
             policy_opt: self.policy_opt.state().clone(),
+            alpha: self.alpha.clone(),
         }
     }
 
@@ -305,7 +381,17 @@ impl Sac {
     pub fn load_state(&mut self, s: &SacState) -> Result<(), NnError> {
         self.q_opt.load_state(s.q_opt.clone())?;
         self.enc_opt.load_state(s.enc_opt.clone())?;
-        self.policy_opt.load_state(s.policy_opt.clone())
+        self.policy_opt.load_state(s.policy_opt.clone())?;
+        match (&self.alpha, &s.alpha) {
+            (Some(_), Some(a)) if a.opt.m.len() == 1 && a.opt.v.len() == 1 => {
+                self.alpha = Some(a.clone());
+                Ok(())
+            }
+            (None, None) => Ok(()),
+            _ => Err(NnError::Mismatch(
+                "the saved entropy weight does not match sac.learn_alpha".into(),
+            )),
+        }
     }
 
     /// Steps 4-5: the critic loss `2 mean((Q - y)^2)` over both critics on the rows `x` (z not
@@ -376,12 +462,13 @@ impl Sac {
         next_log_pi: &[f32],
     ) -> Vec<f32> {
         let c = &self.cfg;
+        let alpha = self.alpha();
         let rows = rewards.len();
         let tape = qf_target.forward_rows(next_x, rows, false);
         let q = member_outputs(&tape);
         (0..rows)
             .map(|r| {
-                let v = member_min(&q, r).1 - next_log_pi[r] * c.alpha;
+                let v = member_min(&q, r).1 - next_log_pi[r] * alpha;
                 rewards[r] * c.reward_scale + (1.0 - terminals[r]) * (v * c.discount)
             })
             .collect()
@@ -457,10 +544,14 @@ impl Sac {
         let (policy_loss, log_pi, q_pi, extra) =
             self.update_policy(policy, nets, pass, (&rl.obs, &z_values), dims, device);
 
+        // The entropy weight this step used, then its update from this step's `log pi`.
+        let alpha = self.alpha.is_some().then(|| self.alpha());
+        self.update_alpha(log_pi, a);
         let values = [q_loss, kl, policy_loss, log_pi, q_pi];
-        let terms = step_terms(policy)
+        let terms = self
+            .terms(policy)
             .into_iter()
-            .zip(values.into_iter().chain(extra))
+            .zip(values.into_iter().chain(extra).chain(alpha))
             .collect();
         StepStats { terms }
     }
@@ -513,6 +604,7 @@ impl Sac {
     ) -> (f32, f32, f32, Vec<f32>) {
         let StepDims { t, b, n, a, l } = dims;
         let rows = t * b;
+        let alpha = self.alpha();
         let (s, act_values) = match &pass {
             PolicyPass::Rows(fwd) => (fwd.samples, fwd.action.as_slice()),
             PolicyPass::Graph(out, action) => (out.samples, action.as_slice()),
@@ -538,7 +630,7 @@ impl Sac {
             PolicyPass::Rows(fwd) => {
                 let log_pi = (fwd.log_prob.iter().map(|&v| f64::from(v)).sum::<f64>()
                     / pi_rows.max(1) as f64) as f32;
-                let d_log_prob = self.cfg.alpha / pi_rows.max(1) as f32;
+                let d_log_prob = alpha / pi_rows.max(1) as f32;
                 let grads = policy.backward_train_rows(&fwd, &d_act, d_log_prob);
                 self.policy_opt.step_with(policy.params_mut(), grads, clip);
                 (log_pi, fwd.extra_losses)
@@ -547,7 +639,7 @@ impl Sac {
                 let act_pi: Tensor<2> = out.action.reshape([pi_rows, a]);
                 debug_assert_eq!(action.len(), pi_rows * a);
                 let log_pi = out.log_prob.reshape([pi_rows, 1]).mean();
-                let mut loss = log_pi.clone().mul_scalar(self.cfg.alpha)
+                let mut loss = log_pi.clone().mul_scalar(alpha)
                     + (act_pi * tensor2(d_act, pi_rows, a, device)).sum();
                 let mut extra = Vec::with_capacity(out.extra_losses.len());
                 for e in out.extra_losses {
@@ -559,9 +651,7 @@ impl Sac {
                 (to_scalar(log_pi), extra)
             }
         };
-        let policy_loss = extra
-            .iter()
-            .fold(log_pi * self.cfg.alpha - q_pi, |acc, v| acc + v);
+        let policy_loss = extra.iter().fold(log_pi * alpha - q_pi, |acc, v| acc + v);
 
         (policy_loss, log_pi, q_pi, extra)
     }
@@ -870,6 +960,130 @@ mod tests {
                 assert!((b.values[i] - expect).abs() < 1e-6);
             }
         }
+    }
+
+    /// A two-task batch of the tiny sizes, drawn from `rng`.
+    fn tiny_batch(rng: &mut Rng) -> StepBatch {
+        let (t, b, c) = (2, 4, 3);
+        let mut nr = |k| crate::nn::rng::normals(rng, k);
+        StepBatch {
+            tasks: t,
+            rows: b,
+            rl: Batch {
+                rows: t * b,
+                obs: nr(t * b * 2),
+                actions: nr(t * b).iter().map(|x| x.tanh()).collect(),
+                rewards: nr(t * b),
+                next_obs: nr(t * b * 2),
+                terminals: vec![0.0; t * b],
+            },
+            context_rows: c,
+            context: nr(t * c * 6),
+        }
+    }
+
+    #[test]
+    fn a_learned_alpha_takes_adams_first_step_towards_the_target_entropy() {
+        let (_, mut nets, mut policy) = tiny();
+        let dev = train_device();
+        let mut rng = seeded(5, 0);
+        let batch = tiny_batch(&mut rng);
+        // Targets on either side of the policy's entropy move alpha in opposite directions.
+        for target in [-50.0f32, 50.0] {
+            let cfg = SacConfig {
+                q_hidden: vec![8],
+                learn_alpha: true,
+                target_entropy_per_action: target,
+                ..Default::default()
+            };
+            let enc = EncoderConfig {
+                hidden: vec![8],
+                ..Default::default()
+            };
+            let mut sac = Sac::new(&cfg, &enc, &nets, &policy);
+            // `exp(ln alpha)` is alpha to within f32 rounding.
+            let start = sac.alpha();
+            assert!((start - cfg.alpha).abs() < 1e-6, "{start}");
+            let stats = sac.step(&mut policy, &mut nets, &batch, &mut rng, &dev);
+            let names: Vec<&str> = stats.terms.iter().map(|(n, _)| *n).collect();
+            assert_eq!(names.last(), Some(&"alpha"), "{names:?}");
+            assert_eq!(names.len(), SAC_TERMS.len() + policy.loss_terms().len() + 1);
+            assert_eq!(
+                stats.get("alpha"),
+                Some(start),
+                "the step used the start value"
+            );
+            // The loss `-log_alpha (log pi + target)` has the gradient `-(log pi + target)`;
+            // Adam's first step moves by the learning rate against its sign (to within eps).
+            let log_pi = stats.get("log_pi").unwrap();
+            let grad = -(log_pi + target);
+            let moved = sac.alpha().ln() - start.ln();
+            let want = -cfg.policy_lr * grad.signum();
+            assert!((moved - want).abs() < 1e-6, "moved {moved}, want {want}");
+            // A target entropy far below the policy's (-50 per dimension) lowers alpha.
+            assert_eq!(
+                moved < 0.0,
+                target < 0.0,
+                "target {target}, log pi {log_pi}"
+            );
+        }
+    }
+
+    #[test]
+    fn a_learned_alpha_is_saved_and_restored_and_a_mismatch_is_refused() {
+        let (fixed, mut nets, mut policy) = tiny();
+        let dev = train_device();
+        let mut rng = seeded(6, 0);
+        let batch = tiny_batch(&mut rng);
+        let cfg = SacConfig {
+            q_hidden: vec![8],
+            learn_alpha: true,
+            ..Default::default()
+        };
+        let enc = EncoderConfig {
+            hidden: vec![8],
+            ..Default::default()
+        };
+        let mut sac = Sac::new(&cfg, &enc, &nets, &policy);
+        for _ in 0..3 {
+            sac.step(&mut policy, &mut nets, &batch, &mut rng, &dev);
+        }
+        let saved = sac.state();
+        let learned = saved.alpha.clone().expect("a learned alpha is saved");
+        assert_eq!(learned.opt.step, 3);
+        assert_eq!(learned.log_alpha.exp(), sac.alpha());
+        let mut again = Sac::new(&cfg, &enc, &nets, &policy);
+        again.load_state(&saved).unwrap();
+        assert_eq!(again.alpha(), sac.alpha());
+        assert_eq!(again.state(), saved);
+        // A fixed-alpha learner refuses a learned alpha's state, and the other way round.
+        assert!(fixed.clone().load_state(&saved).is_err());
+        assert!(again.load_state(&fixed.state()).is_err());
+        // A fixed alpha saves none and reports no alpha column.
+        assert_eq!(fixed.state().alpha, None);
+        assert!(!fixed.terms(&policy).contains(&"alpha"));
+    }
+
+    #[test]
+    fn a_learned_alpha_needs_a_positive_start() {
+        let cfg = SacConfig {
+            alpha: 0.0,
+            learn_alpha: true,
+            ..Default::default()
+        };
+        let e = cfg.validate().unwrap_err().to_string();
+        assert!(e.contains("sac.alpha"), "{e}");
+        let fixed_zero = SacConfig {
+            alpha: 0.0,
+            ..Default::default()
+        };
+        assert!(fixed_zero.validate().is_ok());
+        let nan_target = SacConfig {
+            target_entropy_per_action: f32::NAN,
+            ..Default::default()
+        };
+        let e = nan_target.validate().unwrap_err().to_string();
+        assert!(e.contains("sac.target_entropy_per_action"), "{e}");
     }
 
     #[test]

@@ -482,3 +482,56 @@ fn resume_with_iterations_continues_a_finished_run_as_if_planned_longer() {
         let _ = std::fs::remove_dir_all(d);
     }
 }
+
+#[test]
+fn a_learned_alpha_is_a_metrics_column_and_survives_a_resume_exactly() {
+    let learn = ["sac.learn_alpha=true", "sac.target_entropy_per_action=-1"];
+    let full = tmp("alpha-full");
+    ok(&train(&full, &learn));
+    let m = metrics_without_wall(&full);
+    let header: Vec<&str> = m[0].split(',').collect();
+    let col = header
+        .iter()
+        .position(|&c| c == "alpha")
+        .expect("an alpha column");
+    let alphas: Vec<f64> = m[1..]
+        .iter()
+        .map(|l| l.split(',').nth(col).unwrap().parse().unwrap())
+        .collect();
+    assert!(
+        alphas.iter().all(|&a| a > 0.0 && a.is_finite()),
+        "{alphas:?}"
+    );
+    // Every step moves log alpha by about the learning rate, so the iterations' means differ.
+    assert!(alphas.windows(2).all(|w| w[0] != w[1]), "{alphas:?}");
+    let config = std::fs::read_to_string(full.join("config.toml")).unwrap();
+    assert!(config.contains("learn_alpha = true"), "{config}");
+
+    // Stopped after one iteration and resumed, the run ends with the same rows and the same
+    // learned alpha, so the checkpoint keeps it with its Adam moments.
+    let split = tmp("alpha-split");
+    let mut c = tiny_train("pearl", 3, &split);
+    for s in learn {
+        c.args(["--set", s]);
+    }
+    ok(&c.args(["--stop-after", "1"]).output().unwrap());
+    ok(&csp()
+        .args(["train", "--quiet", "--resume"])
+        .arg(&split)
+        .output()
+        .unwrap());
+    assert_eq!(metrics_without_wall(&split), m);
+    let a = Trainer::load(&RunDir::open(&full)).unwrap();
+    let b = Trainer::load(&RunDir::open(&split)).unwrap();
+    let (sa, sb) = (a.state.sac.as_ref().unwrap(), b.state.sac.as_ref().unwrap());
+    assert_eq!(sa.state(), sb.state());
+    assert!(sa.state().alpha.is_some());
+    assert_ne!(
+        sa.alpha(),
+        a.cfg.train.sac.alpha,
+        "alpha moved from its start"
+    );
+    for d in [full, split] {
+        let _ = std::fs::remove_dir_all(d);
+    }
+}

@@ -100,10 +100,7 @@ pub struct ExportArgs {
     /// Seed of the export's context collection, mask samples and episodes.
     #[arg(long, default_value_t = 0)]
     seed: u64,
-    /// Which online context each task's posterior is inferred from: `exploration` (the
-    /// protocol's exploration trajectories on prior samples of z) or `protocol` (then also
-    /// trajectories on posterior samples until `eval.num_steps_per_eval` steps, as `csp eval`
-    /// scores a run).
+    /// Which online context each task's posterior is inferred from.
     #[arg(long, value_enum, default_value = "exploration")]
     context: ContextArg,
     /// Output bank file.

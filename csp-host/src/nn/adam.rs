@@ -60,14 +60,7 @@ pub struct Adam {
 impl Adam {
     /// A fresh optimiser for parameters of the given sizes.
     pub fn new(config: AdamConfig, sizes: &[usize]) -> Self {
-        let slots = sizes
-            .iter()
-            .map(|&n| AdamSlot {
-                step: 0,
-                m: vec![0.0; n],
-                v: vec![0.0; n],
-            })
-            .collect();
+        let slots = sizes.iter().map(|&n| AdamSlot::new(n)).collect();
         Self {
             config,
             state: AdamState { slots },
@@ -162,20 +155,35 @@ impl Adam {
                 if let Some(coef) = coef {
                     g.iter_mut().for_each(|x| *x *= coef);
                 }
-                slot.step += 1;
-                let t = slot.step as i32;
-                let bc1 = 1.0 - c.beta1.powi(t);
-                let bc2_sqrt = (1.0 - c.beta2.powi(t)).sqrt();
-                let step_size = c.lr / bc1;
-                let data = p.data_mut();
-                // Zipped slices, no indices: the loop compiles to vector code (same IEEE results).
-                let moments = slot.m.iter_mut().zip(slot.v.iter_mut());
-                for ((x, &gi), (m, v)) in data.iter_mut().zip(g.iter()).zip(moments) {
-                    *m = c.beta1 * *m + (1.0 - c.beta1) * gi;
-                    *v = c.beta2 * *v + (1.0 - c.beta2) * gi * gi;
-                    *x -= step_size * *m / (v.sqrt() / bc2_sqrt + c.eps);
-                }
+                slot.update(c, p.data_mut(), g);
             });
         norm
+    }
+}
+
+impl AdamSlot {
+    /// Fresh moments for a parameter of `len` values.
+    pub fn new(len: usize) -> Self {
+        Self {
+            step: 0,
+            m: vec![0.0; len],
+            v: vec![0.0; len],
+        }
+    }
+
+    /// One Adam update of `data` by the gradient `g` (PyTorch's rule, [`Adam`]).
+    pub fn update(&mut self, c: AdamConfig, data: &mut [f32], g: &[f32]) {
+        self.step += 1;
+        let t = self.step as i32;
+        let bc1 = 1.0 - c.beta1.powi(t);
+        let bc2_sqrt = (1.0 - c.beta2.powi(t)).sqrt();
+        let step_size = c.lr / bc1;
+        // Zipped slices, no indices: the loop compiles to vector code (same IEEE results).
+        let moments = self.m.iter_mut().zip(self.v.iter_mut());
+        for ((x, &gi), (m, v)) in data.iter_mut().zip(g.iter()).zip(moments) {
+            *m = c.beta1 * *m + (1.0 - c.beta1) * gi;
+            *v = c.beta2 * *v + (1.0 - c.beta2) * gi * gi;
+            *x -= step_size * *m / (v.sqrt() / bc2_sqrt + c.eps);
+        }
     }
 }

@@ -23,7 +23,7 @@ mod ensemble;
 mod mlp;
 pub mod rng;
 
-pub use adam::{Adam, AdamConfig, AdamState};
+pub use adam::{Adam, AdamConfig, AdamSlot, AdamState};
 pub use ensemble::{
     Dense, Ensemble, LayerGrads, RowsGrads, RowsTape, Wanted, chain_backward, chain_forward,
 };

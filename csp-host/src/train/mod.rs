@@ -29,7 +29,7 @@ pub use run_dir::{
     AGENT_FILE, CHECKPOINT_FILE, CONFIG_FILE, CURVE_STEM, FORMULAS_FILE, METRICS_FILE, RUN_FILES,
     RunDir,
 };
-pub use state::{CHECKPOINT_FORMAT, Checkpoint, TrainState, TrainStateFile, v1};
+pub use state::{CHECKPOINT_FORMAT, Checkpoint, TrainState, TrainStateFile, v1, v2};
 
 use crate::config::{ConfigError, RunConfig, TrainConfig};
 use crate::envs::{EnvError, MetaEnv, make_env};
@@ -413,8 +413,11 @@ impl Trainer {
         let ntrain = self.env.num_train_tasks();
         // The columns are known before the first step, so an iteration without gradient steps
         // keeps them, with zeros.
-        let mut sums: Vec<(&'static str, f64)> =
-            step_terms(policy).into_iter().map(|n| (n, 0.0)).collect();
+        let terms = match &self.state.sac {
+            Some(sac) => sac.terms(policy),
+            None => step_terms(policy),
+        };
+        let mut sums: Vec<(&'static str, f64)> = terms.into_iter().map(|n| (n, 0.0)).collect();
         for step in 0..steps {
             let s = &mut self.state;
             let buffers = (&s.rl_buffer, &s.enc_buffer);
@@ -520,6 +523,14 @@ impl Trainer {
                 let ck: Checkpoint = postcard::from_bytes(bytes).map_err(|e| bad(e.to_string()))?;
                 (Self::new(RunConfig::from_toml(&ck.config)?)?, ck)
             }
+            2 => {
+                let old: v2::CheckpointV2 =
+                    postcard::from_bytes(bytes).map_err(|e| bad(e.to_string()))?;
+                (
+                    Self::new(RunConfig::from_toml(&old.config)?)?,
+                    old.upgrade(),
+                )
+            }
             1 => {
                 let old: v1::CheckpointV1 =
                     postcard::from_bytes(bytes).map_err(|e| bad(e.to_string()))?;
@@ -529,7 +540,7 @@ impl Trainer {
             }
             f => {
                 return Err(bad(format!(
-                    "format {f} (this build reads {CHECKPOINT_FORMAT} and 1)"
+                    "format {f} (this build reads {CHECKPOINT_FORMAT}, 2 and 1)"
                 )));
             }
         };

@@ -156,6 +156,9 @@ impl Probe {
             && let Some(state) = donor.state.sac.as_ref().map(Sac::state)
         {
             sac.load_state(&state)?;
+        } else if let Some(donor_sac) = donor.state.sac.as_ref() {
+            // A fresh policy still meets the critics at the entropy weight they learned with.
+            sac.adopt_alpha(donor_sac);
         }
         let agent = Agent {
             policy,

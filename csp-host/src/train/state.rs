@@ -8,9 +8,9 @@ use crate::nn::{AdamState, NamedValues};
 use crate::pearl::buffer::MultiTaskBuffer;
 use crate::sac::{Sac, SacState, ValueNetsState};
 
-/// Format version of `checkpoint.bin`: 2 keeps the agent apart from the training state; 1 (one
-/// flat record) still loads.
-pub const CHECKPOINT_FORMAT: u32 = 2;
+/// Format version of `checkpoint.bin`: 3 adds the learned entropy weight to the optimiser
+/// state; 2 (without it) and 1 (one flat record) still load.
+pub const CHECKPOINT_FORMAT: u32 = 3;
 
 /// The ChaCha stream of data collection.
 pub const STREAM_COLLECT: u64 = 1;
@@ -236,6 +236,7 @@ pub mod v1 {
                         },
                         enc_opt: s.enc_opt,
                         policy_opt: s.policy_opt,
+                        alpha: None,
                     }),
                 ),
                 None => (None, None),
@@ -278,6 +279,86 @@ pub mod v1 {
                     env_steps: self.env_steps,
                     wall_seconds: self.wall_seconds,
                     metrics,
+                },
+            }
+        }
+    }
+}
+
+/// Format 2: the optimiser state without a learned entropy weight (alpha was always fixed).
+pub mod v2 {
+    use super::*;
+
+    /// The three optimisers.
+    #[derive(Clone, Debug, serde::Serialize, serde::Deserialize)]
+    pub struct SacStateV2 {
+        /// Critic optimiser.
+        pub q_opt: AdamState,
+        /// Encoder optimiser.
+        pub enc_opt: AdamState,
+        /// Policy optimiser.
+        pub policy_opt: AdamState,
+    }
+
+    /// Training's state with [`SacStateV2`].
+    #[derive(Clone, Debug, serde::Serialize, serde::Deserialize)]
+    pub struct TrainStateFileV2 {
+        /// Optimisers.
+        pub sac: Option<SacStateV2>,
+        /// RL replay buffers.
+        pub rl_buffer: MultiTaskBuffer,
+        /// Encoder replay buffers.
+        pub enc_buffer: MultiTaskBuffer,
+        /// Collection RNG.
+        pub rng_collect: RngState,
+        /// Training RNG.
+        pub rng_train: RngState,
+        /// Next iteration to run.
+        pub iteration: usize,
+        /// Env steps so far.
+        pub env_steps: u64,
+        /// Wall seconds so far.
+        pub wall_seconds: f64,
+        /// Metrics so far.
+        pub metrics: Vec<MetricsRow>,
+    }
+
+    /// The format-2 checkpoint.
+    #[derive(Clone, Debug, serde::Serialize, serde::Deserialize)]
+    pub struct CheckpointV2 {
+        /// 2.
+        pub format: u32,
+        /// The run configuration (TOML).
+        pub config: String,
+        /// The agent.
+        pub agent: AgentState,
+        /// Training's state.
+        pub train: TrainStateFileV2,
+    }
+
+    impl CheckpointV2 {
+        /// The same state in the current format, with a fixed alpha.
+        pub fn upgrade(self) -> Checkpoint {
+            let t = self.train;
+            Checkpoint {
+                format: CHECKPOINT_FORMAT,
+                config: self.config,
+                agent: self.agent,
+                train: TrainStateFile {
+                    sac: t.sac.map(|s| SacState {
+                        q_opt: s.q_opt,
+                        enc_opt: s.enc_opt,
+                        policy_opt: s.policy_opt,
+                        alpha: None,
+                    }),
+                    rl_buffer: t.rl_buffer,
+                    enc_buffer: t.enc_buffer,
+                    rng_collect: t.rng_collect,
+                    rng_train: t.rng_train,
+                    iteration: t.iteration,
+                    env_steps: t.env_steps,
+                    wall_seconds: t.wall_seconds,
+                    metrics: t.metrics,
                 },
             }
         }
