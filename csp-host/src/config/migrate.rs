@@ -38,6 +38,8 @@ pub const FLAT_KEYS: &[(&str, &str)] = &[
     ("discount", "sac.discount"),
     ("reward_scale", "sac.reward_scale"),
     ("alpha", "sac.alpha"),
+    ("learn_alpha", "sac.learn_alpha"),
+    ("target_entropy_per_action", "sac.target_entropy_per_action"),
     ("soft_target_tau", "sac.soft_target_tau"),
     ("policy_lr", "sac.policy_lr"),
     ("qf_lr", "sac.qf_lr"),
