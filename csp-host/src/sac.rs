@@ -918,22 +918,7 @@ mod tests {
         let (mut sac, mut nets, mut policy) = tiny();
         let dev = train_device();
         let mut rng = seeded(5, 0);
-        let (t, b, c) = (2, 4, 3);
-        let nr = |rng: &mut Rng, k| crate::nn::rng::normals(rng, k);
-        let batch = StepBatch {
-            tasks: t,
-            rows: b,
-            rl: Batch {
-                rows: t * b,
-                obs: nr(&mut rng, t * b * 2),
-                actions: nr(&mut rng, t * b).iter().map(|x| x.tanh()).collect(),
-                rewards: nr(&mut rng, t * b),
-                next_obs: nr(&mut rng, t * b * 2),
-                terminals: vec![0.0; t * b],
-            },
-            context_rows: c,
-            context: nr(&mut rng, t * c * 6),
-        };
+        let batch = tiny_batch(&mut rng);
         let q0 = nets.qf.snapshot();
         let qt0 = nets.qf_target.snapshot();
         let e0 = nets.encoder.snapshot();

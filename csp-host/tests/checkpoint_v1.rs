@@ -7,24 +7,18 @@
 
 mod common;
 
-use common::{metrics_without_wall, without_wall};
+use common::{checkpoint_fixture, copy_fixture_run, metrics_without_wall, without_wall};
 use csp_host::train::{CHECKPOINT_FORMAT, CspAgent, RunDir, Trainer};
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 use std::process::Command;
 
 fn fixture() -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/checkpoint-v1")
+    checkpoint_fixture("v1")
 }
 
-/// A scratch copy of the fixture run (tests must not write into the repository).
+/// A scratch copy of the fixture run.
 fn copy_run(name: &str) -> PathBuf {
-    let d = std::env::temp_dir().join(format!("csp-v1-{}-{name}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&d);
-    std::fs::create_dir_all(&d).unwrap();
-    for f in ["config.toml", "checkpoint.bin", "metrics.csv"] {
-        std::fs::copy(fixture().join("run").join(f), d.join(f)).unwrap();
-    }
-    d
+    copy_fixture_run("v1", name)
 }
 
 #[test]

@@ -59,3 +59,21 @@ pub fn without_wall(text: &str) -> Vec<String> {
         })
         .collect()
 }
+
+/// A scratch copy, named after `kind` and `name`, of the checkpoint fixture run
+/// `tests/fixtures/checkpoint-KIND/run` (tests must not write into the repository).
+pub fn copy_fixture_run(kind: &str, name: &str) -> std::path::PathBuf {
+    let run = checkpoint_fixture(kind).join("run");
+    let d = std::env::temp_dir().join(format!("csp-{kind}-{}-{name}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&d);
+    std::fs::create_dir_all(&d).unwrap();
+    for f in ["config.toml", "checkpoint.bin", "metrics.csv"] {
+        std::fs::copy(run.join(f), d.join(f)).unwrap();
+    }
+    d
+}
+
+/// The checkpoint fixture folder `tests/fixtures/checkpoint-KIND`.
+pub fn checkpoint_fixture(kind: &str) -> std::path::PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join(format!("tests/fixtures/checkpoint-{kind}"))
+}
