@@ -39,11 +39,13 @@ pub struct TrainState {
     pub metrics: Vec<MetricsRow>,
 }
 
-/// The serialisable part of [`TrainState`].
+/// The serialisable part of [`TrainState`]. `S` is the optimiser state's record: the current
+/// [`SacState`], or an older format's (format 2 is `TrainStateFile<v2::SacStateV2>`), so that
+/// every format with this layout shares one definition.
 #[derive(Clone, Debug, serde::Serialize, serde::Deserialize)]
-pub struct TrainStateFile {
+pub struct TrainStateFile<S = SacState> {
     /// Optimisers.
-    pub sac: Option<SacState>,
+    pub sac: Option<S>,
     /// RL replay buffers.
     pub rl_buffer: MultiTaskBuffer,
     /// Encoder replay buffers.
@@ -62,9 +64,9 @@ pub struct TrainStateFile {
     pub metrics: Vec<MetricsRow>,
 }
 
-/// `checkpoint.bin`'s content.
+/// `checkpoint.bin`'s content; `S` as in [`TrainStateFile`].
 #[derive(Clone, Debug, serde::Serialize, serde::Deserialize)]
-pub struct Checkpoint {
+pub struct Checkpoint<S = SacState> {
     /// Format version ([`CHECKPOINT_FORMAT`]).
     pub format: u32,
     /// The run configuration (TOML).
@@ -72,7 +74,24 @@ pub struct Checkpoint {
     /// The agent.
     pub agent: AgentState,
     /// Training's state.
-    pub train: TrainStateFile,
+    pub train: TrainStateFile<S>,
+}
+
+impl<S> TrainStateFile<S> {
+    /// The same state with the optimiser record converted by `f`.
+    pub fn map_sac<T>(self, f: impl FnOnce(S) -> T) -> TrainStateFile<T> {
+        TrainStateFile {
+            sac: self.sac.map(f),
+            rl_buffer: self.rl_buffer,
+            enc_buffer: self.enc_buffer,
+            rng_collect: self.rng_collect,
+            rng_train: self.rng_train,
+            iteration: self.iteration,
+            env_steps: self.env_steps,
+            wall_seconds: self.wall_seconds,
+            metrics: self.metrics,
+        }
+    }
 }
 
 impl TrainState {
@@ -301,65 +320,24 @@ pub mod v2 {
     }
 
     /// Training's state with [`SacStateV2`].
-    #[derive(Clone, Debug, serde::Serialize, serde::Deserialize)]
-    pub struct TrainStateFileV2 {
-        /// Optimisers.
-        pub sac: Option<SacStateV2>,
-        /// RL replay buffers.
-        pub rl_buffer: MultiTaskBuffer,
-        /// Encoder replay buffers.
-        pub enc_buffer: MultiTaskBuffer,
-        /// Collection RNG.
-        pub rng_collect: RngState,
-        /// Training RNG.
-        pub rng_train: RngState,
-        /// Next iteration to run.
-        pub iteration: usize,
-        /// Env steps so far.
-        pub env_steps: u64,
-        /// Wall seconds so far.
-        pub wall_seconds: f64,
-        /// Metrics so far.
-        pub metrics: Vec<MetricsRow>,
-    }
+    pub type TrainStateFileV2 = TrainStateFile<SacStateV2>;
 
-    /// The format-2 checkpoint.
-    #[derive(Clone, Debug, serde::Serialize, serde::Deserialize)]
-    pub struct CheckpointV2 {
-        /// 2.
-        pub format: u32,
-        /// The run configuration (TOML).
-        pub config: String,
-        /// The agent.
-        pub agent: AgentState,
-        /// Training's state.
-        pub train: TrainStateFileV2,
-    }
+    /// The format-2 checkpoint: the current layout with [`SacStateV2`].
+    pub type CheckpointV2 = Checkpoint<SacStateV2>;
 
     impl CheckpointV2 {
         /// The same state in the current format, with a fixed alpha.
         pub fn upgrade(self) -> Checkpoint {
-            let t = self.train;
             Checkpoint {
                 format: CHECKPOINT_FORMAT,
                 config: self.config,
                 agent: self.agent,
-                train: TrainStateFile {
-                    sac: t.sac.map(|s| SacState {
-                        q_opt: s.q_opt,
-                        enc_opt: s.enc_opt,
-                        policy_opt: s.policy_opt,
-                        alpha: None,
-                    }),
-                    rl_buffer: t.rl_buffer,
-                    enc_buffer: t.enc_buffer,
-                    rng_collect: t.rng_collect,
-                    rng_train: t.rng_train,
-                    iteration: t.iteration,
-                    env_steps: t.env_steps,
-                    wall_seconds: t.wall_seconds,
-                    metrics: t.metrics,
-                },
+                train: self.train.map_sac(|s| SacState {
+                    q_opt: s.q_opt,
+                    enc_opt: s.enc_opt,
+                    policy_opt: s.policy_opt,
+                    alpha: None,
+                }),
             }
         }
     }
