@@ -149,6 +149,9 @@ pub struct ExportReport {
     /// Table 2's "mostly selected": per action dimension, the edges valid in at least 90% of the
     /// exported tasks, averaged over action dimensions.
     pub mostly_selected: f64,
+    /// How far one Bernoulli mask (the authors' rollouts and evaluation) strays from the
+    /// threshold mask, on the exported tasks' selection probabilities.
+    pub mask_noise: MaskNoise,
     /// Each exported task run with each exported policy of the bank (the adaptation gain).
     pub cross: CrossMatrix,
     /// The full agent on each task with each task's inferred z, where asked for.
@@ -167,6 +170,40 @@ impl ExportReport {
     pub fn exported_mean(&self, i: usize) -> f64 {
         mean(self.rows.iter().map(|r| r.exported_returns[i]))
     }
+}
+
+/// What one Bernoulli mask changes against the threshold mask (probability above 0.5), per
+/// action dimension, averaged over the tasks: the full agent samples such a mask for every
+/// trajectory, the threshold bank does not.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct MaskNoise {
+    /// Expected selected weights (probability above 0.5) that a sample drops.
+    pub dropped: f64,
+    /// Expected unselected weights that a sample switches on.
+    pub switched_on: f64,
+    /// The largest generated weight magnitude among the unselected weights of any task.
+    pub largest_unselected: f32,
+}
+
+/// [`MaskNoise`] of generated probabilities and weights, `A x W` per task.
+pub fn mask_noise<'g>(action_dim: usize, tasks: impl Iterator<Item = &'g Generated>) -> MaskNoise {
+    let mut out = MaskNoise::default();
+    let mut n = 0usize;
+    for g in tasks {
+        n += 1;
+        for (&p, &w) in g.probs.iter().zip(&g.weights) {
+            if p > 0.5 {
+                out.dropped += f64::from(1.0 - p);
+            } else {
+                out.switched_on += f64::from(p);
+                out.largest_unselected = out.largest_unselected.max(w.abs());
+            }
+        }
+    }
+    let per = (n * action_dim.max(1)).max(1) as f64;
+    out.dropped /= per;
+    out.switched_on /= per;
+    out
 }
 
 fn mean(v: impl Iterator<Item = f64>) -> f64 {
@@ -317,6 +354,7 @@ pub fn export_run(
         maps.len(),
         entries_data.iter().map(|(_, _, _, m)| m.as_slice()),
     );
+    let mask_noise = mask_noise(maps.len(), entries_data.iter().map(|(_, _, g, _)| g));
     let report_names: Vec<String> = rows.iter().map(|r| r.task_name.clone()).collect();
     let cross = compiled_cross(
         env.as_mut(),
@@ -348,6 +386,7 @@ pub fn export_run(
             episodes,
             selected_paths,
             mostly_selected,
+            mask_noise,
             posteriors: Posteriors {
                 tasks: indices.clone(),
                 names: report_names,
@@ -580,6 +619,31 @@ mod tests {
         assert_eq!((sel, mostly), (2.5, 2.0));
         let (sel, mostly) = path_statistics(&arch, 1, [dead.as_slice()].into_iter());
         assert_eq!((sel, mostly), (2.0, 2.0));
+    }
+
+    #[test]
+    fn mask_noise_counts_what_a_sample_changes() {
+        // Two tasks, two action dims of three weights each.
+        let task = |probs: [f32; 6], weights: [f32; 6]| Generated {
+            weights: weights.to_vec(),
+            probs: probs.to_vec(),
+            biases: Vec::new(),
+        };
+        let a = task(
+            [0.9, 0.01, 0.02, 0.75, 0.5, 0.0],
+            [1.0, -0.4, 0.1, 2.0, 0.3, 9.0],
+        );
+        let b = task(
+            [0.99, 0.1, 0.0, 1.0, 0.25, 0.0],
+            [1.0, 0.2, -0.7, 2.0, 0.1, 0.0],
+        );
+        let n = mask_noise(2, [&a, &b].into_iter());
+        // Dropped: (0.1 + 0.25) + (0.01 + 0) over 4 task-dims; switched on: (0.03 + 0.5) +
+        // (0.1 + 0.25) over 4; 0.5 is not above the threshold, so it counts as unselected.
+        assert!((n.dropped - 0.36 / 4.0).abs() < 1e-6, "{n:?}");
+        assert!((n.switched_on - 0.88 / 4.0).abs() < 1e-6, "{n:?}");
+        assert_eq!(n.largest_unselected, 9.0);
+        assert_eq!(mask_noise(2, std::iter::empty()), MaskNoise::default());
     }
 }
 

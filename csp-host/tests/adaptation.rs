@@ -206,6 +206,24 @@ fn a_contextual_run_crosses_its_contexts_and_its_bank_evaluates_alone() {
         s.contains("threshold: ") && !s.contains("bernoulli: ") && !s.contains("best-of-8: "),
         "{s}"
     );
+    // What one sampled mask changes against the threshold: every probability is strictly
+    // between 0 and 1, so a sample changes something. (This tiny run has not pruned yet: every
+    // weight is still selected, and some of them are dropped.)
+    let line = s
+        .lines()
+        .find(|l| l.starts_with("one Bernoulli mask"))
+        .unwrap_or_else(|| panic!("no mask-noise line in {s}"));
+    let numbers: Vec<f64> = line
+        .split([' ', '(', ')', ';', ','])
+        .filter_map(|w| w.parse().ok())
+        .collect();
+    let [dropped, switched_on, largest] = numbers[..] else {
+        panic!("three numbers in {line}");
+    };
+    assert!(
+        dropped >= 0.0 && switched_on >= 0.0 && dropped + switched_on > 0.0 && largest >= 0.0,
+        "{line}"
+    );
     // With the protocol's whole online context (the exploration, then trajectories on posterior
     // samples up to `eval.num_steps_per_eval` steps) each posterior is inferred from more
     // transitions than from the exploration alone. The encoder's posterior is a product of one

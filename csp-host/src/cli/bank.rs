@@ -249,6 +249,15 @@ pub fn export(args: ExportArgs) -> CliResult {
         report.selected_paths,
         report.mostly_selected
     )?;
+    let noise = &report.mask_noise;
+    outln!(
+        "one Bernoulli mask (the agent's, per trajectory) against the threshold, per action dim: \
+         {:.3} selected weights dropped, {:.2} unselected switched on (unselected generated \
+         values up to {:.3}; csp.logit_bound sets both)",
+        noise.dropped,
+        noise.switched_on,
+        noise.largest_unselected
+    )?;
     outln!(
         "wrote {} ({} policies, mask {}, {} episodes per return)",
         out.display(),

@@ -52,6 +52,7 @@ pub const FLAT_KEYS: &[(&str, &str)] = &[
     ("csp_target_ratio", "csp.target_ratio"),
     ("csp_spls", "csp.spls"),
     ("csp_constrain_scale", "csp.constrain_scale"),
+    ("csp_logit_bound", "csp.logit_bound"),
     ("csp_penalty_scale", "csp.penalty_scale"),
     ("csp_l1_scale", "csp.l1_scale"),
     ("csp_grad_norm", "csp.grad_norm"),

@@ -92,6 +92,12 @@ pub struct CspConfig {
     pub spls: f32,
     /// Weight of the logit box constraint (0.001).
     pub constrain_scale: f32,
+    /// Half-width of the logit box (6, the authors'): logits are held in `[-b, b]`, so a
+    /// Bernoulli mask keeps a selected path with probability `sigmoid(b)` and switches a dead
+    /// weight on with `sigmoid(-b)` (0.25% at 6: about 1.7 of LunarLander's 691 weights per
+    /// action dimension in every sampled mask). At most 15, where `sigmoid` in `f32` still
+    /// stays below 1.
+    pub logit_bound: f32,
     /// Weight of the operator penalties (1).
     pub penalty_scale: f32,
     /// Weight of the L1 term on the generated weights (0.01).
@@ -120,6 +126,7 @@ impl Default for CspConfig {
             target_ratio: 0.002,
             spls: 0.25,
             constrain_scale: 0.001,
+            logit_bound: 6.0,
             penalty_scale: 1.0,
             l1_scale: 0.01,
             grad_norm: 0.5,
@@ -156,6 +163,8 @@ impl CspConfig {
         ] {
             check::real(key, v, ">= 0", v >= 0.0)?;
         }
+        let b = self.logit_bound;
+        check::real("csp.logit_bound", b, "in (0, 15]", b > 0.0 && b <= 15.0)?;
         let g = self.grad_norm;
         check::real("csp.grad_norm", g, "> 0", g > 0.0)
     }
@@ -622,8 +631,9 @@ impl TrainPolicy for CspPolicy {
                 let hinge = activation::relu(expected.sub_scalar(ratio * (w * a) as f32))
                     .mean()
                     .div_scalar(a as f32);
-                let box_c = (activation::relu(logits.clone().sub_scalar(6.0))
-                    + activation::relu(logits.neg().sub_scalar(6.0)))
+                let bound = self.cfg.logit_bound;
+                let box_c = (activation::relu(logits.clone().sub_scalar(bound))
+                    + activation::relu(logits.neg().sub_scalar(bound)))
                 .sum()
                 .div_scalar(t as f32);
                 (hinge, box_c)

@@ -533,9 +533,10 @@ impl CspPolicy {
                 let hinge = expected.iter().map(|&e| (e - target).max(0.0)).sum::<f32>()
                     / tasks as f32
                     / a_dim as f32;
+                let bound = self.cfg.logit_bound;
                 let box_c = logits
                     .iter()
-                    .map(|&x| (x - 6.0).max(0.0) + (-x - 6.0).max(0.0))
+                    .map(|&x| (x - bound).max(0.0) + (-x - bound).max(0.0))
                     .sum::<f32>()
                     / tasks as f32;
                 (hinge, box_c, expected)
@@ -680,6 +681,7 @@ impl CspPolicy {
                 let mut d = vec![0.0f32; count];
                 let hinge = self.cfg.spls / tasks as f32 / a_dim as f32;
                 let box_c = self.cfg.constrain_scale / tasks as f32;
+                let bound = self.cfg.logit_bound;
                 d.par_chunks_mut(w).enumerate().for_each(|(at, d)| {
                     let t = at % tasks;
                     for (k, d) in d.iter_mut().enumerate() {
@@ -699,10 +701,10 @@ impl CspPolicy {
                         if tape.expected[t] - tape.target > 0.0 {
                             *d += hinge * dp_dx;
                         }
-                        if x - 6.0 > 0.0 {
+                        if x - bound > 0.0 {
                             *d += box_c;
                         }
-                        if -x - 6.0 > 0.0 {
+                        if -x - bound > 0.0 {
                             *d -= box_c;
                         }
                     }

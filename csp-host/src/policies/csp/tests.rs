@@ -364,17 +364,33 @@ fn near(a: f32, b: f32, tol: f32) -> bool {
 #[test]
 fn rows_forward_and_backward_match_the_graph() {
     let dev = train_device();
+    // The last value is `csp.logit_bound`: the logits reach about ±8, so 3 moves the box's
+    // edges among them.
     let cases = [
-        (ArchKind::Arranged0, (4, 1), Selector::Path, false, 1),
-        (ArchKind::Arranged0, (3, 2), Selector::Path, true, 2),
-        (ArchKind::Arranged1, (11, 3), Selector::Path, false, 6),
-        (ArchKind::Plain, (4, 2), Selector::Path, false, 0),
-        (ArchKind::DenseUnarranged, (3, 1), Selector::L1, false, 1),
-        (ArchKind::Arranged0, (4, 2), Selector::L1, false, 5),
+        (ArchKind::Arranged0, (4, 1), Selector::Path, false, 1, 6.0),
+        (ArchKind::Arranged0, (3, 2), Selector::Path, true, 2, 6.0),
+        (ArchKind::Arranged1, (11, 3), Selector::Path, false, 6, 6.0),
+        (ArchKind::Arranged0, (4, 2), Selector::Path, false, 2, 3.0),
+        (ArchKind::Plain, (4, 2), Selector::Path, false, 0, 6.0),
+        (
+            ArchKind::DenseUnarranged,
+            (3, 1),
+            Selector::L1,
+            false,
+            1,
+            6.0,
+        ),
+        (ArchKind::Arranged0, (4, 2), Selector::L1, false, 5, 6.0),
     ];
-    for (case, (kind, dims, selector, st, iteration)) in cases.into_iter().enumerate() {
-        let what = format!("case {case} ({kind:?}, {dims:?}, {selector:?}, st {st})");
+    for (case, (kind, dims, selector, st, iteration, bound)) in cases.into_iter().enumerate() {
+        let what =
+            format!("case {case} ({kind:?}, {dims:?}, {selector:?}, st {st}, bound {bound})");
         let mut policy = rows_case(kind, dims, selector, st, iteration);
+        let cfg = CspConfig {
+            logit_bound: bound,
+            ..policy.config().clone()
+        };
+        policy.set_config(cfg).expect("same shapes");
         let (n, a) = dims;
         let (t, b) = (3, 5);
         let mut rng = seeded(case as u64, 1);
@@ -436,6 +452,52 @@ fn rows_forward_and_backward_match_the_graph() {
             }
         }
     }
+}
+
+/// The box term is `constrain_scale` times the summed excess of every logit over
+/// `±logit_bound`, per task: computed by hand from the generated probabilities, for the
+/// authors' bound, a narrower one and one past every logit (no term at all).
+#[test]
+fn logit_box_follows_its_bound() {
+    let (n, a, t, b) = (4, 2, 3, 5);
+    let mut rng = seeded(7, 1);
+    let obs: Vec<f32> = (0..t * b * n)
+        .map(|_| rng.random_range(-2.0..2.0))
+        .collect();
+    let z: Vec<f32> = (0..t * 5).map(|_| rng.random_range(-1.0..1.0)).collect();
+    let mut terms = Vec::new();
+    for bound in [6.0f32, 3.0, 15.0] {
+        let mut policy = rows_case(ArchKind::Arranged0, (n, a), Selector::Path, false, 1);
+        let cfg = CspConfig {
+            logit_bound: bound,
+            ..policy.config().clone()
+        };
+        let scale = cfg.constrain_scale;
+        policy.set_config(cfg).expect("same shapes");
+        let mut want = 0.0f64;
+        for task in 0..t {
+            let g = policy.generate(&z[task * 5..(task + 1) * 5]);
+            for &p in &g.probs {
+                let logit = f64::from(p / (1.0 - p)).ln();
+                want += (logit - f64::from(bound)).max(0.0) + (-logit - f64::from(bound)).max(0.0);
+            }
+        }
+        let want = (want / t as f64) as f32 * scale;
+        let fwd = policy
+            .forward_train_rows(&obs, &z, t, &mut seeded(40, 0))
+            .expect("CSP has a rows forward");
+        let got = fwd.extra_losses[1];
+        assert!(
+            near(got, want, 1e-3),
+            "bound {bound}: box term {got}, by hand {want}"
+        );
+        terms.push(got);
+    }
+    assert!(
+        terms[1] > terms[0] && terms[0] > 0.0,
+        "a narrower box costs more: {terms:?}"
+    );
+    assert_eq!(terms[2], 0.0, "no logit reaches 15");
 }
 
 /// Logits far past the box bounds, where `sigmoid` rounds to exactly 0 or 1 in f32: the relaxed
