@@ -354,6 +354,16 @@ fn rows_case_with_logits(
     p
 }
 
+/// `policy` with its selector's logit box at `±bound` (`csp.logit_bound`).
+fn with_logit_bound(mut policy: CspPolicy, bound: f32) -> CspPolicy {
+    let cfg = CspConfig {
+        logit_bound: bound,
+        ..policy.config().clone()
+    };
+    policy.set_config(cfg).expect("same shapes");
+    policy
+}
+
 fn near(a: f32, b: f32, tol: f32) -> bool {
     (a - b).abs() <= tol * (1.0 + a.abs().max(b.abs()))
 }
@@ -385,12 +395,7 @@ fn rows_forward_and_backward_match_the_graph() {
     for (case, (kind, dims, selector, st, iteration, bound)) in cases.into_iter().enumerate() {
         let what =
             format!("case {case} ({kind:?}, {dims:?}, {selector:?}, st {st}, bound {bound})");
-        let mut policy = rows_case(kind, dims, selector, st, iteration);
-        let cfg = CspConfig {
-            logit_bound: bound,
-            ..policy.config().clone()
-        };
-        policy.set_config(cfg).expect("same shapes");
+        let mut policy = with_logit_bound(rows_case(kind, dims, selector, st, iteration), bound);
         let (n, a) = dims;
         let (t, b) = (3, 5);
         let mut rng = seeded(case as u64, 1);
@@ -467,13 +472,11 @@ fn logit_box_follows_its_bound() {
     let z: Vec<f32> = (0..t * 5).map(|_| rng.random_range(-1.0..1.0)).collect();
     let mut terms = Vec::new();
     for bound in [6.0f32, 3.0, 15.0] {
-        let mut policy = rows_case(ArchKind::Arranged0, (n, a), Selector::Path, false, 1);
-        let cfg = CspConfig {
-            logit_bound: bound,
-            ..policy.config().clone()
-        };
-        let scale = cfg.constrain_scale;
-        policy.set_config(cfg).expect("same shapes");
+        let mut policy = with_logit_bound(
+            rows_case(ArchKind::Arranged0, (n, a), Selector::Path, false, 1),
+            bound,
+        );
+        let scale = policy.config().constrain_scale;
         let mut want = 0.0f64;
         for task in 0..t {
             let g = policy.generate(&z[task * 5..(task + 1) * 5]);
